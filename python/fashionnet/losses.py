@@ -1,0 +1,187 @@
+"""Losses of FashionNet: masked heatmap MSE, category cross-entropy, weighted attribute BCE.
+
+Every loss is a scalar that is exactly 0 (with a finite, zero gradient) when nothing in the
+batch is labelled, so that batches without landmarks, categories or attributes are safe.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fashionnet.heatmaps import gaussian_heatmaps_torch
+
+IGNORE_CATEGORY = -1
+DEFAULT_POS_WEIGHT = 10.0
+DEFAULT_HEATMAP_SIGMA = 5.0
+
+
+def _check_tensor(name: str, value: object, ndim: int) -> torch.Tensor:
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{name} must be a torch tensor, got {type(value).__name__}")
+    if value.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {tuple(value.shape)}")
+    return value
+
+
+def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the pixels of the visible landmarks' maps.
+
+    Args:
+        pred, target: (B, K, H, W) heatmaps.
+        visible: (B, K) bool; maps of invisible landmarks do not contribute.
+
+    Returns:
+        sum over visible (b, k) and pixels of (pred - target)^2 / (n_visible * H * W);
+        0 when no landmark is visible.
+    """
+    _check_tensor("pred", pred, 4)
+    _check_tensor("target", target, 4)
+    _check_tensor("visible", visible, 2)
+    if pred.shape != target.shape:
+        raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} differ")
+    if visible.shape != pred.shape[:2]:
+        raise ValueError(
+            f"visible must have shape {tuple(pred.shape[:2])}, got {tuple(visible.shape)}"
+        )
+    mask = visible.to(torch.bool)
+    # where() before squaring rather than a multiplication afterwards: a NaN target of an
+    # invisible map reaches neither the value nor the gradient.
+    diff = torch.where(mask[:, :, None, None], pred.float() - target.float(), 0.0)
+    return diff.square().mean(dim=(2, 3)).sum() / mask.sum().clamp(min=1)
+
+
+def category_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of (B, C) logits against (B,) 0-based classes; -1 entries are ignored.
+
+    Returns the mean over labelled samples, 0 when none is labelled.
+    """
+    _check_tensor("logits", logits, 2)
+    _check_tensor("target", target, 1)
+    if target.shape[0] != logits.shape[0]:
+        raise ValueError(f"target has {target.shape[0]} rows, logits {logits.shape[0]}")
+    target = target.long()
+    labelled = target != IGNORE_CATEGORY
+    total = F.cross_entropy(logits.float(), target, ignore_index=IGNORE_CATEGORY, reduction="sum")
+    return total / labelled.sum().clamp(min=1)
+
+
+def attribute_pos_weight(attributes: torch.Tensor, max_weight: float = 100.0) -> torch.Tensor:
+    """Per-attribute positive weight n_negative / n_positive from (N, A) 1/0 labels (rows
+    of -1 are unlabelled and skipped), clipped to [1, max_weight]; attributes never positive
+    get ``max_weight``."""
+    _check_tensor("attributes", attributes, 2)
+    labelled = (attributes >= 0).all(dim=1)
+    rows = attributes[labelled].float()
+    positives = rows.sum(dim=0)
+    negatives = rows.shape[0] - positives
+    weight = negatives / positives.clamp(min=1)
+    weight = torch.where(positives > 0, weight, torch.full_like(weight, max_weight))
+    return weight.clamp(1.0, max_weight)
+
+
+def attribute_loss(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    pos_weight: float | torch.Tensor = DEFAULT_POS_WEIGHT,
+) -> torch.Tensor:
+    """Positive-weighted binary cross-entropy of (B, A) logits against 1/0 labels.
+
+    Entries labelled -1 (a dataset without attributes writes whole rows of -1) are ignored.
+    ``pos_weight`` is a scalar or an (A,) tensor multiplying the positive term. Returns the
+    mean over labelled entries, 0 when none is labelled.
+    """
+    _check_tensor("logits", logits, 2)
+    _check_tensor("target", target, 2)
+    if logits.shape != target.shape:
+        raise ValueError(f"logits {tuple(logits.shape)} and target {tuple(target.shape)} differ")
+    labelled = target >= 0
+    weight = torch.as_tensor(pos_weight, dtype=torch.float32, device=logits.device)
+    safe_target = torch.where(
+        labelled, target.float(), torch.zeros_like(target, dtype=torch.float32)
+    )
+    per_entry = F.binary_cross_entropy_with_logits(
+        logits.float(), safe_target, pos_weight=weight, reduction="none"
+    )
+    per_entry = torch.where(labelled, per_entry, torch.zeros_like(per_entry))
+    return per_entry.sum() / labelled.sum().clamp(min=1)
+
+
+class FashionNetLoss(nn.Module):
+    """Weighted sum of the three losses.
+
+    Args:
+        heatmap_weight, category_weight, attribute_weight: non-negative weights.
+        attribute_pos_weight: scalar or (A,) tensor for :func:`attribute_loss`.
+        heatmap_sigma: Gaussian sigma in input pixels, used to render targets from
+            ``batch["landmarks"]`` when the batch has no "heatmaps".
+
+    ``forward(outputs, batch)`` takes the model's dict and a batch dict (docs/design.md:
+    "heatmaps" or "landmarks", "visible", "category", "attributes") and returns
+    {"total", "heatmap", "category", "attributes"} scalars (parts unweighted).
+    """
+
+    def __init__(
+        self,
+        heatmap_weight: float = 1.0,
+        category_weight: float = 1.0,
+        attribute_weight: float = 1.0,
+        attribute_pos_weight: float | torch.Tensor = DEFAULT_POS_WEIGHT,
+        heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA,
+    ) -> None:
+        super().__init__()
+        for name, value in (
+            ("heatmap_weight", heatmap_weight),
+            ("category_weight", category_weight),
+            ("attribute_weight", attribute_weight),
+            ("heatmap_sigma", heatmap_sigma),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if heatmap_sigma <= 0:
+            raise ValueError(f"heatmap_sigma must be > 0, got {heatmap_sigma!r}")
+        self.heatmap_weight = float(heatmap_weight)
+        self.category_weight = float(category_weight)
+        self.attribute_weight = float(attribute_weight)
+        self.heatmap_sigma = float(heatmap_sigma)
+        self.register_buffer(
+            "attribute_pos_weight", torch.as_tensor(attribute_pos_weight, dtype=torch.float32)
+        )
+
+    def forward(
+        self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """Total loss and its parts."""
+        pred = outputs["heatmaps"]
+        if "heatmaps" in batch:
+            target = batch["heatmaps"].to(pred.device)
+        else:
+            height, width = pred.shape[-2:]
+            target = gaussian_heatmaps_torch(
+                batch["landmarks"].to(pred.device, torch.float32),
+                batch["visible"].to(pred.device),
+                height,
+                width,
+                self.heatmap_sigma,
+            )
+        parts = {
+            "heatmap": heatmap_loss(pred, target, batch["visible"].to(pred.device)),
+            "category": category_loss(outputs["category"], batch["category"].to(pred.device)),
+            "attributes": attribute_loss(
+                outputs["attributes"],
+                batch["attributes"].to(pred.device),
+                self.attribute_pos_weight,
+            ),
+        }
+        total = (
+            self.heatmap_weight * parts["heatmap"]
+            + self.category_weight * parts["category"]
+            + self.attribute_weight * parts["attributes"]
+        )
+        return {"total": total, **parts}

@@ -1,0 +1,81 @@
+"""Gaussian heatmap targets and argmax decoding (fashionnet.heatmaps)."""
+
+import numpy as np
+import pytest
+import torch
+from fashionnet.heatmaps import gaussian_heatmaps, gaussian_heatmaps_torch, heatmap_argmax
+
+
+def test_peak_is_one_at_the_landmark_pixel_centre():
+    maps = gaussian_heatmaps(np.array([[5.0, 3.0]]), np.array([True]), 8, 10, sigma=1.5)
+    assert maps.shape == (1, 8, 10)
+    assert maps.dtype == np.float32
+    assert maps[0, 3, 5] == pytest.approx(1.0)
+    assert np.unravel_index(maps[0].argmax(), maps[0].shape) == (3, 5)  # (row y, column x)
+    # exp(-d^2 / (2 sigma^2)) one pixel to the right
+    assert maps[0, 3, 6] == pytest.approx(np.exp(-1 / (2 * 1.5**2)), rel=1e-6)
+
+
+def test_invisible_and_nan_landmarks_give_zero_maps():
+    points = np.array([[2.0, 2.0], [np.nan, 1.0], [1.0, 1.0]])
+    maps = gaussian_heatmaps(points, np.array([True, True, False]), 6, 6, sigma=1.0)
+    assert maps[0].max() == pytest.approx(1.0)
+    assert not maps[1].any()
+    assert not maps[2].any()
+
+
+def test_subpixel_landmark_keeps_symmetry():
+    maps = gaussian_heatmaps(np.array([[2.5, 1.0]]), np.array([True]), 3, 6, sigma=1.0)
+    assert maps[0, 1, 2] == pytest.approx(maps[0, 1, 3])
+    assert maps[0].max() < 1.0
+
+
+def test_torch_twin_matches_numpy():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-2, 20, size=(3, 4, 2))
+    visible = rng.uniform(size=(3, 4)) > 0.3
+    batch = gaussian_heatmaps_torch(
+        torch.from_numpy(points), torch.from_numpy(visible), 16, 18, sigma=2.0
+    )
+    assert batch.shape == (3, 4, 16, 18)
+    for b in range(3):
+        expected = gaussian_heatmaps(points[b], visible[b], 16, 18, sigma=2.0)
+        np.testing.assert_allclose(batch[b].numpy(), expected, atol=1e-6)
+
+
+def test_argmax_recovers_rendered_landmarks():
+    points = torch.tensor([[[3.0, 7.0], [11.0, 0.0]], [[0.0, 15.0], [8.0, 8.0]]])
+    visible = torch.ones(2, 2, dtype=torch.bool)
+    maps = gaussian_heatmaps_torch(points, visible, 16, 12, sigma=1.0)
+    coords, scores = heatmap_argmax(maps)
+    torch.testing.assert_close(coords, points)
+    torch.testing.assert_close(scores, torch.ones(2, 2))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error"),
+    [
+        ({"height": 0}, ValueError),
+        ({"width": 2.5}, ValueError),
+        ({"sigma": 0.0}, ValueError),
+        ({"sigma": "1"}, TypeError),
+        ({"landmarks": np.zeros((3,))}, ValueError),
+        ({"visible": np.ones(2, bool)}, ValueError),
+    ],
+)
+def test_bad_arguments_are_rejected(kwargs, error):
+    args = {
+        "landmarks": np.zeros((3, 2)),
+        "visible": np.ones(3, bool),
+        "height": 4,
+        "width": 4,
+        "sigma": 1.0,
+    }
+    args.update(kwargs)
+    with pytest.raises(error, match=next(iter(kwargs))):
+        gaussian_heatmaps(**args)
+
+
+def test_argmax_rejects_wrong_rank():
+    with pytest.raises(ValueError, match="heatmaps"):
+        heatmap_argmax(torch.zeros(4, 4))
