@@ -1,0 +1,93 @@
+"""Loader throughput (samples/s) at 224 px on synthetic data, per augmentation setting.
+
+Rows: decode+crop+resize ("none"), + R, + EW, + R & EW (paper parameters: R p=0.9 U(-180,
+180); EW p=0.6, n=3, alpha=500, sigma=40, exact landmark recovery), each followed by the rest
+of the training pipeline (heatmap targets, ToTensor, Normalize, collate into batches of 32);
+"R unfused" shows what fusing rotation+crop+resize into one warp saves. Every library runs
+single-threaded. With 0 workers the rate is from CPU time (robust on a shared machine) and
+wall time; with 2 workers from wall time. Settings are measured interleaved, one epoch each
+per round; medians over rounds. Ratio = time per sample / that of "none" (issue 4 target:
+R & EW <= 1.15).
+
+    python benches/bench_loader.py [--quick] [--n 256] [--repeats 5] [--size 224]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+
+import cv2
+import torch
+
+import elasticwarp
+from fashionnet.data import open_dataset
+from fashionnet.data.synthetic import generate
+from fashionnet.loader import AugmentedDataset, make_loader
+from fashionnet.transforms import preset
+
+ROWS = (("none", {}), ("R", {}), ("EW", {}), ("R+EW", {}), ("R unfused", {"fuse": False}))
+BATCH = 32
+
+
+def _epoch(loader, epoch: int) -> tuple[int, float, float]:
+    """(samples, wall s, CPU s of this process) of one pass."""
+    loader.set_epoch(epoch)
+    wall, cpu = time.perf_counter(), time.process_time()
+    count = sum(len(batch["path"]) for batch in loader)
+    return count, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="64 images, 3 rounds")
+    parser.add_argument("--n", type=int, default=256, help="synthetic images (256 px)")
+    parser.add_argument("--repeats", type=int, default=5, help="rounds")
+    parser.add_argument("--size", type=int, default=224, help="network input px")
+    parser.add_argument("--workers", type=int, default=2, help="worker count of the 2nd column")
+    args = parser.parse_args()
+    n, repeats = (64, 3) if args.quick else (args.n, args.repeats)
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    elasticwarp.set_num_threads(1)
+    print(f"machine: {platform.machine()} {os.cpu_count()} cpus, load avg "
+          f"{os.getloadavg()[0]:.1f}, python {platform.python_version()}, "
+          f"torch {torch.__version__}, opencv {cv2.__version__}")  # fmt: skip
+    print(f"data: {n} synthetic robotic images 256x256 JPEG q90 -> {args.size} px, batch "
+          f"{BATCH}, median of {repeats} interleaved rounds")  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        base = open_dataset(generate(tmp, n, "robotic", seed=0, size=256), "deepfashion")
+        loaders = {}
+        for name, options in ROWS:
+            dataset = AugmentedDataset(base, preset(name.split()[0], args.size, **options), 0)
+            loaders[name] = [
+                make_loader(dataset, batch_size=BATCH, shuffle=True, seed=0, num_workers=w)
+                for w in (0, args.workers)
+            ]
+        results = {name: ([], [], []) for name, _ in ROWS}
+        for _, parallel in loaders.values():
+            _epoch(parallel, 0)  # start the persistent workers
+        for round_ in range(1, repeats + 1):
+            for name, (serial, parallel) in loaders.items():
+                count, wall, cpu = _epoch(serial, round_)
+                results[name][0].append(count / cpu)
+                results[name][1].append(count / wall)
+                count, wall, _ = _epoch(parallel, round_)
+                results[name][2].append(count / wall)
+    medians = {name: [statistics.median(r) for r in rs] for name, rs in results.items()}
+    header = ("0 workers CPU/s", "0 workers wall/s", f"{args.workers} workers wall/s")
+    print(f"{'setting':<11}" + "".join(f"{h:>18}{'ratio':>7}" for h in header))
+    for name, values in medians.items():
+        line = f"{name:<11}"
+        for value, reference in zip(values, medians["none"], strict=True):
+            line += f"{value:>18.1f}{reference / value:>7.2f}"
+        print(line)
+    print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15)")
+
+
+if __name__ == "__main__":
+    main()

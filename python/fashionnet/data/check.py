@@ -1,0 +1,42 @@
+"""``check-data``: find every problem in a dataset at once instead of stopping at the first."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .ctu import read_ctu
+from .deepfashion import read_deepfashion
+from .inlab import read_inlab
+from .sample import DataFormatError, Problems, read_image
+
+CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
+
+
+def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[int, Problems]:
+    """(number of good records, problems) of the dataset at ``root`` in format ``fmt``.
+
+    Every malformed row, unknown category and missing image is recorded as a DataFormatError
+    (file:line: message); ``decode`` also decodes every image (slow on big datasets).
+    """
+    if fmt not in CHECKERS:
+        raise ValueError(f"fmt must be one of {tuple(CHECKERS)}, got {fmt!r}")
+    problems = Problems()
+    records = CHECKERS[fmt](root, None, problems=problems)
+    good = 0
+    for record in records:
+        if decode:
+            try:
+                read_image(record["path"])
+            except DataFormatError as error:
+                problems.add(error)
+                continue
+        good += 1
+    return good, problems
+
+
+def format_report(root: str | Path, fmt: str, good: int, problems: Problems) -> str:
+    """Problem lines then a one-line summary."""
+    lines = [str(error) for error in problems]
+    verdict = "OK" if not len(problems) else f"{len(problems)} problem(s)"
+    lines.append(f"{root} ({fmt}): {good} good sample(s), {verdict}")
+    return "\n".join(lines)

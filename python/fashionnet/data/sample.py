@@ -1,0 +1,162 @@
+"""The common sample type, data-format errors and image decoding.
+
+A sample is a plain dict (docs/design.md): image (H, W, 3) uint8 RGB; landmarks (8, 2) float64
+(x, y) pixels with pixel centres at integer coordinates; visible / in_picture (8,) bool;
+bbox (4,) float64 x1, y1, x2, y2; clothes_type int (1 upper, 2 lower, 3 full); category int
+(0-based, -1 when unknown); category_set (50,) bool; attributes (1000,) float32 (1 / 0, all -1
+when the dataset has none); path str. Readers produce *records*: the same dict without "image"
+(attributes stored as int8).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from torch.utils.data import Dataset
+
+from .labels import CLOTHES_TYPES, NUM_ATTRIBUTES, NUM_CATEGORIES, NUM_LANDMARKS
+
+NO_ATTRIBUTES = -1.0
+
+
+class DataFormatError(ValueError):
+    """Malformed dataset input; the message names the file and (when known) the line."""
+
+    def __init__(self, path: str | Path, line: int | None, message: str):
+        self.path = str(path)
+        self.line = line
+        self.message = message
+        where = f"{self.path}:{line}" if line is not None else self.path
+        super().__init__(f"{where}: {message}")
+
+
+class Problems:
+    """Collects DataFormatErrors instead of raising them (for ``check-data``).
+
+    A reader given ``problems=None`` raises the first error; given a Problems it records every
+    error, skips the offending row and carries on.
+    """
+
+    def __init__(self) -> None:
+        self.errors: list[DataFormatError] = []
+
+    def add(self, error: DataFormatError) -> None:
+        self.errors.append(error)
+
+    def __len__(self) -> int:
+        return len(self.errors)
+
+    def __iter__(self):
+        return iter(self.errors)
+
+
+def report(error: DataFormatError, problems: Problems | None) -> None:
+    """Raise ``error`` when not collecting, else record it."""
+    if problems is None:
+        raise error
+    problems.add(error)
+
+
+def make_record(
+    *,
+    path: str,
+    bbox,
+    landmarks,
+    visible,
+    in_picture,
+    clothes_type: int,
+    category: int,
+    category_set,
+    attributes=None,
+) -> dict:
+    """Build a validated record (a sample without its image); arrays get their canonical dtypes."""
+    landmarks = np.asarray(landmarks, dtype=np.float64).reshape(NUM_LANDMARKS, 2)
+    visible = np.asarray(visible, dtype=bool).reshape(NUM_LANDMARKS)
+    in_picture = np.asarray(in_picture, dtype=bool).reshape(NUM_LANDMARKS) | visible
+    bbox = np.asarray(bbox, dtype=np.float64).reshape(4)
+    if not (bbox[2] >= bbox[0] and bbox[3] >= bbox[1]):
+        raise ValueError(f"bbox must satisfy x2 >= x1 and y2 >= y1, got {bbox.tolist()}")
+    if clothes_type not in CLOTHES_TYPES:
+        raise ValueError(f"clothes_type must be one of {CLOTHES_TYPES}, got {clothes_type!r}")
+    if not -1 <= category < NUM_CATEGORIES:
+        raise ValueError(f"category must be in [-1, {NUM_CATEGORIES}), got {category!r}")
+    category_set = np.asarray(category_set, dtype=bool).reshape(NUM_CATEGORIES)
+    if attributes is None:
+        attributes = np.full(NUM_ATTRIBUTES, NO_ATTRIBUTES, dtype=np.int8)
+    # int8 keeps a 289k-image DeepFashion index small; load() hands out float32.
+    attributes = np.asarray(attributes, dtype=np.int8).reshape(NUM_ATTRIBUTES)
+    return {
+        "landmarks": landmarks,
+        "visible": visible,
+        "in_picture": in_picture,
+        "bbox": bbox,
+        "clothes_type": int(clothes_type),
+        "category": int(category),
+        "category_set": category_set,
+        "attributes": attributes,
+        "path": str(path),
+    }
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Decode an image file to (H, W, 3) uint8 RGB; DataFormatError naming the path on failure."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, None, "image file missing")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DataFormatError(path, None, "image could not be decoded")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def parse_number(text: str, path: Path, line: int, column: str) -> float:
+    """Float of a text field, or DataFormatError naming file, line and column."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise DataFormatError(path, line, f"column {column}: not a number: {text!r}") from None
+    if not np.isfinite(value):
+        raise DataFormatError(path, line, f"column {column}: not finite: {text!r}")
+    return value
+
+
+def parse_int(text: str, path: Path, line: int, column: str) -> int:
+    """Integer of a text field (``"15.0"`` accepted), or DataFormatError."""
+    value = parse_number(text, path, line, column)
+    if value != int(value):
+        raise DataFormatError(path, line, f"column {column}: not an integer: {text!r}")
+    return int(value)
+
+
+@dataclass
+class SampleDataset(Dataset):
+    """A map-style dataset of samples: records decoded lazily, then ``transform`` applied.
+
+    ``transform`` is any callable taking and returning a sample dict (e.g. a
+    ``fashionnet.transforms.Compose``). Works as a ``torch.utils.data.Dataset`` (it has
+    ``__len__`` and ``__getitem__``).
+    """
+
+    records: Sequence[dict]
+    transform: Callable[[dict], dict] | None = None
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def load(self, index: int) -> dict:
+        """The untransformed sample ``index`` (record + decoded image; arrays copied)."""
+        record = self.records[index]
+        sample = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in record.items()}
+        sample["attributes"] = record["attributes"].astype(np.float32)
+        sample["image"] = read_image(record["path"])
+        return sample
+
+    def __getitem__(self, index: int) -> dict:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} samples")
+        sample = self.load(index)
+        return self.transform(sample) if self.transform is not None else sample

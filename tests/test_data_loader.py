@@ -1,0 +1,130 @@
+"""Loader: per-sample/worker/epoch augmentation streams, reproducibility, DistributedSampler."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fashionnet.data import open_dataset
+from fashionnet.data.synthetic import generate
+from fashionnet.loader import AugmentedDataset, EpochSampler, make_loader
+from fashionnet.transforms import preset
+
+N, SIZE, INPUT = 16, 64, 32
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    root = generate(tmp_path_factory.mktemp("syn"), N, "upright", seed=0, size=SIZE)
+    return open_dataset(root, "deepfashion")
+
+
+def _augment(base, seed=7):
+    transform = preset("R+EW", INPUT, rotation_p=1.0, elastic_p=1.0, alpha=60.0, sigma=8.0)
+    return AugmentedDataset(base, transform, seed=seed)
+
+
+class _SameImage(torch.utils.data.Dataset):
+    """Every index returns sample 0: differences come from the augmentation alone."""
+
+    def __init__(self, base, n):
+        self.base, self.n = base, n
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, index):
+        return self.base[0]
+
+
+def _batches(loader, epochs=(0,)):
+    out = []
+    for epoch in epochs:
+        loader.set_epoch(epoch)
+        out += [b for b in loader]
+    return out
+
+
+def _assert_same(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x["path"] == y["path"]
+        for key in ("image", "landmarks", "visible", "heatmaps"):
+            torch.testing.assert_close(x[key], y[key], rtol=0, atol=0)
+
+
+def test_workers_draw_different_augmentations(base):
+    dataset = _augment(_SameImage(base, 4))
+    loader = make_loader(dataset, batch_size=1, shuffle=False, seed=3, num_workers=2)
+    images = [b["image"][0] for b in _batches(loader)]
+    # samples 0 and 1 are loaded by different workers from the same base image
+    for i in range(len(images)):
+        for j in range(i):
+            assert not torch.equal(images[i], images[j])
+    next_epoch = [b["image"][0] for b in _batches(loader, epochs=(1,))]
+    assert not torch.equal(next_epoch[0], images[0])
+
+
+def test_global_rng_transforms_differ_between_workers(base):
+    def noisy(sample):
+        return {"value": torch.tensor(np.random.rand())}  # noqa: NPY002 (global RNG on purpose)
+
+    dataset = AugmentedDataset(_SameImage(base, 4), noisy, seed=0)
+    loader = make_loader(dataset, batch_size=2, shuffle=False, seed=3, num_workers=2)
+    first, second = (b["value"] for b in loader)
+    assert not torch.equal(first, second)
+    again = [b["value"] for b in make_loader(dataset, batch_size=2, shuffle=False, seed=3,
+                                             num_workers=2)]  # fmt: skip
+    torch.testing.assert_close(again[0], first)
+
+
+def test_same_seed_same_batches_for_any_worker_count(base):
+    def run(workers, seed=11):
+        loader = make_loader(_augment(base), batch_size=4, shuffle=True, seed=seed,
+                             num_workers=workers)  # fmt: skip
+        return _batches(loader, epochs=(0, 1))
+
+    serial = run(0)
+    _assert_same(serial, run(0))
+    _assert_same(serial, run(2))
+    other = run(0, seed=12)
+    assert other[0]["path"] != serial[0]["path"] or not torch.equal(
+        other[0]["image"], serial[0]["image"]
+    )
+    # shuffling changes between epochs, deterministically
+    assert [b["path"] for b in serial[:4]] != [b["path"] for b in serial[4:]]
+
+
+def test_augmentation_does_not_depend_on_order(base):
+    dataset = _augment(base)
+    forward = dataset[(0, 5)]
+    for i in range(N):
+        dataset[(0, i)]
+    torch.testing.assert_close(dataset[(0, 5)]["image"], forward["image"])
+    assert not torch.equal(dataset[(1, 5)]["image"], forward["image"])
+
+
+def test_distributed_sampler_split_covers_the_dataset(base):
+    dataset = _augment(base)
+    shards = []
+    for rank in range(3):
+        sampler = EpochSampler(dataset, shuffle=True, seed=1, distributed=True, rank=rank,
+                               world_size=3)  # fmt: skip
+        sampler.set_epoch(2)
+        shards.append([i for _, i in sampler])
+        assert all(e == 2 for e, _ in sampler)
+    assert set().union(*map(set, shards)) == set(range(N))
+    assert len({len(s) for s in shards}) == 1
+    loader = make_loader(dataset, batch_size=3, shuffle=True, seed=1, distributed=True, rank=1,
+                         world_size=3)  # fmt: skip
+    loader.set_epoch(2)
+    paths = [p for b in loader for p in b["path"]]
+    assert paths == [base.records[i]["path"] for i in shards[1]]
+
+
+def test_bad_arguments(base):
+    with pytest.raises(ValueError, match="batch_size"):
+        make_loader(base, batch_size=0, shuffle=False, seed=0)
+    with pytest.raises(ValueError, match="seed"):
+        AugmentedDataset(base, None, seed=-3)

@@ -1,0 +1,241 @@
+"""Transforms: landmarks follow the content, fused == unfused, replayable draws, batch layout.
+
+Landmarks-follow-content: a dark image with one bright Gaussian dot (sigma 1.2 px) at one
+landmark at a time; after a transform the intensity centroid of the dot must lie within 1 px
+of the transformed landmark. Elastic warps use moderate parameters (alpha 150, sigma 20 at
+~100 px: peak displacement 9 px, everywhere invertible) and method="exact".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torchvision
+
+from fashionnet.transforms import (
+    BBoxCrop,
+    Compose,
+    ElasticWarp,
+    HeatmapTargets,
+    Normalize,
+    RandomRotation,
+    Resize,
+    ToTensor,
+    preset,
+)
+
+H, W = 96, 128
+BBOX = np.array([20.0, 16.0, 108.0, 80.0])
+POINTS = np.array([[40, 24], [88, 26], [28, 50], [100, 52], [45, 60], [84, 62], [36, 72],
+                   [96, 74]], dtype=np.float64)  # fmt: skip
+DOT_SIGMA = 1.2
+ELASTIC = {"alpha": 150.0, "sigma": 20.0, "method": "exact"}
+
+
+def make_sample(dots=range(8), image=None) -> dict:
+    if image is None:
+        ys, xs = np.mgrid[0:H, 0:W]
+        field = np.zeros((H, W))
+        for k in dots:
+            x, y = POINTS[k]
+            field += np.exp(-((xs - x) ** 2 + (ys - y) ** 2) / (2 * DOT_SIGMA**2))
+        image = np.repeat((np.clip(field, 0, 1) * 250)[..., None], 3, axis=2).astype(np.uint8)
+    return {
+        "image": image,
+        "landmarks": POINTS.copy(),
+        "visible": np.ones(8, bool),
+        "in_picture": np.ones(8, bool),
+        "bbox": BBOX.copy(),
+        "clothes_type": 3,
+        "category": 40,
+        "category_set": np.eye(50, dtype=bool)[40],
+        "attributes": np.zeros(1000, np.float32),
+        "path": "dots.png",
+    }
+
+
+def _as_array(image) -> np.ndarray:
+    if isinstance(image, torch.Tensor):
+        return image.permute(1, 2, 0).numpy() * 255.0
+    return np.asarray(image, dtype=np.float64)
+
+
+def centroid(image, near, radius=6) -> np.ndarray | None:
+    """Intensity centroid of the dot in a window around ``near`` (None if cut by the frame)."""
+    gray = _as_array(image)[..., 0]
+    x, y = np.round(np.asarray(near, dtype=np.float64)).astype(int)
+    if not (radius <= x < gray.shape[1] - radius and radius <= y < gray.shape[0] - radius):
+        return None
+    window = gray[y - radius : y + radius + 1, x - radius : x + radius + 1]
+    weights = np.where(window > 0.1 * window.max(), window, 0.0)
+    ys, xs = np.mgrid[-radius : radius + 1, -radius : radius + 1]
+    return np.array([(weights * xs).sum(), (weights * ys).sum()]) / weights.sum() + (x, y)
+
+
+TRANSFORMS = {
+    "BBoxCrop": lambda: BBoxCrop(margin=0.1),
+    "Resize": lambda: Resize((112, 80)),
+    "RandomRotation": lambda: RandomRotation(180, p=1.0),
+    "ElasticWarp": lambda: ElasticWarp(p=1.0, **ELASTIC),
+    "none": lambda: preset("none", 96, heatmap_sigma=None, normalize=False),
+    "R": lambda: preset("R", 96, rotation_p=1.0, heatmap_sigma=None, normalize=False),
+    "EW": lambda: preset("EW", 96, elastic_p=1.0, heatmap_sigma=None, normalize=False, **ELASTIC),
+    "R+EW": lambda: preset(
+        "R&EW", 96, rotation_p=1.0, elastic_p=1.0, heatmap_sigma=None, normalize=False, **ELASTIC
+    ),  # fmt: skip
+}
+
+
+@pytest.mark.parametrize("name", list(TRANSFORMS))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_landmarks_follow_content(name, seed):
+    transform = TRANSFORMS[name]()
+    params = transform.get_params(make_sample(), np.random.default_rng(seed))
+    checked = 0
+    for k in range(8):
+        out = transform.apply(make_sample([k]), params)
+        if not bool(out["visible"][k]):
+            continue
+        found = centroid(out["image"], out["landmarks"][k])
+        if found is None:
+            continue
+        error = np.linalg.norm(found - np.asarray(out["landmarks"][k], dtype=np.float64))
+        assert error <= 1.0, (name, k, found, out["landmarks"][k])
+        checked += 1
+    assert checked >= 6
+
+
+def test_rotation_angle_sign_is_counter_clockwise():
+    out = RandomRotation(180, p=1.0).apply(make_sample(), {"apply": True, "angle": 90.0})
+    # +90 deg is counter-clockwise on screen (y down): offset (dx, dy) becomes (dy, -dx)
+    before = POINTS[1] - (BBOX[:2] + BBOX[2:]) / 2
+    after = out["landmarks"][1] - (out["bbox"][:2] + out["bbox"][2:]) / 2
+    np.testing.assert_allclose(after, [before[1], -before[0]], atol=1e-6)
+
+
+def test_fused_rotation_crop_resize_equals_unfused():
+    ys, xs = np.mgrid[0:H, 0:W]
+    smooth = np.stack([xs * 2, ys * 2, 128 + 60 * np.sin(xs / 9.0) * np.cos(ys / 7.0)], -1)
+    sample = make_sample(image=np.clip(smooth, 0, 255).astype(np.uint8))
+    stages = [RandomRotation(180, p=1.0), BBoxCrop(0.05), Resize(64)]
+    for seed in range(4):
+        fused = Compose(stages, fuse=True)(sample, np.random.default_rng(seed))
+        plain = Compose(stages, fuse=False)(sample, np.random.default_rng(seed))
+        assert type(Compose(stages).transforms[0]).__name__ == "RotateCropResize"
+        np.testing.assert_allclose(fused["landmarks"], plain["landmarks"], atol=1e-6)
+        np.testing.assert_allclose(fused["bbox"], plain["bbox"], atol=1e-6)
+        np.testing.assert_array_equal(fused["visible"], plain["visible"])
+        diff = np.abs(fused["image"].astype(int) - plain["image"].astype(int))
+        assert fused["image"].shape == plain["image"].shape == (64, 64, 3)
+        assert diff.mean() < 1.5 and np.percentile(diff, 99) <= 6, (diff.mean(), diff.max())
+
+
+def test_landmarks_leaving_the_frame_become_invisible():
+    sample = make_sample()
+    sample["landmarks"][3] = [5.0, 5.0]  # outside the bbox
+    out = BBoxCrop().apply(sample, {})
+    assert not out["visible"][3] and not out["in_picture"][3]
+    assert out["visible"][[0, 1, 2, 4, 5, 6, 7]].all()
+    occluded = make_sample()
+    occluded["visible"][0] = False  # occluded: in the picture, not visible
+    out = Resize(64).apply(occluded, {})
+    assert out["in_picture"][0] and not out["visible"][0]
+
+
+def test_elastic_warp_out_of_frame_and_invisible_stay_invisible():
+    sample = make_sample()
+    sample["visible"][2] = False
+    sample["in_picture"][2] = False
+    sample["landmarks"][5] = [W - 1.0, H / 2]  # at the border: the warp pushes it out or not
+    warp = ElasticWarp(p=1.0, alpha=400.0, sigma=20.0)
+    lost = 0
+    for seed in range(12):
+        out = warp(sample, np.random.default_rng(seed))
+        assert not out["visible"][2] and not out["in_picture"][2]
+        inside = (out["landmarks"] >= 0).all(1) & (out["landmarks"] <= [W - 1, H - 1]).all(1)
+        assert (inside | ~out["in_picture"]).all()
+        lost += int(not out["in_picture"][5])
+    assert lost > 0
+
+
+def test_params_replay_and_probability():
+    sample = make_sample()
+    for transform in (RandomRotation(p=0.5), ElasticWarp(p=0.5, **ELASTIC), preset("R+EW", 64)):
+        params = transform.get_params(sample, np.random.default_rng(5))
+        a, b = transform.apply(sample, params), transform.apply(sample, params)
+        np.testing.assert_array_equal(np.asarray(a["image"]), np.asarray(b["image"]))
+        c = transform(sample, np.random.default_rng(5))
+        np.testing.assert_array_equal(np.asarray(a["image"]), np.asarray(c["image"]))
+    skipped = RandomRotation(p=0.0)(sample, np.random.default_rng(0))
+    np.testing.assert_array_equal(skipped["image"], sample["image"])
+    draws = [RandomRotation(p=0.9).get_params(sample, np.random.default_rng(s))["apply"]
+             for s in range(400)]  # fmt: skip
+    assert 0.85 < np.mean(draws) < 0.95
+
+
+def test_input_sample_is_not_mutated():
+    sample = make_sample()
+    before = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in sample.items()}
+    preset("R+EW", 64, rotation_p=1.0, elastic_p=1.0)(sample, np.random.default_rng(0))
+    for key, value in before.items():
+        np.testing.assert_array_equal(sample[key], value)
+
+
+def test_preset_batch_layout_and_heatmaps():
+    out = preset("R+EW", 64)(make_sample(), np.random.default_rng(2))
+    assert out["image"].shape == (3, 64, 64) and out["image"].dtype == torch.float32
+    assert out["heatmaps"].shape == (8, 64, 64) and out["heatmaps"].dtype == torch.float32
+    assert out["landmarks"].dtype == torch.float32 and out["visible"].dtype == torch.bool
+    assert out["category"].dtype == torch.int64 and out["category_set"].shape == (50,)
+    for k in np.flatnonzero(out["visible"].numpy()):
+        peak = np.unravel_index(int(out["heatmaps"][k].argmax()), (64, 64))
+        assert np.abs(np.array(peak[::-1]) - out["landmarks"][k].numpy()).max() <= 1
+    for k in np.flatnonzero(~out["visible"].numpy()):
+        assert out["heatmaps"][k].abs().sum() == 0
+    batch = torch.utils.data.default_collate([out, out])
+    assert batch["image"].shape == (2, 3, 64, 64) and batch["path"] == ["dots.png"] * 2
+    plain = ToTensor()(make_sample())["image"]
+    normalized = Normalize()(ToTensor()(make_sample()))["image"]
+    expected = (plain[0] - 0.485) / 0.229
+    torch.testing.assert_close(normalized[0], expected)
+
+
+def test_works_in_a_torchvision_compose():
+    np.random.seed(0)  # noqa: NPY002 (the global RNG is what torchvision pipelines use)
+    pipeline = torchvision.transforms.Compose(
+        [RandomRotation(p=1.0), BBoxCrop(), Resize(32), HeatmapTargets(2.0), ToTensor()]
+    )
+    out = pipeline(make_sample())
+    assert out["image"].shape == (3, 32, 32) and out["heatmaps"].shape == (8, 32, 32)
+
+
+@pytest.mark.parametrize(
+    ("factory", "message"),
+    [
+        (lambda: RandomRotation(p=1.5), "p must be"),
+        (lambda: ElasticWarp(sigma=0), "sigma must be"),
+        (lambda: ElasticWarp(method="magic"), "method must be"),
+        (lambda: BBoxCrop(margin=-1), "margin must be"),
+        (lambda: Resize(0), "size must be"),
+        (lambda: preset("RR"), "name must be one of"),
+    ],
+)
+def test_bad_arguments(factory, message):
+    with pytest.raises(ValueError, match=message):
+        factory()
+
+
+def test_elastic_image_backends_agree():
+    ys, xs = np.mgrid[0:H, 0:W]
+    smooth = np.stack([xs * 2, ys * 2, 128 + 60 * np.sin(xs / 9.0) * np.cos(ys / 7.0)], -1)
+    sample = make_sample(image=np.clip(smooth, 0, 255).astype(np.uint8))
+    for border in ("constant", "replicate", "reflect"):
+        fast = ElasticWarp(p=1.0, border=border, fill=30, **ELASTIC)
+        slow = ElasticWarp(p=1.0, border=border, fill=30, image_backend="elasticwarp", **ELASTIC)
+        params = fast.get_params(sample, np.random.default_rng(4))
+        a, b = fast.apply(sample, params), slow.apply(sample, params)
+        np.testing.assert_array_equal(a["landmarks"], b["landmarks"])
+        diff = np.abs(a["image"].astype(int) - b["image"].astype(int))
+        assert diff.max() <= 1, (border, diff.max())
+        assert not np.array_equal(a["image"], sample["image"])
