@@ -1,0 +1,298 @@
+"""Benchmark of elastic warping: elasticwarp (Rust) vs the scipy reference and other libraries.
+
+    python benches/bench_warp.py [--quick]
+
+Prints Markdown tables: the machine; the median time per image (single thread everywhere) of
+field sampling + image warp + 8 landmarks at three sizes, with the speed ratio against the
+scipy reference; how far the paper's pixel recovery lands from the exact sub-pixel one; and how
+4 Python threads scale (the Rust calls release the GIL). Not a test: nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_variable] = "1"  # before numpy / torch load their thread pools
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from concurrent.futures import ThreadPoolExecutor  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy  # noqa: E402
+
+import elasticwarp as ew  # noqa: E402
+from elasticwarp import reference  # noqa: E402
+
+#: (height, width) of the benchmarked images: a network input, the in-lab camera, CTU.
+SIZES = [(224, 224), (720, 960), (1024, 1280)]
+CHANNELS = 3
+N_LANDMARKS = 8
+#: The paper's field parameters.
+ALPHA, SIGMA, N_POINTS = 500.0, 40.0, 3
+#: Residual (px) under which an exact recovery counts as solved.
+EXACT_TOLERANCE = 1e-3
+#: The reference's minimal residual (px) under which a landmark has a preimage in the frame.
+PREIMAGE_RESIDUAL = 1e-6
+#: Another library slower than this per image (s) is timed once, and not at larger sizes.
+SLOW_S = 2.0
+#: Python threads of the scaling check.
+SCALING_THREADS = 4
+
+OTHER_LIBRARIES_NOTE = (
+    "albumentations / torchvision: image only (no landmark recovery); they draw a dense "
+    "random field (unit-max noise per pixel) blurred with sigma and scaled by alpha "
+    "(torchvision: alpha/width in normalised grid units), not 3 impulses with the alpha² "
+    "scaling of SPEC §1.1, so the same alpha/sigma give different displacement magnitudes. "
+    "torchvision blurs with a full 2-D (8 sigma + 1)² kernel, hence its cost at sigma = 40."
+)
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def optional_version(module_name: str) -> str:
+    try:
+        module = __import__(module_name)
+    except ImportError:
+        return "not installed"
+    return getattr(module, "__version__", "unknown")
+
+
+def median_seconds(call, repeats: int, slow_s: float = math.inf) -> tuple[float, int]:
+    """Median time of ``repeats`` calls after a warm-up; a single run when the warm-up alone
+    exceeds ``slow_s``. Returns (seconds, runs)."""
+    start = time.perf_counter()
+    call(0)  # warm-up
+    first = time.perf_counter() - start
+    if first > slow_s:
+        return first, 1
+    times = []
+    for repeat in range(repeats):
+        start = time.perf_counter()
+        call(repeat + 1)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), repeats
+
+
+def make_inputs(height: int, width: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    image = rng.integers(0, 256, (height, width, CHANNELS), dtype=np.uint8)
+    landmarks = rng.uniform([0, 0], [width - 1, height - 1], (N_LANDMARKS, 2))
+    return image, landmarks
+
+
+def reference_call(image, landmarks):
+    """The scipy baseline: random impulses, gaussian_filter field, map_coordinates, paper."""
+    height, width = image.shape[:2]
+
+    def call(seed):
+        rng = np.random.default_rng(seed)
+        points = np.column_stack(
+            [rng.integers(0, width, N_POINTS), rng.integers(0, height, N_POINTS)]
+        )
+        values = rng.uniform(-ALPHA, ALPHA, (N_POINTS, 2))
+        reference.warp(
+            image, landmarks, points=points, values=values, alpha=ALPHA, sigma=SIGMA,
+            method="paper",
+        )  # fmt: skip
+
+    return call
+
+
+def elasticwarp_call(image, landmarks, method):
+    def call(seed):
+        ew.warp(image, landmarks, n_points=N_POINTS, alpha=ALPHA, sigma=SIGMA, seed=seed,
+                method=method)  # fmt: skip
+
+    return call
+
+
+def albumentations_call(image):
+    try:
+        import albumentations
+    except ImportError:
+        return None
+    transform = albumentations.ElasticTransform(alpha=ALPHA, sigma=SIGMA, p=1.0)
+
+    def call(seed):
+        transform.set_random_seed(seed)
+        transform(image=image)
+
+    return call
+
+
+def torchvision_call(image):
+    try:
+        import torch
+        from torchvision.transforms import v2
+    except ImportError:
+        return None
+    torch.set_num_threads(1)
+    transform = v2.ElasticTransform(alpha=ALPHA, sigma=SIGMA)
+    tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+
+    def call(seed):
+        torch.manual_seed(seed)
+        transform(tensor)
+
+    return call
+
+
+def timing_table(repeats: int) -> None:
+    """Prints the timing table row by row."""
+    print("| size (W x H x C) | method | median ms / image | speed vs scipy reference |")
+    print("| --- | --- | ---: | ---: |")
+    too_slow = set()
+    for height, width in SIZES:
+        image, landmarks = make_inputs(height, width)
+        calls = {
+            "scipy reference (paper landmarks)": reference_call(image, landmarks),
+            "elasticwarp exact": elasticwarp_call(image, landmarks, "exact"),
+            "elasticwarp paper": elasticwarp_call(image, landmarks, "paper"),
+            "albumentations ElasticTransform (image only)": albumentations_call(image),
+            "torchvision v2.ElasticTransform (image only)": torchvision_call(image),
+        }
+        baseline = None
+        for name, call in calls.items():
+            size = f"{width}x{height}x{CHANNELS}"
+            if call is None:
+                print(f"| {size} | {name} | not installed | |")
+                continue
+            if name in too_slow:
+                print(f"| {size} | {name} | skipped (> {SLOW_S:.0f} s at a smaller size) | |")
+                continue
+            if baseline is None:  # the reference, always timed fully
+                seconds, runs = median_seconds(call, repeats)
+                baseline = seconds
+            else:
+                seconds, runs = median_seconds(call, repeats, SLOW_S)
+                if seconds > SLOW_S:
+                    too_slow.add(name)
+            note = "" if runs == repeats else f" ({runs} run)"
+            print(
+                f"| {size} | {name} | {seconds * 1e3:.2f}{note} | {baseline / seconds:.2f}x |",
+                flush=True,
+            )
+
+
+def landmark_error_table(n_fields: int) -> list[str]:
+    """Paper vs exact recovery on the same fields, and how often the exact one is solved.
+
+    A visible landmark whose exact residual exceeds EXACT_TOLERANCE counts as unsolved only
+    if it has a preimage (the reference's minimal residual is ~0); otherwise its content sits
+    just outside the frame and the edge point is the best there is.
+    """
+    rows = [
+        "| size (W x H) | fields x landmarks | paper vs exact median px | p90 px | max px "
+        "| exact residual <= 1e-3 (with a preimage) | visible, no preimage |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for height, width in SIZES:
+        errors, unsolved, edge_only, with_preimage = [], 0, 0, 0
+        for seed in range(n_fields):
+            _, landmarks = make_inputs(height, width, seed=seed)
+            field = ew.ElasticField.sample(
+                height, width, n_points=N_POINTS, alpha=ALPHA, sigma=SIGMA, seed=seed
+            )
+            exact, exact_visible = field.warp_landmarks(landmarks, method="exact")
+            paper, paper_visible = field.warp_landmarks(landmarks, method="paper")
+            both = exact_visible & paper_visible
+            errors.extend(np.hypot(*(paper[both] - exact[both]).T).tolist())
+            sources = reference.source_points(field.dx, field.dy, np.nan_to_num(exact))
+            residual = np.hypot(*(sources - landmarks).T)
+            for k in np.flatnonzero(exact_visible):
+                if residual[k] <= EXACT_TOLERANCE:
+                    with_preimage += 1
+                elif reference.min_residual(field.dx, field.dy, landmarks[k]) <= PREIMAGE_RESIDUAL:
+                    with_preimage += 1
+                    unsolved += 1
+                else:
+                    edge_only += 1
+        errors = np.array(errors)
+        solved = with_preimage - unsolved
+        rows.append(
+            f"| {width}x{height} | {n_fields} x {N_LANDMARKS} | {np.median(errors):.3f} "
+            f"| {np.percentile(errors, 90):.3f} | {errors.max():.3f} "
+            f"| {solved / max(with_preimage, 1):.4f} ({solved}/{with_preimage}) | {edge_only} |"
+        )
+    return rows
+
+
+def scaling_rows(repeats: int) -> list[str]:
+    height, width = SIZES[-1]
+    image, landmarks = make_inputs(height, width)
+    jobs = SCALING_THREADS * 2
+
+    def one(seed):
+        ew.warp(image, landmarks, seed=seed)
+
+    def serial():
+        for seed in range(jobs):
+            one(seed)
+
+    def threaded():
+        with ThreadPoolExecutor(SCALING_THREADS) as pool:
+            list(pool.map(one, range(jobs)))
+
+    serial_s = statistics.median(_timed(serial) for _ in range(repeats))
+    threaded_s = statistics.median(_timed(threaded) for _ in range(repeats))
+    return [
+        f"{jobs} warps of {width}x{height}x{CHANNELS} (elasticwarp threads = 1): serial "
+        f"{serial_s * 1e3:.0f} ms, {SCALING_THREADS} Python threads {threaded_s * 1e3:.0f} ms "
+        f"({serial_s / threaded_s:.2f}x on {os.cpu_count()} cores)"
+    ]
+
+
+def _timed(call) -> float:
+    start = time.perf_counter()
+    call()
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="few repeats and fields")
+    args = parser.parse_args()
+    repeats, n_fields = (3, 20) if args.quick else (9, 200)
+
+    ew.set_num_threads(1)
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:
+        pass
+
+    print("## Machine\n")
+    print(f"- CPU: {cpu_model()} ({os.cpu_count()} logical cores)")
+    print(
+        f"- Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"opencv {optional_version('cv2')}, albumentations {optional_version('albumentations')}, "
+        f"torch {optional_version('torch')}, torchvision {optional_version('torchvision')}"
+    )
+    print(f"- single thread everywhere; alpha={ALPHA}, sigma={SIGMA}, n_points={N_POINTS}, "
+          f"{N_LANDMARKS} landmarks; median of {repeats} runs after a warm-up")  # fmt: skip
+    print("\n## Time per image (field + image warp + landmarks)\n")
+    timing_table(repeats)
+    print(f"\n{OTHER_LIBRARIES_NOTE}")
+    print("\n## Paper method vs exact method (landmarks visible in both)\n")
+    print("\n".join(landmark_error_table(n_fields)))
+    print("\n## Python threads (GIL released during the Rust calls)\n")
+    print("\n".join(scaling_rows(max(repeats // 3, 1))))
+
+
+if __name__ == "__main__":
+    main()
