@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 
 import torch
+
 from fashionnet import FashionNet
 from fashionnet.losses import FashionNetLoss
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+
 from fashionnet import FashionNet
 from fashionnet.export import OUTPUT_NAMES, export_onnx, export_program
 

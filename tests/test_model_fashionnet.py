@@ -2,9 +2,10 @@
 
 import pytest
 import torch
+from torch import nn
+
 from fashionnet import FashionNet
 from fashionnet.layers import ORBatchNorm2d, ORConv2d, SORAlign
-from torch import nn
 
 torch.set_num_threads(1)
 VGG16_CONV_PARAMETERS = 14_714_688  # torchvision vgg16().features

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+
 from fashionnet.heatmaps import gaussian_heatmaps, gaussian_heatmaps_torch, heatmap_argmax
 
 

@@ -3,6 +3,8 @@
 import pytest
 import torch
 import torch.nn.functional as F
+from torch import nn
+
 from fashionnet.layers import (
     AttentionBranch,
     CategoryAttention,
@@ -12,7 +14,6 @@ from fashionnet.layers import (
     ORConv2d,
     SORAlign,
 )
-from torch import nn
 
 torch.set_num_threads(1)
 EXACT = 1e-10

@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+
 from fashionnet.heatmaps import gaussian_heatmaps_torch
 from fashionnet.losses import (
     FashionNetLoss,

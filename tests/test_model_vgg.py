@@ -3,6 +3,7 @@
 import pytest
 import torch
 import torchvision
+
 from fashionnet import FashionNet
 from fashionnet.vgg import load_vgg16_state_dict
 

@@ -1,0 +1,61 @@
+"""Type stubs of the Rust extension ``elasticwarp._core`` (private; use ``elasticwarp``)."""
+
+import numpy as np
+import numpy.typing as npt
+
+class Field:
+    """Immutable displacement field (dx, dy) on an H x W grid, with its impulses."""
+
+    @staticmethod
+    def sample(
+        height: int, width: int, n_points: int, alpha: float, sigma: float, seed: int
+    ) -> Field: ...
+    @staticmethod
+    def from_impulses(
+        height: int,
+        width: int,
+        points: npt.NDArray[np.float64],
+        values: npt.NDArray[np.float64],
+        alpha: float,
+        sigma: float,
+    ) -> Field: ...
+    @staticmethod
+    def from_arrays(dx: npt.NDArray[np.float32], dy: npt.NDArray[np.float32]) -> Field: ...
+    @property
+    def height(self) -> int: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def bound(self) -> tuple[float, float]: ...
+    def dx(self) -> npt.NDArray[np.float32]: ...
+    def dy(self) -> npt.NDArray[np.float32]: ...
+    def points(self) -> npt.NDArray[np.float64]: ...
+    def values(self) -> npt.NDArray[np.float64]: ...
+    def warp_image(self, image: np.ndarray, border: str, fill: list[float]) -> np.ndarray: ...
+    def warp_landmarks(
+        self,
+        landmarks: npt.NDArray[np.float64],
+        visible: npt.NDArray[np.bool_] | None,
+        method: str,
+        n_candidates: int,
+        max_residual: float,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]: ...
+
+def rotate_image(
+    image: np.ndarray,
+    landmarks: npt.NDArray[np.float64] | None,
+    bbox: npt.NDArray[np.float64] | None,
+    angle_deg: float,
+    center: tuple[float, float] | None,
+    expand: bool,
+    border: str,
+    fill: list[float],
+) -> tuple[
+    np.ndarray,
+    npt.NDArray[np.float64] | None,
+    npt.NDArray[np.float64] | None,
+    npt.NDArray[np.float64],
+]: ...
+def set_num_threads(n: int) -> None: ...
+def get_num_threads() -> int: ...
+def _reset_after_fork() -> None: ...

@@ -1,0 +1,148 @@
+"""Safe, atomic checkpoints.
+
+A checkpoint is a dict of tensors and plain containers (dict, list, tuple, str, int, float,
+bool, None) only, so it is read with ``torch.load(weights_only=True)``: a file from elsewhere
+cannot run code while loading (a pickle that asks for any other object is refused).
+Writes go to a temporary file in the same folder, are fsync'ed and then renamed over the
+target with ``os.replace``, so an interrupted write never leaves a corrupt checkpoint behind.
+
+Keys written by :mod:`fashionnet.train`: ``format`` (= FORMAT), ``version``, ``model_hparams``
+(keyword arguments of ``FashionNet``), ``model`` (state dict), ``config`` (plain dict),
+``stage``, ``epoch`` (epochs completed in that stage), and for ``last.pt`` also ``optimizer``,
+``scheduler``, ``early_stopping``, ``rng`` (see :func:`capture_rng`) and ``history``.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+FORMAT = "fashionnet-checkpoint"
+VERSION = 1
+REQUIRED_KEYS = ("format", "version", "model_hparams", "model", "config", "stage", "epoch")
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable, compatible fashionnet checkpoint."""
+
+
+def save(state: dict[str, Any], path: str | Path) -> Path:
+    """Write ``state`` (tensors and plain containers) atomically to ``path``.
+
+    The bytes go to a temporary file beside ``path``, which is flushed, fsync'ed and renamed
+    over ``path``; the folder is fsync'ed too where the OS allows it.
+    """
+    path = Path(path)
+    if not isinstance(state, dict):
+        raise TypeError(f"state must be a dict, got {type(state).__name__}")
+    state = {"format": FORMAT, "version": VERSION, **state}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            torch.save(state, stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temp_name, path)
+    except BaseException:
+        Path(temp_name).unlink(missing_ok=True)
+        raise
+    _fsync_folder(path.parent)
+    return path
+
+
+def _fsync_folder(folder: Path) -> None:
+    try:
+        descriptor = os.open(folder, os.O_RDONLY)
+    except OSError:  # e.g. Windows cannot open folders
+        return
+    try:
+        os.fsync(descriptor)
+    except OSError:
+        pass
+    finally:
+        os.close(descriptor)
+
+
+def load(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint with ``weights_only=True`` and check that it is a fashionnet one.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: unreadable or truncated file, a pickle asking for code or objects
+            outside the safe set, or a dict lacking the fashionnet keys / of another version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        raise CheckpointError(
+            f"{path}: refused to load: the file holds objects other than tensors and plain "
+            f"containers (a checkpoint must never run code): {error}"
+        ) from error
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as error:
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated?): {error}") from error
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a fashionnet checkpoint (no format={FORMAT!r} key)")
+    if state.get("version") != VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint version {state.get('version')!r} is not supported "
+            f"(this fashionnet reads version {VERSION})"
+        )
+    missing = [key for key in REQUIRED_KEYS if key not in state]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks keys {missing}")
+    return state
+
+
+def load_model_state(model: torch.nn.Module, state: dict[str, Any], path: str | Path) -> None:
+    """Load ``state["model"]`` into ``model`` strictly; a shape or key mismatch raises
+    CheckpointError naming ``path``."""
+    try:
+        model.load_state_dict(state["model"], strict=True)
+    except (RuntimeError, KeyError) as error:
+        raise CheckpointError(f"{path}: weights do not fit this model: {error}") from error
+
+
+def capture_rng() -> dict[str, Any]:
+    """Python, numpy and torch (CPU and, when present, CUDA) random states as tensors, ints
+    and lists, i.e. loadable with ``weights_only=True``."""
+    version, internal, gauss = random.getstate()
+    kind, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002 (the global stream)
+    state: dict[str, Any] = {
+        "python": {"version": version, "state": list(internal), "gauss": gauss},
+        "numpy": {
+            "kind": kind,
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached": float(cached),
+        },
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = list(torch.cuda.get_rng_state_all())
+    return state
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    """Inverse of :func:`capture_rng`."""
+    py = state["python"]
+    random.setstate((py["version"], tuple(py["state"]), py["gauss"]))
+    npy = state["numpy"]
+    keys = npy["keys"].numpy().astype(np.uint32)
+    legacy = (npy["kind"], keys, npy["pos"], npy["has_gauss"], npy["cached"])
+    np.random.set_state(legacy)  # noqa: NPY002 (the global stream)
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])

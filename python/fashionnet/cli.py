@@ -1,0 +1,306 @@
+"""The ``fashionnet`` command line (SPEC §2.5): synth, check-data, train, evaluate, predict and,
+when installed, experiment.
+
+Every subcommand's handler takes the parsed namespace and returns the exit code; expected
+failures (bad config, missing dataset, unusable run folder or checkpoint) print one
+``fashionnet: error: ...`` line on stderr and exit with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from fashionnet import config as cfg
+
+EXIT_ERROR = 1
+EXIT_INTERRUPTED = 130
+DEFAULT_CONFIG = "paper"
+RUNS_DIR = "runs"
+#: train flag (argparse dest) -> config key it overrides.
+TRAIN_OVERRIDES = {
+    "data": "data.source",
+    "format": "data.format",
+    "synthetic_n": "data.synthetic_n",
+    "synthetic_style": "data.synthetic_style",
+    "synthetic_size": "data.synthetic_size",
+    "cache_dir": "data.cache_dir",
+    "model": "model.kind",
+    "width": "model.width",
+    "input_size": "model.input_size",
+    "vgg16_weights": "model.vgg16_weights",
+    "aug": "augment.preset",
+    "seed": "train.seed",
+    "batch_size": "train.batch_size",
+    "lr": "train.lr",
+    "epochs1": "train.epochs1",
+    "epochs2": "train.epochs2",
+    "workers": "train.workers",
+    "device": "train.device",
+    "deterministic": "train.deterministic",
+}
+#: Optional modules that add subcommands with a ``register(subparsers)`` function.
+PLUGINS = ("fashionnet.experiment",)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
+
+
+def _absolute_path(text: str) -> str:
+    return os.path.abspath(os.path.expanduser(text))
+
+
+def _data_source(text: str) -> str:
+    return text if text == cfg.SYNTHETIC_SOURCE else _absolute_path(text)
+
+
+def train_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """{"section.key": value} for the train flags that were given."""
+    return {
+        key: getattr(args, dest)
+        for dest, key in TRAIN_OVERRIDES.items()
+        if getattr(args, dest, None) is not None
+    }
+
+
+def _train(args: argparse.Namespace) -> int:
+    from fashionnet.train import train
+
+    overrides = train_overrides(args)
+    if args.resume and args.config is None and not overrides:
+        config = None  # exactly as saved in the run
+    else:
+        config = cfg.with_overrides(cfg.load(args.config or DEFAULT_CONFIG), overrides)
+    if args.out is None:
+        if args.resume:
+            raise ValueError("--resume needs --out RUN_DIR (the run folder to continue)")
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            raise ValueError("--out RUN_DIR is required when running under torchrun")
+        name = Path(args.config or DEFAULT_CONFIG).stem
+        args.out = str(Path(RUNS_DIR) / f"{time.strftime('%Y%m%d-%H%M%S')}-{name}")
+    if config is not None and config.model.width >= 1 and _cpu_only(config):
+        print(
+            "note: a full-width model on the CPU is slow; `--config small` is the CPU demo",
+            file=sys.stderr,
+        )
+    result = train(
+        config,
+        args.out,
+        resume=args.resume,
+        progress=args.progress,
+        figures=args.figures,
+    )
+    if result.report:
+        print()
+        print(f"Test split, best checkpoint {Path(result.run_dir) / 'best.pt'}:")
+        print(result.report)
+        print(f"metrics: {Path(result.run_dir) / 'metrics.json'} and metrics.md")
+        for figure in result.figures:
+            print(f"figure: {figure}")
+    return 0
+
+
+def _cpu_only(config: cfg.Config) -> bool:
+    if config.train.device == "cpu":
+        return True
+    import torch
+
+    return config.train.device == "auto" and not torch.cuda.is_available()
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from fashionnet.evaluate import evaluate_checkpoint
+
+    result = evaluate_checkpoint(
+        args.checkpoint,
+        data=args.data,
+        fmt=args.format,
+        split=args.split,
+        out_dir=args.out,
+        symmetric=args.symmetric,
+        mask=args.mask,
+        batch_size=args.batch_size,
+        workers=args.workers,
+        device=args.device,
+        synthetic_style=args.synthetic_style,
+        synthetic_n=args.synthetic_n,
+        force=args.force,
+    )
+    print(result.report)
+    print(f"wrote {result.out_dir / 'metrics.json'} and {result.out_dir / 'metrics.md'}")
+    return 0
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from fashionnet.predict import PREDICTIONS_JSON, predict_images
+
+    records = predict_images(
+        args.checkpoint,
+        args.images,
+        out_dir=args.out,
+        topk=args.topk,
+        device=args.device,
+        threshold=args.threshold,
+        figures=args.figures,
+    )
+    for record in records:
+        top = ", ".join(f"{c['name']} {c['probability']:.2f}" for c in record["categories"])
+        visible = sum(lm["visible"] for lm in record["landmarks"])
+        line = f"{record['image']}: {top}; {visible}/8 landmarks visible"
+        if "overlay" in record:
+            line += f"; figure: {record['overlay']}"
+        print(line)
+    print(f"wrote {Path(args.out) / PREDICTIONS_JSON}")
+    return 0
+
+
+def _add_train(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "train",
+        help="two-stage training (landmarks, then categories) and a test-split evaluation",
+        description="Train from a config (bundled 'paper' or 'small', or a TOML file); flags "
+        "override single settings. Without --data the garments are synthetic, generated once "
+        "into a cache folder ($FASHIONNET_CACHE or ~/.cache/fashionnet).",
+    )
+    parser.add_argument("--config", help="paper | small | path to a TOML file (default paper)")
+    parser.add_argument("--data", type=_data_source, help="synthetic | dataset root folder")
+    parser.add_argument("--format", choices=cfg.DATA_FORMATS, help="reader for --data ROOT")
+    parser.add_argument("--model", choices=cfg.MODEL_KINDS, help="paper | baseline (Liu & Lu)")
+    parser.add_argument("--aug", choices=cfg.AUG_PRESETS, help="augmentation preset")
+    parser.add_argument("--out", help="run folder (default runs/<time>-<config>)")
+    parser.add_argument("--seed", type=_non_negative_int)
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument("--device", choices=cfg.DEVICES)
+    parser.add_argument("--epochs1", type=_non_negative_int, help="stage-1 (landmark) epochs")
+    parser.add_argument("--epochs2", type=_non_negative_int, help="max stage-2 epochs")
+    parser.add_argument("--batch-size", type=_positive_int, help="global training batch")
+    parser.add_argument("--lr", type=float, help="initial learning rate of both stages")
+    parser.add_argument("--width", type=float, help="channel multiplier (1 = VGG-16)")
+    parser.add_argument("--input-size", type=_positive_int, help="input px (multiple of 32)")
+    parser.add_argument(
+        "--vgg16-weights", type=_absolute_path, help="torchvision VGG-16 file (baseline only)"
+    )
+    parser.add_argument("--workers", type=_non_negative_int, help="DataLoader workers")
+    parser.add_argument("--synthetic-n", type=_positive_int, help="synthetic images")
+    parser.add_argument("--synthetic-style", choices=cfg.SYNTHETIC_STYLES)
+    parser.add_argument("--synthetic-size", type=_positive_int, help="synthetic image px")
+    parser.add_argument("--cache-dir", help="folder for generated synthetic data")
+    parser.add_argument(
+        "--deterministic", action="store_const", const=True, help="deterministic kernels"
+    )
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, help="tqdm bars (default: on a tty)"
+    )
+    parser.add_argument(
+        "--figures", action=argparse.BooleanOptionalAction, default=True, help="write figures"
+    )
+    parser.set_defaults(func=_train)
+
+
+def _add_evaluate(subparsers) -> None:
+    from fashionnet.evaluate import ALL_SPLITS, MASKS
+
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="score a checkpoint; writes metrics.json and metrics.md",
+        description="Per-landmark normalised error, top-1/3/5 (per class top-1/3), attribute "
+        "recall@3/@5, with SPEC §2.4's cross-dataset class masking.",
+    )
+    parser.add_argument("checkpoint", help="best.pt / last.pt of a run")
+    parser.add_argument(
+        "--data", type=_data_source, default=cfg.SYNTHETIC_SOURCE, help="ROOT | synthetic"
+    )
+    parser.add_argument("--format", choices=cfg.DATA_FORMATS, default="deepfashion")
+    parser.add_argument(
+        "--split", choices=("train", "val", "test", ALL_SPLITS), default="test", help="or all"
+    )
+    parser.add_argument(
+        "--out", help="output folder (default <checkpoint dir>/eval-<data>-<split>)"
+    )
+    parser.add_argument(
+        "--symmetric", action="store_true", help="score L/R-swapped landmarks too (robot views)"
+    )
+    parser.add_argument("--mask", choices=MASKS, default="auto", help="class masking")
+    parser.add_argument("--batch-size", type=_positive_int)
+    parser.add_argument("--workers", type=_non_negative_int, default=0)
+    parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
+    parser.add_argument("--synthetic-style", choices=cfg.SYNTHETIC_STYLES)
+    parser.add_argument("--synthetic-n", type=_positive_int)
+    parser.add_argument("--force", action="store_true", help="replace an existing report")
+    parser.set_defaults(func=_evaluate)
+
+
+def _add_predict(subparsers) -> None:
+    from fashionnet.predict import DEFAULT_TOPK, VISIBLE_THRESHOLD
+
+    parser = subparsers.add_parser(
+        "predict", help="landmarks, visibility and top-k categories of images (JSON + figures)"
+    )
+    parser.add_argument("checkpoint")
+    parser.add_argument("images", nargs="+", metavar="IMAGE")
+    parser.add_argument("--out", default="predictions", help="output folder")
+    parser.add_argument("--topk", type=_positive_int, default=DEFAULT_TOPK)
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=VISIBLE_THRESHOLD,
+        help="heatmap maximum above which a landmark counts as visible",
+    )
+    parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
+    parser.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True)
+    parser.set_defaults(func=_predict)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full parser (data commands, train, evaluate, predict, installed plugins)."""
+    from fashionnet import __version__
+    from fashionnet.data import commands
+
+    parser = argparse.ArgumentParser(
+        prog="fashionnet",
+        description="Fashion landmark detection and category classification (Ziegler et al.)",
+    )
+    parser.add_argument("--version", action="version", version=f"fashionnet {__version__}")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    commands.register(subparsers)
+    _add_train(subparsers)
+    _add_evaluate(subparsers)
+    _add_predict(subparsers)
+    for name in PLUGINS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as error:
+            if error.name != name:
+                raise
+            continue
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``fashionnet`` console script; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("fashionnet: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as error:
+        print(f"fashionnet: error: {error}", file=sys.stderr)
+        return EXIT_ERROR

@@ -1,0 +1,282 @@
+"""Training configuration: a TOML file with sections [data], [model], [augment], [train].
+
+A config is read from a file path or a bundled name ("paper", "small"), validated strictly
+(unknown sections or keys, wrong types and out-of-range values raise ValueError naming the
+file, the key and the value seen), can be overridden key by key, and is written back as the
+resolved ``config.toml`` of a run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+BUNDLED_CONFIGS = ("paper", "small")
+DATA_FORMATS = ("deepfashion", "ctu", "inlab")
+MODEL_KINDS = ("paper", "baseline")
+AUG_PRESETS = ("none", "R", "EW", "R+EW")
+DEVICES = ("auto", "cpu", "cuda")
+SYNTHETIC_STYLES = ("upright", "robotic")
+SYNTHETIC_SOURCE = "synthetic"
+#: Keys that only change how a run executes, not what it computes; they may differ on --resume.
+RUNTIME_KEYS = frozenset({"train.workers", "train.device", "data.cache_dir"})
+
+
+@dataclass
+class DataConfig:
+    """Where the images come from.
+
+    ``source`` is "synthetic" (garments generated into ``cache_dir``) or a dataset root folder
+    read with ``format``. ``synthetic_size`` is the side in pixels of the generated pictures.
+    An empty ``cache_dir`` means the per-user cache (see ``fashionnet.train.default_cache_dir``).
+    """
+
+    source: str = SYNTHETIC_SOURCE
+    format: str = "deepfashion"
+    synthetic_n: int = 8000
+    synthetic_style: str = "upright"
+    synthetic_size: int = 256
+    synthetic_seed: int = 0
+    cache_dir: str = ""
+
+
+@dataclass
+class ModelConfig:
+    """Network hyper-parameters: ``kind`` "paper" (A-ORConv + S-ORAlign) or "baseline"
+    (Liu & Lu 2018, plain VGG convs); ``input_size`` in pixels, divisible by 32; ``dropout``
+    is the heads' dropout probability; ``vgg16_weights`` optionally names a local torchvision
+    VGG-16 state dict to start the baseline's convs from (width 1, no BatchNorm)."""
+
+    kind: str = "paper"
+    width: float = 1.0
+    input_size: int = 224
+    batch_norm: bool = False
+    dropout: float = 0.5
+    vgg16_weights: str = ""
+
+
+@dataclass
+class AugmentConfig:
+    """Training augmentation preset: none, R (rotation), EW (elastic warp) or R+EW."""
+
+    preset: str = "none"
+
+
+@dataclass
+class TrainConfig:
+    """Schedule (SPEC §2.2): Adam at ``lr``, multiplied by ``lr_gamma`` every ``lr_step``
+    epochs; ``epochs1`` landmark epochs, then up to ``epochs2`` classification epochs with early
+    stopping on validation top-1 after ``patience`` epochs without improvement.
+    ``heatmap_sigma`` is the target Gaussians' sigma in pixels of the network input.
+    ``batch_size`` is the global batch (divided among DDP processes). ``attributes`` adds the
+    attribute loss in stage 2; ``deterministic`` asks torch for deterministic kernels."""
+
+    seed: int = 0
+    heatmap_sigma: float = 5.0
+    batch_size: int = 32
+    val_batch_size: int = 64
+    lr: float = 2e-4
+    lr_step: int = 5
+    lr_gamma: float = 0.8
+    epochs1: int = 20
+    epochs2: int = 50
+    patience: int = 5
+    attributes: bool = True
+    workers: int = 4
+    device: str = "auto"
+    deterministic: bool = False
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dict {section: {key: value}} (what checkpoints store)."""
+        return dataclasses.asdict(self)
+
+    def flat(self) -> dict[str, Any]:
+        """{"section.key": value} for every setting."""
+        return {f"{s}.{k}": v for s, keys in self.to_dict().items() for k, v in keys.items()}
+
+
+_SECTIONS: dict[str, type] = {
+    "data": DataConfig,
+    "model": ModelConfig,
+    "augment": AugmentConfig,
+    "train": TrainConfig,
+}
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "data.format": DATA_FORMATS,
+    "data.synthetic_style": SYNTHETIC_STYLES,
+    "model.kind": MODEL_KINDS,
+    "augment.preset": AUG_PRESETS,
+    "train.device": DEVICES,
+}
+_POSITIVE = {
+    "data.synthetic_n",
+    "data.synthetic_size",
+    "model.width",
+    "model.input_size",
+    "train.batch_size",
+    "train.val_batch_size",
+    "train.lr",
+    "train.lr_step",
+    "train.lr_gamma",
+    "train.patience",
+    "train.heatmap_sigma",
+}
+_NON_NEGATIVE = {
+    "data.synthetic_seed",
+    "train.seed",
+    "train.epochs1",
+    "train.epochs2",
+    "train.workers",
+}
+INPUT_SIZE_MULTIPLE = 32
+#: The smallest number of synthetic garments that fills a train, a val and a test split.
+MIN_SYNTHETIC = 10
+
+
+def _field_types(section: str) -> dict[str, type]:
+    return {f.name: type(f.default) for f in dataclasses.fields(_SECTIONS[section])}
+
+
+def _coerce(key: str, value: Any, expected: type, where: str) -> Any:
+    """Check one value's type (ints are accepted where floats are expected)."""
+    if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    ok = isinstance(value, expected) and not (expected is int and isinstance(value, bool))
+    if not ok:
+        raise ValueError(
+            f"{where}: {key} must be {expected.__name__}, got {type(value).__name__} {value!r}"
+        )
+    return value
+
+
+def _check_value(key: str, value: Any, where: str) -> None:
+    if key in _CHOICES and value not in _CHOICES[key]:
+        raise ValueError(f"{where}: {key} must be one of {list(_CHOICES[key])}, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where}: {key} must be finite, got {value!r}")
+    if key in _POSITIVE and not value > 0:
+        raise ValueError(f"{where}: {key} must be > 0, got {value!r}")
+    if key in _NON_NEGATIVE and value < 0:
+        raise ValueError(f"{where}: {key} must be >= 0, got {value!r}")
+    if key == "model.input_size" and value % INPUT_SIZE_MULTIPLE:
+        raise ValueError(
+            f"{where}: model.input_size must be divisible by {INPUT_SIZE_MULTIPLE}, got {value!r}"
+        )
+    if key == "data.synthetic_n" and value < MIN_SYNTHETIC:
+        raise ValueError(f"{where}: data.synthetic_n must be >= {MIN_SYNTHETIC}, got {value!r}")
+    if key == "model.dropout" and not 0 <= value < 1:
+        raise ValueError(f"{where}: model.dropout must be in [0, 1), got {value!r}")
+    if key == "train.lr_gamma" and value > 1:
+        raise ValueError(f"{where}: train.lr_gamma must be in (0, 1], got {value!r}")
+    if key == "data.source" and not value:
+        raise ValueError(f"{where}: data.source must be 'synthetic' or a folder, got ''")
+
+
+def from_dict(raw: dict[str, Any], where: str = "config") -> Config:
+    """Build a validated Config from {section: {key: value}}; missing keys keep defaults."""
+    if not isinstance(raw, dict):
+        raise ValueError(f"{where}: expected a table of sections, got {type(raw).__name__}")
+    config = Config()
+    for section, values in raw.items():
+        if section not in _SECTIONS:
+            raise ValueError(
+                f"{where}: unknown section [{section}] (known: {', '.join(_SECTIONS)})"
+            )
+        if not isinstance(values, dict):
+            raise ValueError(f"{where}: [{section}] must be a table, got {values!r}")
+        types = _field_types(section)
+        target = getattr(config, section)
+        for key, value in values.items():
+            if key not in types:
+                raise ValueError(
+                    f"{where}: unknown key {section}.{key} (known: {', '.join(types)})"
+                )
+            value = _coerce(f"{section}.{key}", value, types[key], where)
+            _check_value(f"{section}.{key}", value, where)
+            setattr(target, key, value)
+    return config
+
+
+def resolve_path(name_or_path: str | Path) -> Path:
+    """The bundled config's path for "paper"/"small", else the given path."""
+    if str(name_or_path) in BUNDLED_CONFIGS:
+        return Path(str(resources.files("fashionnet") / "configs" / f"{name_or_path}.toml"))
+    return Path(name_or_path)
+
+
+def load(name_or_path: str | Path) -> Config:
+    """Read a config from a bundled name ("paper", "small") or a TOML file."""
+    path = resolve_path(name_or_path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"config {str(name_or_path)!r} is neither a file nor one of {list(BUNDLED_CONFIGS)}"
+        )
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not valid TOML: {error}") from error
+    return from_dict(raw, where=str(path))
+
+
+def with_overrides(config: Config, overrides: dict[str, Any]) -> Config:
+    """A copy of ``config`` with {"section.key": value} overrides applied and validated."""
+    raw = config.to_dict()
+    for dotted, value in overrides.items():
+        section, _, key = dotted.partition(".")
+        if section not in raw or key not in raw[section]:
+            raise ValueError(f"unknown config key {dotted!r}")
+        raw[section][key] = value
+    return from_dict(raw, where="overrides")
+
+
+def differences(a: Config, b: Config, ignore: frozenset[str] = RUNTIME_KEYS) -> list[str]:
+    """Human-readable "key: a != b" lines for settings that differ (``ignore`` skipped)."""
+    fa, fb = a.flat(), b.flat()
+    return [f"{k}: {fa[k]!r} != {fb[k]!r}" for k in fa if k not in ignore and fa[k] != fb[k]]
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    # JSON string escapes are valid TOML basic-string escapes.
+    return json.dumps(str(value), ensure_ascii=True)
+
+
+def dumps(config: Config) -> str:
+    """TOML text of ``config`` (round-trips through :func:`from_dict`)."""
+    lines = []
+    for section, values in config.to_dict().items():
+        lines.append(f"[{section}]")
+        lines.extend(f"{key} = {_toml_value(value)}" for key, value in values.items())
+        lines.append("")
+    return "\n".join(lines)
+
+
+def loads(text: str, where: str = "config") -> Config:
+    """Parse TOML text into a validated Config."""
+    try:
+        return from_dict(tomllib.loads(text), where=where)
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"{where}: not valid TOML: {error}") from error

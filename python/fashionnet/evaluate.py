@@ -1,0 +1,194 @@
+"""Scoring a model or a checkpoint on a dataset split (SPEC §2.4) and writing the report.
+
+``fashionnet evaluate CHECKPOINT --data ROOT|synthetic --format deepfashion|ctu|inlab`` writes
+``metrics.json`` (schema: SPEC §2.5 plus per_class, n_scored, masked_classes, symmetric) and
+``metrics.md`` (the paper's tables) into the output folder and prints the tables.
+
+Class masking (``mask``): "auto" = none for DeepFashion (and synthetic garments), the union of
+the CTU mapping of SPEC §2.4 for CTU, and the union of the classes present in the split for
+the in-lab set; "none", "dataset" (union over the split) and "ctu" force one choice.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fashionnet import checkpoint as ckpt
+from fashionnet import config as cfg
+from fashionnet import distributed as dist
+from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
+from fashionnet.metrics import EvaluationAccumulator, report
+
+MASKS = ("auto", "none", "dataset", "ctu")
+ALL_SPLITS = "all"
+METRICS_JSON = "metrics.json"
+METRICS_MD = "metrics.md"
+CTU_ALLOWED = category_set_mask(set().union(*CTU_CATEGORY_SETS.values()))
+
+
+class OutputExistsError(ValueError):
+    """The output folder already holds a report (pass --force to replace it)."""
+
+
+def allowed_classes(mask: str, fmt: str, records: list[dict] | None) -> Any:
+    """The ``allowed`` argument of :class:`EvaluationAccumulator` for a mask choice."""
+    if mask not in MASKS:
+        raise ValueError(f"mask must be one of {MASKS}, got {mask!r}")
+    if mask == "auto":
+        mask = {"deepfashion": "none", "ctu": "ctu", "inlab": "dataset"}[fmt]
+    if mask == "none":
+        return None
+    if mask == "ctu":
+        return torch.from_numpy(CTU_ALLOWED)
+    union = np.zeros_like(CTU_ALLOWED)
+    for record in records or ():
+        union |= record["category_set"]
+    return torch.from_numpy(union) if union.any() else None
+
+
+def run_evaluation(
+    model,
+    loader,
+    device: torch.device,
+    *,
+    precision=None,
+    allowed: Any = None,
+    symmetric: bool = False,
+    gather: bool = False,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Metrics of ``model`` (a FashionNet) over ``loader``'s batches.
+
+    With ``gather`` the per-sample results of all processes are combined first, so every rank
+    returns the metrics of the whole (sharded) set.
+    """
+    from fashionnet.train import Precision, to_device
+
+    precision = precision or Precision.for_device(device)
+    size = model.input_size
+    accumulator = EvaluationAccumulator(size, size, allowed=allowed, symmetric=symmetric)
+    batches = loader
+    if progress:
+        from tqdm import tqdm
+
+        batches = tqdm(loader, total=len(loader), desc="evaluate", leave=False)
+    for batch in batches:
+        batch = to_device(batch, device, precision)
+        with precision.autocast(device):
+            prediction = model.predict(batch["image"])
+        accumulator.update(
+            prediction["landmarks"],
+            prediction["category_probs"],
+            prediction["attribute_probs"],
+            {k: v for k, v in batch.items() if isinstance(v, torch.Tensor)},
+        )
+    if gather:
+        accumulator.merge(dist.all_gather_objects(accumulator.state()))
+    return accumulator.compute()
+
+
+def write_report(
+    metrics: dict[str, Any], out_dir: str | Path, *, label: str = "Model", source: str = ""
+) -> str:
+    """Write out_dir/metrics.json and out_dir/metrics.md; returns the plain-text tables."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / METRICS_JSON).write_text(
+        json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8"
+    )
+    title = f"# Evaluation: {label}\n\n" + (f"Data: {source}\n\n" if source else "")
+    (out_dir / METRICS_MD).write_text(title + report(metrics, label), encoding="utf-8")
+    return report(metrics, label, fmt="plain")
+
+
+@dataclass
+class EvaluationResult:
+    metrics: dict[str, Any]
+    report: str
+    out_dir: Path
+
+
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    *,
+    data: str = cfg.SYNTHETIC_SOURCE,
+    fmt: str = "deepfashion",
+    split: str = "test",
+    out_dir: str | Path | None = None,
+    symmetric: bool = False,
+    mask: str = "auto",
+    batch_size: int | None = None,
+    workers: int = 0,
+    device: str = "auto",
+    synthetic_style: str | None = None,
+    synthetic_n: int | None = None,
+    force: bool = False,
+) -> EvaluationResult:
+    """Score a checkpoint on a split and write the report (see the module docstring).
+
+    ``split`` "all" scores every image of the dataset. ``data`` "synthetic" means the
+    synthetic garments of the checkpoint's config (style and count overridable). ``out_dir``
+    defaults to ``<checkpoint folder>/eval-<data>-<split>``; an existing report there is only
+    replaced with ``force``.
+    """
+    from fashionnet.loader import make_loader
+    from fashionnet.train import (
+        Precision,
+        data_format,
+        make_transform,
+        model_from_checkpoint,
+        open_split,
+        resolve_data_root,
+    )
+
+    checkpoint = Path(checkpoint)
+    state = ckpt.load(checkpoint)
+    saved = cfg.from_dict(state["config"], where=str(checkpoint))
+    data_cfg = saved.data
+    data_cfg.source = data
+    if data == cfg.SYNTHETIC_SOURCE:
+        data_cfg.synthetic_style = synthetic_style or data_cfg.synthetic_style
+        data_cfg.synthetic_n = synthetic_n or data_cfg.synthetic_n
+        name = f"synthetic-{data_cfg.synthetic_style}"
+    else:
+        data_cfg.format = fmt
+        name = Path(data).name or "data"
+    data_cfg = cfg.from_dict({"data": asdict(data_cfg)}, where="evaluate options").data
+    out_dir = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval-{name}-{split}"
+    existing = [p.name for p in (out_dir / METRICS_JSON, out_dir / METRICS_MD) if p.exists()]
+    if existing and not force:
+        raise OutputExistsError(
+            f"{str(out_dir)!r} already holds {', '.join(existing)}; choose another --out or "
+            "pass --force to replace them"
+        )
+    ctx = dist.Context(0, 1, 0, dist.resolve_device(device))
+    precision = Precision.for_device(ctx.device)
+    model = model_from_checkpoint(state, checkpoint)
+    model = model.to(ctx.device, memory_format=precision.memory_format)
+    root = resolve_data_root(data_cfg, ctx)
+    reader_fmt = data_format(data_cfg)
+    reader_split = None if split == ALL_SPLITS else split
+    dataset = open_split(root, reader_fmt, reader_split, make_transform("none", model.input_size))
+    loader = make_loader(
+        dataset,
+        batch_size=batch_size or saved.train.val_batch_size,
+        shuffle=False,
+        seed=0,
+        num_workers=workers,
+        pin_memory=ctx.device.type == "cuda",
+    )
+    allowed = allowed_classes(mask, reader_fmt, dataset.records)
+    metrics = run_evaluation(
+        model, loader, ctx.device, precision=precision, allowed=allowed, symmetric=symmetric
+    )
+    kind = "Ours" if state["model_hparams"].get("rotation_invariant", True) else "Liu & Lu"
+    text = write_report(
+        metrics, out_dir, label=kind, source=f"{root} ({reader_fmt}, split {split})"
+    )
+    return EvaluationResult(metrics=metrics, report=text, out_dir=out_dir)

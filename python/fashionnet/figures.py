@@ -1,0 +1,167 @@
+"""Figures: prediction overlays as the paper's Fig. 1 (heatmaps in red over the picture, blue
+crosses at the maxima) and the training curves of a run. Rendered with matplotlib's Agg
+backend (no display needed); every function returns the path of the PNG it wrote.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from fashionnet.data.labels import LANDMARK_SHORT
+
+HEATMAP_ALPHA = 0.75
+HIDDEN_ALPHA = 0.35  # crosses of landmarks predicted as not visible
+CROSS_SIZE = 90
+DPI = 100
+OVERLAY_INCHES = 6.0
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def prediction_overlay(
+    image: np.ndarray,
+    heatmaps: np.ndarray,
+    landmarks: np.ndarray,
+    path: str | Path,
+    *,
+    visible: np.ndarray | None = None,
+    title: str | None = None,
+) -> Path:
+    """Draw ``heatmaps`` in red over ``image`` and a blue cross at each landmark.
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        heatmaps: (K, h, w) in [0, 1]; resized to H x W (pixel-centre aligned).
+        landmarks: (K, 2) (x, y) in image pixels.
+        path: PNG to write (folders are created).
+        visible: (K,) bool; crosses of False entries are drawn faint (default all solid).
+        title: text above the picture.
+    """
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    heatmaps = np.asarray(heatmaps, dtype=np.float32)
+    if heatmaps.ndim != 3:
+        raise ValueError(f"heatmaps must be (K, h, w), got shape {heatmaps.shape}")
+    landmarks = np.asarray(landmarks, dtype=np.float64)
+    if landmarks.shape != (heatmaps.shape[0], 2):
+        raise ValueError(f"landmarks must be ({heatmaps.shape[0]}, 2), got {landmarks.shape}")
+    mask = np.ones(len(landmarks), bool) if visible is None else np.asarray(visible, bool)
+    height, width = image.shape[:2]
+    strength = cv2.resize(heatmaps.max(axis=0), (width, height), interpolation=cv2.INTER_LINEAR)
+    red = np.zeros((height, width, 4), np.float32)
+    red[..., 0] = 1.0
+    red[..., 3] = np.clip(strength, 0.0, 1.0) * HEATMAP_ALPHA
+
+    plt = _pyplot()
+    aspect = height / width
+    figure, axes = plt.subplots(figsize=(OVERLAY_INCHES, OVERLAY_INCHES * aspect), dpi=DPI)
+    axes.imshow(image)
+    axes.imshow(red)
+    for points, alpha in ((landmarks[mask], 1.0), (landmarks[~mask], HIDDEN_ALPHA)):
+        axes.scatter(
+            points[:, 0],
+            points[:, 1],
+            marker="x",
+            s=CROSS_SIZE,
+            c="blue",
+            linewidths=2,
+            alpha=alpha,
+        )
+    for (x, y), name, shown in zip(landmarks, LANDMARK_SHORT, mask, strict=True):
+        axes.annotate(
+            name,
+            (x, y),
+            xytext=(4, 4),
+            textcoords="offset points",
+            color="blue",
+            fontsize=7,
+            alpha=1.0 if shown else HIDDEN_ALPHA,
+        )
+    axes.set_xlim(-0.5, width - 0.5)
+    axes.set_ylim(height - 0.5, -0.5)
+    axes.axis("off")
+    if title:
+        axes.set_title(title, fontsize=9)
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    plt.close(figure)
+    return path
+
+
+def denormalize(image: torch.Tensor) -> np.ndarray:
+    """(3, S, S) ImageNet-normalised tensor -> (S, S, 3) uint8 RGB."""
+    from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
+
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    pixels = (image.detach().cpu().float() * std + mean).clamp(0, 1) * 255
+    return pixels.round().byte().permute(1, 2, 0).numpy()
+
+
+def dataset_overlays(model, dataset, out_dir: str | Path, count: int, device) -> list[Path]:
+    """Overlays of the model's predictions on the first ``count`` (transformed) samples."""
+    from fashionnet.data.labels import CATEGORY_NAMES
+
+    paths = []
+    for index in range(min(count, len(dataset))):
+        sample = dataset[index]
+        x = sample["image"].unsqueeze(0).to(device)
+        prediction = model.predict(x)
+        probs = prediction["category_probs"][0].cpu()
+        title = f"{CATEGORY_NAMES[int(probs.argmax())]} ({float(probs.max()):.2f})"
+        paths.append(
+            prediction_overlay(
+                denormalize(sample["image"]),
+                prediction["heatmaps"][0].cpu().numpy(),
+                prediction["landmarks"][0].cpu().numpy(),
+                Path(out_dir) / f"test_{index:03d}.png",
+                title=title,
+            )
+        )
+    return paths
+
+
+def training_curves(history: list[dict[str, Any]], path: str | Path) -> Path:
+    """Loss, validation NE and validation top-1 per epoch of both stages."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, 3, figsize=(12, 3.5), dpi=DPI)
+    panels = (
+        ("training loss", ("loss_heatmap", "loss_category", "loss_attributes")),
+        ("validation NE (mean)", ("val_ne_mean",)),
+        ("validation accuracy", ("val_top1", "val_top3")),
+    )
+    steps = np.arange(1, len(history) + 1)
+    for axis, (title, keys) in zip(axes, panels, strict=True):
+        for key in keys:
+            values = [row.get(key) for row in history]
+            values = np.array([np.nan if v is None else v for v in values], dtype=float)
+            if np.isfinite(values).any():
+                axis.plot(steps, values, marker="o", markersize=3, label=key)
+        boundary = sum(1 for row in history if row["stage"] == 1)
+        if 0 < boundary < len(history):
+            axis.axvline(boundary + 0.5, color="grey", linestyle="--", linewidth=1)
+        axis.set_title(title, fontsize=10)
+        axis.set_xlabel("epoch (stage 1, then stage 2)")
+        if axis.lines:
+            axis.legend(fontsize=7)
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    plt.close(figure)
+    return path

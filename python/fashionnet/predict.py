@@ -1,0 +1,130 @@
+"""Landmarks and categories for image files: ``fashionnet predict CHECKPOINT IMAGE...``.
+
+Each picture is taken as the garment's crop (crop to the garment first for best results): it
+is resized to the network input (S x S, OpenCV's pixel-centre convention), normalised as in
+training, and the predictions are mapped back to the picture's pixels with
+``x = (x_in + 0.5) * W / S - 0.5`` (likewise y with H). The JSON (``predictions.json``) lists,
+per image: the path, image size, 8 landmarks (name, x, y in image pixels, score = heatmap
+maximum in [0, 1], visible = score >= ``threshold``), the top-k categories with probabilities
+and the top-k attributes; an overlay PNG per image as in the paper's Fig. 1.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from fashionnet import checkpoint as ckpt
+from fashionnet import distributed as dist
+from fashionnet.data import read_image
+from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
+
+PREDICTIONS_JSON = "predictions.json"
+DEFAULT_TOPK = 3
+VISIBLE_THRESHOLD = 0.5
+
+
+def preprocess(image: np.ndarray, size: int) -> torch.Tensor:
+    """(H, W, 3) uint8 RGB -> (3, size, size) float32, ImageNet-normalised."""
+    from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
+
+    height, width = image.shape[:2]
+    shrink = size < min(height, width)
+    interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    resized = cv2.resize(image, (size, size), interpolation=interpolation)
+    pixels = torch.from_numpy(resized).permute(2, 0, 1).float() / 255.0
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return (pixels - mean) / std
+
+
+def to_image_pixels(points: np.ndarray, size: int, width: int, height: int) -> np.ndarray:
+    """(K, 2) input-pixel (x, y) -> picture pixels (pixel-centre aligned resize inverse)."""
+    scale = np.array([width / size, height / size])
+    return (np.asarray(points, dtype=np.float64) + 0.5) * scale - 0.5
+
+
+def predict_images(
+    checkpoint: str | Path,
+    images: list[str | Path],
+    *,
+    out_dir: str | Path,
+    topk: int = DEFAULT_TOPK,
+    device: str = "auto",
+    threshold: float = VISIBLE_THRESHOLD,
+    figures: bool = True,
+) -> list[dict[str, Any]]:
+    """Predict every image; write out_dir/predictions.json and overlays; return the records."""
+    from fashionnet.figures import prediction_overlay
+    from fashionnet.train import model_from_checkpoint
+
+    if isinstance(topk, bool) or not isinstance(topk, int) or topk < 1:
+        raise ValueError(f"topk must be a positive int, got {topk!r}")
+    if not images:
+        raise ValueError("images must name at least one image file, got none")
+    paths = [Path(p) for p in images]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"image files do not exist: {', '.join(missing)}")
+    checkpoint = Path(checkpoint)
+    state = ckpt.load(checkpoint)
+    torch_device = dist.resolve_device(device)
+    model = model_from_checkpoint(state, checkpoint).to(torch_device).eval()
+    size = model.input_size
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    records = []
+    for index, path in enumerate(paths):
+        image = read_image(path)
+        height, width = image.shape[:2]
+        prediction = model.predict(preprocess(image, size).unsqueeze(0).to(torch_device))
+        points = to_image_pixels(prediction["landmarks"][0].cpu().numpy(), size, width, height)
+        scores = prediction["landmark_scores"][0].float().cpu().numpy()
+        probs = prediction["category_probs"][0].cpu()
+        k = min(topk, probs.numel())
+        top = torch.topk(probs, k)
+        attr = torch.topk(prediction["attribute_probs"][0].cpu(), k)
+        record = {
+            "image": str(path),
+            "width": width,
+            "height": height,
+            "landmarks": [
+                {
+                    "name": name,
+                    "x": float(x),
+                    "y": float(y),
+                    "score": float(score),
+                    "visible": bool(score >= threshold),
+                }
+                for name, (x, y), score in zip(LANDMARK_NAMES, points, scores, strict=True)
+            ],
+            "categories": [
+                {"index": int(i), "name": CATEGORY_NAMES[int(i)], "probability": float(p)}
+                for p, i in zip(top.values, top.indices, strict=True)
+            ],
+            "attributes": [
+                {"index": int(i), "probability": float(p)}
+                for p, i in zip(attr.values, attr.indices, strict=True)
+            ],
+        }
+        if figures:
+            heatmaps = prediction["heatmaps"][0].float().cpu().numpy()
+            overlay = out_dir / f"{index:03d}_{path.stem}_overlay.png"
+            best = record["categories"][0]
+            prediction_overlay(
+                image,
+                heatmaps,
+                points,
+                overlay,
+                visible=scores >= threshold,
+                title=f"{best['name']} ({best['probability']:.2f})",
+            )
+            record["overlay"] = str(overlay)
+        records.append(record)
+    (out_dir / PREDICTIONS_JSON).write_text(json.dumps(records, indent=2) + "\n", encoding="utf-8")
+    return records

@@ -1,0 +1,780 @@
+"""Two-stage training of FashionNet (SPEC §2.2) with atomic checkpoints and exact resume.
+
+Stage 1 trains the encoder (conv1-conv4, S-ORAlign) and the landmark branch on the heatmap
+loss. Stage 2 freezes both (their BatchNorm statistics too), resets optimizer and learning rate
+and trains attention, conv5 and the heads on the category (+ attribute) loss, with early
+stopping on validation top-1. The best stage-2 checkpoint is finally scored on the test split.
+
+A run folder holds ``config.toml`` (the resolved config), ``metrics.jsonl`` and
+``metrics.csv`` (one row per epoch), ``last.pt`` (everything needed to resume: weights,
+optimizer, scheduler, stage, epoch, early-stopping state, RNG streams, history), ``best.pt``
+(weights of the best validation top-1), and after training ``metrics.json`` / ``metrics.md``
+(test split) and ``figures/``.
+
+Multi-process runs (torchrun) use DDP with a DistributedSampler; ``train.batch_size`` is the
+global batch. Each loss term is rescaled by its global normaliser (visible landmarks,
+labelled categories / attribute entries of the whole global batch), so the averaged DDP
+gradient equals the gradient of the single-process loss on the same global batch. Only rank 0
+writes files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import Subset
+
+from fashionnet import checkpoint as ckpt
+from fashionnet import config as cfg
+from fashionnet import distributed as dist
+from fashionnet.evaluate import run_evaluation, write_report
+from fashionnet.losses import attribute_loss, category_loss, heatmap_loss
+from fashionnet.model import FashionNet
+
+CONFIG_NAME = "config.toml"
+LOG_NAME = "metrics.jsonl"
+CSV_NAME = "metrics.csv"
+LAST_NAME = "last.pt"
+BEST_NAME = "best.pt"
+FIGURES_DIR = "figures"
+CACHE_ENV = "FASHIONNET_CACHE"
+STAGES = (1, 2)
+#: Submodules of FashionNet trained in each stage (all others are frozen, in eval mode).
+STAGE_MODULES: dict[int, tuple[str, ...]] = {
+    1: ("encoder", "landmark_branch"),
+    2: ("attention", "conv5", "category_head", "attribute_head"),
+}
+ATTRIBUTE_HEAD = "attribute_head"
+#: Loss terms in the order of the per-step reduction vector.
+TERMS = ("heatmap", "category", "attributes")
+OVERLAY_EXAMPLES = 4
+PAPER_INPUT_SIZE = 224
+PAPER_EW_ALPHA, PAPER_EW_SIGMA = 500.0, 40.0  # elastic warp at 224 px (paper Sec. III-B.2)
+EW_ALPHA_EXPONENT = 1.5  # see make_transform
+
+
+class RunFolderError(ValueError):
+    """The run folder cannot be used (not empty without --resume, nothing to resume, ...)."""
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` produced: the run folder, test metrics and written files."""
+
+    run_dir: Path
+    test_metrics: dict[str, Any] | None
+    report: str
+    figures: list[Path]
+
+
+def default_cache_dir() -> Path:
+    """Folder for generated synthetic datasets: $FASHIONNET_CACHE, else
+    $XDG_CACHE_HOME/fashionnet, else ~/.cache/fashionnet."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "fashionnet"
+
+
+def build_model(model_config: cfg.ModelConfig) -> FashionNet:
+    """A fresh FashionNet (kind "paper") or Liu & Lu baseline (kind "baseline")."""
+    return FashionNet(
+        rotation_invariant=model_config.kind == "paper",
+        width=model_config.width,
+        input_size=model_config.input_size,
+        batch_norm=model_config.batch_norm,
+        dropout=model_config.dropout,
+    )
+
+
+def model_from_checkpoint(state: dict[str, Any], path: str | Path) -> FashionNet:
+    """Rebuild the network stored in a loaded checkpoint ``state`` read from ``path``."""
+    hparams = state["model_hparams"]
+    if not isinstance(hparams, dict):
+        raise ckpt.CheckpointError(f"{path}: model_hparams is not a dict")
+    try:
+        model = FashionNet(**hparams)
+    except (TypeError, ValueError) as error:
+        raise ckpt.CheckpointError(f"{path}: cannot rebuild the model: {error}") from error
+    ckpt.load_model_state(model, state, path)
+    return model
+
+
+def resolve_data_root(data: cfg.DataConfig, ctx: dist.Context) -> Path:
+    """The dataset root: generated synthetic garments (one writer per node, the others wait)
+    or the configured folder, which must exist."""
+    if data.source != cfg.SYNTHETIC_SOURCE:
+        root = Path(data.source).expanduser()
+        if not root.is_dir():
+            raise FileNotFoundError(f"dataset folder {str(root)!r} does not exist")
+        return root
+    from fashionnet.data.synthetic import ensure_synthetic
+
+    cache = Path(data.cache_dir).expanduser() if data.cache_dir else default_cache_dir()
+    root = None
+    if ctx.local_rank == 0:
+        root = ensure_synthetic(
+            cache, data.synthetic_n, data.synthetic_style, data.synthetic_seed, data.synthetic_size
+        )
+    dist.barrier()
+    if root is None:
+        root = ensure_synthetic(
+            cache, data.synthetic_n, data.synthetic_style, data.synthetic_seed, data.synthetic_size
+        )
+    return root
+
+
+def data_format(data: cfg.DataConfig) -> str:
+    """Reader format: synthetic garments are written in the DeepFashion layout."""
+    return "deepfashion" if data.source == cfg.SYNTHETIC_SOURCE else data.format
+
+
+def open_split(root: Path, fmt: str, split: str | None, transform: Callable | None):
+    """The samples of one split (None: all images); an empty one is an error naming root
+    and split."""
+    from fashionnet.data import open_dataset
+
+    dataset = open_dataset(root, fmt, split, transform=transform)
+    if len(dataset) == 0:
+        raise ValueError(f"split {split!r} of {fmt} dataset {str(root)!r} has no images")
+    return dataset
+
+
+def make_transform(aug: str, size: int, heatmap_sigma: float | None = None):
+    """The ``aug`` preset at input ``size`` px, with heatmap targets of ``heatmap_sigma`` px
+    (None: no targets, as evaluation needs none).
+
+    The paper's elastic warp (alpha 500, sigma 40 at 224 px) is rescaled to warp the same
+    relative to the image: lengths scale by s = size / 224, so sigma -> s * sigma, and the
+    displacement (alpha^2 / (2 pi sigma^2) at its peak, SPEC §1.1) must scale by s too, which
+    needs alpha -> s^1.5 * alpha."""
+    from fashionnet import transforms
+
+    scale = size / PAPER_INPUT_SIZE
+    return transforms.preset(
+        aug,
+        size,
+        alpha=PAPER_EW_ALPHA * scale**EW_ALPHA_EXPONENT,
+        sigma=PAPER_EW_SIGMA * scale,
+        heatmap_sigma=heatmap_sigma,
+    )
+
+
+def shard(dataset, ctx: dist.Context):
+    """This rank's share of an evaluation set: every world_size-th sample, no padding."""
+    if not ctx.distributed:
+        return dataset
+    return Subset(dataset, range(ctx.rank, len(dataset), ctx.world_size))
+
+
+class LandmarkStage(nn.Module):
+    """Encoder + landmark branch of a FashionNet (the stage-1 network; shares parameters)."""
+
+    def __init__(self, model: FashionNet) -> None:
+        super().__init__()
+        self.encoder = model.encoder
+        self.landmark_branch = model.landmark_branch
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"heatmaps": self.landmark_branch(self.encoder(x))}
+
+
+def trained_modules(stage: int, attributes: bool) -> tuple[str, ...]:
+    """Names of the submodules optimised in ``stage``."""
+    names = STAGE_MODULES[stage]
+    if stage == 2 and not attributes:
+        names = tuple(n for n in names if n != ATTRIBUTE_HEAD)
+    return names
+
+
+def freeze_for_stage(model: FashionNet, stage: int, attributes: bool) -> list[nn.Parameter]:
+    """Set requires_grad for ``stage``; returns the trainable parameters."""
+    names = trained_modules(stage, attributes)
+    for name, module in model.named_children():
+        module.requires_grad_(name in names)
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def set_train_mode(model: FashionNet, stage: int, attributes: bool) -> None:
+    """Train mode for the stage's modules, eval mode (frozen BatchNorm statistics, no
+    dropout) for all others."""
+    names = trained_modules(stage, attributes)
+    for name, module in model.named_children():
+        module.train(name in names)
+
+
+@dataclass(frozen=True)
+class Precision:
+    """Mixed precision on CUDA: bf16 autocast where supported, else fp16 with a GradScaler;
+    channels_last memory format. On CPU everything stays float32 (autocast disabled)."""
+
+    dtype: torch.dtype | None
+    channels_last: bool
+
+    @classmethod
+    def for_device(cls, device: torch.device) -> Precision:
+        if device.type != "cuda":
+            return cls(None, False)
+        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+        return cls(dtype, True)
+
+    def autocast(self, device: torch.device):
+        return torch.autocast(
+            device.type, dtype=self.dtype or torch.bfloat16, enabled=self.dtype is not None
+        )
+
+    @property
+    def memory_format(self) -> torch.memory_format:
+        return torch.channels_last if self.channels_last else torch.contiguous_format
+
+
+def to_device(batch: dict[str, Any], device: torch.device, precision: Precision) -> dict[str, Any]:
+    """Tensors of ``batch`` on ``device`` (non-blocking; images in the precision's layout)."""
+    moved = {}
+    for key, value in batch.items():
+        if not isinstance(value, torch.Tensor):
+            moved[key] = value
+        elif key == "image":
+            moved[key] = value.to(device, non_blocking=True, memory_format=precision.memory_format)
+        else:
+            moved[key] = value.to(device, non_blocking=True)
+    return moved
+
+
+def _term_sums(
+    stage: int, outputs: dict[str, torch.Tensor], batch: dict[str, Any], attributes: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per loss term (TERMS order): the local sum (the loss times its normaliser) and the
+    local normaliser (visible landmarks, labelled categories, labelled attribute entries, as
+    in fashionnet.losses)."""
+    some_output = next(iter(outputs.values()))
+    zero = torch.zeros((), device=some_output.device)
+    sums = [zero, zero, zero]
+    counts = torch.zeros(len(TERMS), device=some_output.device)
+    if stage == 1:
+        visible = batch["visible"]
+        counts[0] = visible.sum()
+        loss = heatmap_loss(outputs["heatmaps"], batch["heatmaps"], visible)
+        sums[0] = loss * counts[0].clamp(min=1)
+    else:
+        labels = batch["category"]
+        counts[1] = (labels >= 0).sum()
+        sums[1] = category_loss(outputs["category"], labels) * counts[1].clamp(min=1)
+        if attributes:
+            targets = batch["attributes"]
+            counts[2] = (targets >= 0).sum()
+            sums[2] = attribute_loss(outputs["attributes"], targets) * counts[2].clamp(min=1)
+    return torch.stack(sums), counts
+
+
+@dataclass
+class EarlyStopping:
+    """Best validation top-1 so far, its epoch, epochs since then; stop at ``patience``."""
+
+    patience: int
+    best: float = -math.inf
+    best_epoch: int = 0
+    bad_epochs: int = 0
+    stopped: bool = False
+
+    def update(self, value: float | None, epoch: int) -> bool:
+        """Record one epoch's value (None counts as no improvement); True if it improved."""
+        if value is not None and value > self.best:
+            self.best, self.best_epoch, self.bad_epochs = value, epoch, 0
+            return True
+        self.bad_epochs += 1
+        self.stopped = self.bad_epochs >= self.patience
+        return False
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "best": self.best,
+            "best_epoch": self.best_epoch,
+            "bad_epochs": self.bad_epochs,
+            "stopped": self.stopped,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.best = float(state["best"])
+        self.best_epoch = int(state["best_epoch"])
+        self.bad_epochs = int(state["bad_epochs"])
+        self.stopped = bool(state["stopped"])
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, numpy and torch (all devices)."""
+    random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 (user transforms may draw from it)
+    torch.manual_seed(seed)
+
+
+def prepare_run_folder(run_dir: Path, resume: bool) -> str | None:
+    """Check the run folder; returns an error message or None. A fresh run needs a missing or
+    empty folder; a resume needs ``last.pt`` in it. Never deletes or overwrites anything."""
+    if resume:
+        if not (run_dir / LAST_NAME).is_file():
+            return f"nothing to resume: {str(run_dir / LAST_NAME)!r} does not exist"
+        return None
+    if run_dir.exists() and not run_dir.is_dir():
+        return f"run folder {str(run_dir)!r} is a file"
+    if run_dir.is_dir() and any(run_dir.iterdir()):
+        names = sorted(p.name for p in run_dir.iterdir())[:5]
+        return (
+            f"run folder {str(run_dir)!r} is not empty (holds {', '.join(names)}); pass "
+            "--resume to continue the run saved there, or choose another --out"
+        )
+    return None
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    temp = path.with_name(f".{path.name}.tmp")
+    temp.write_text(text, encoding="utf-8")
+    os.replace(temp, path)
+
+
+def write_logs(run_dir: Path, history: list[dict[str, Any]]) -> None:
+    """(Re)write metrics.jsonl and metrics.csv from the epoch history."""
+    _write_text_atomic(run_dir / LOG_NAME, "".join(json.dumps(row) + "\n" for row in history))
+    columns = list(dict.fromkeys(key for row in history for key in row))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(history)
+    _write_text_atomic(run_dir / CSV_NAME, buffer.getvalue())
+
+
+def _progress(iterable, total: int, description: str, enabled: bool) -> Iterator:
+    if not enabled:
+        return iter(iterable)
+    from tqdm import tqdm
+
+    return iter(tqdm(iterable, total=total, desc=description, leave=False, dynamic_ncols=True))
+
+
+class Trainer:
+    """One training run (see the module docstring); use :func:`train`."""
+
+    def __init__(
+        self,
+        config: cfg.Config,
+        run_dir: Path,
+        ctx: dist.Context,
+        resume_state: dict[str, Any] | None,
+        progress: bool,
+        log: Callable[[str], None],
+    ) -> None:
+        from fashionnet.loader import AugmentedDataset, make_loader
+
+        self.config = config
+        self.run_dir = run_dir
+        self.ctx = ctx
+        self.log = log
+        self.progress = progress and ctx.is_main
+        self.device = ctx.device
+        self.precision = Precision.for_device(self.device)
+        train_cfg = config.train
+        if train_cfg.batch_size % ctx.world_size:
+            raise ValueError(
+                f"train.batch_size {train_cfg.batch_size} must be divisible by the "
+                f"{ctx.world_size} processes"
+            )
+        seed_everything(train_cfg.seed)
+        root = resolve_data_root(config.data, ctx)
+        fmt = data_format(config.data)
+        size = config.model.input_size
+        self.train_set = AugmentedDataset(
+            open_split(root, fmt, "train", None),
+            make_transform(config.augment.preset, size, train_cfg.heatmap_sigma),
+            seed=train_cfg.seed,
+        )
+        self.val_set = open_split(root, fmt, "val", make_transform("none", size))
+        self.data_root, self.data_fmt = root, fmt
+        pin = self.device.type == "cuda"
+        self.train_loader = make_loader(
+            self.train_set,
+            batch_size=train_cfg.batch_size // ctx.world_size,
+            shuffle=True,
+            seed=train_cfg.seed,
+            num_workers=train_cfg.workers,
+            distributed=ctx.distributed,
+            drop_last=False,
+            pin_memory=pin,
+        )
+        self.val_loader = make_loader(
+            shard(self.val_set, ctx),
+            batch_size=train_cfg.val_batch_size,
+            shuffle=False,
+            seed=train_cfg.seed,
+            num_workers=train_cfg.workers,
+            pin_memory=pin,
+        )
+        model = build_model(config.model)
+        if config.model.vgg16_weights and resume_state is None:
+            from fashionnet.vgg import load_vgg16_state_dict
+
+            load_vgg16_state_dict(model, Path(config.model.vgg16_weights).expanduser())
+        self.model = model.to(self.device, memory_format=self.precision.memory_format)
+        self.history: list[dict[str, Any]] = []
+        self.stage = 1
+        self.early = EarlyStopping(train_cfg.patience)
+        self.resume_state = resume_state
+        if resume_state is not None:
+            ckpt.load_model_state(self.model, resume_state, run_dir / LAST_NAME)
+            self.history = list(resume_state["history"])
+            self.stage = int(resume_state["stage"])
+            self.early.load_state_dict(resume_state["early_stopping"])
+
+    # -- one stage ---------------------------------------------------------------------------
+
+    def _stage_setup(self, stage: int):
+        train_cfg = self.config.train
+        params = freeze_for_stage(self.model, stage, train_cfg.attributes)
+        optimizer = torch.optim.Adam(params, lr=train_cfg.lr)
+        scheduler = torch.optim.lr_scheduler.StepLR(
+            optimizer, step_size=train_cfg.lr_step, gamma=train_cfg.lr_gamma
+        )
+        scaler = torch.amp.GradScaler(
+            self.device.type, enabled=self.precision.dtype == torch.float16
+        )
+        net: nn.Module = LandmarkStage(self.model) if stage == 1 else self.model
+        if self.ctx.distributed:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            net = DistributedDataParallel(net, device_ids=ids)
+        return net, optimizer, scheduler, scaler
+
+    def _epochs(self, stage: int) -> int:
+        return self.config.train.epochs1 if stage == 1 else self.config.train.epochs2
+
+    def _epoch_seed_index(self, stage: int, epoch: int) -> int:
+        """Sampler epoch (data order): distinct for every epoch of both stages."""
+        return epoch if stage == 1 else self.config.train.epochs1 + epoch
+
+    def _train_epoch(self, stage, net, optimizer, scaler, epoch) -> dict[str, float]:
+        train_cfg = self.config.train
+        set_train_mode(self.model, stage, train_cfg.attributes)
+        self.train_loader.set_epoch(self._epoch_seed_index(stage, epoch))
+        totals = torch.zeros(2 * len(TERMS), dtype=torch.float64)
+        batches = _progress(
+            self.train_loader,
+            len(self.train_loader),
+            f"stage {stage} epoch {epoch + 1}/{self._epochs(stage)}",
+            self.progress,
+        )
+        for batch in batches:
+            batch = to_device(batch, self.device, self.precision)
+            with self.precision.autocast(self.device):
+                outputs = net(batch["image"])
+            sums, counts = _term_sums(stage, outputs, batch, train_cfg.attributes)
+            reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
+            global_sums, global_counts = reduced[: len(TERMS)], reduced[len(TERMS) :]
+            scale = self.ctx.world_size / global_counts.clamp(min=1)
+            loss = (sums * scale).sum()
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            totals += torch.cat([global_sums, global_counts]).double().cpu()
+        sums, counts = totals[: len(TERMS)], totals[len(TERMS) :]
+        used = trained_terms(stage, train_cfg.attributes)
+        result = {
+            f"loss_{t}": float(sums[i] / counts[i]) if counts[i] else None
+            for i, t in enumerate(TERMS)
+            if t in used
+        }
+        return result
+
+    def _validate(self) -> dict[str, Any]:
+        return run_evaluation(
+            self.model, self.val_loader, self.device, precision=self.precision, gather=True
+        )
+
+    def _state(self, stage, epoch, optimizer, scheduler, scaler) -> dict[str, Any]:
+        rng = dist.all_gather_objects(ckpt.capture_rng())
+        return {
+            "model_hparams": self.model.config,
+            "model": _cpu_state_dict(self.model),
+            "config": self.config.to_dict(),
+            "stage": stage,
+            "epoch": epoch,
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "scaler": scaler.state_dict(),
+            "early_stopping": self.early.state_dict(),
+            "rng": rng,
+            "history": self.history,
+            "world_size": self.ctx.world_size,
+        }
+
+    def _restore_rng(self) -> None:
+        streams = self.resume_state["rng"]
+        own = streams[self.ctx.rank] if len(streams) == self.ctx.world_size else streams[0]
+        ckpt.restore_rng(own)
+
+    def run_stage(self, stage: int, resume_state: dict[str, Any] | None) -> None:
+        """Train ``stage`` from its start, or from ``resume_state`` (a last.pt of this stage)."""
+        net, optimizer, scheduler, scaler = self._stage_setup(stage)
+        start = 0
+        if resume_state is not None:
+            optimizer.load_state_dict(resume_state["optimizer"])
+            scheduler.load_state_dict(resume_state["scheduler"])
+            scaler.load_state_dict(resume_state["scaler"])
+            start = int(resume_state["epoch"])
+        for epoch in range(start, self._epochs(stage)):
+            if stage == 2 and self.early.stopped:
+                break
+            began = time.perf_counter()
+            lr = optimizer.param_groups[0]["lr"]
+            losses = self._train_epoch(stage, net, optimizer, scaler, epoch)
+            val = self._validate()
+            scheduler.step()
+            improved = stage == 2 and self.early.update(val["top1"], epoch + 1)
+            row = {
+                "stage": stage,
+                "epoch": epoch + 1,
+                "lr": lr,
+                **losses,
+                "val_ne_mean": val["ne"]["mean"],
+                "val_top1": val["top1"],
+                "val_top3": val["top3"],
+                "val_top5": val["top5"],
+                **{f"val_{k}": v for k, v in val.items() if k.startswith("attr_recall")},
+                "seconds": round(time.perf_counter() - began, 3),
+            }
+            self.history.append(row)
+            state = self._state(stage, epoch + 1, optimizer, scheduler, scaler)
+            if self.ctx.is_main:
+                if improved:
+                    ckpt.save(_best_state(state, val), self.run_dir / BEST_NAME)
+                ckpt.save(state, self.run_dir / LAST_NAME)
+                write_logs(self.run_dir, self.history)
+                self.log(_epoch_line(row))
+            dist.barrier()
+            if stage == 2 and self.early.stopped:
+                self.log(
+                    f"early stopping after stage-2 epoch {epoch + 1}: best top-1 "
+                    f"{self.early.best:.4f} at epoch {self.early.best_epoch}"
+                )
+
+    def run(self) -> None:
+        """Both stages (the resumed one from its checkpoint, earlier ones skipped)."""
+        if self.resume_state is not None:
+            # the RNG streams as they were when last.pt was written; nothing drawn since
+            self._restore_rng()
+        for stage in STAGES:
+            if stage < self.stage:
+                continue
+            same = self.resume_state is not None and stage == self.stage
+            self.run_stage(stage, self.resume_state if same else None)
+        if self.ctx.is_main and not (self.run_dir / BEST_NAME).is_file():
+            # no stage-2 epoch ran (epochs2 = 0): the stage-1 model is the best there is
+            state = ckpt.load(self.run_dir / LAST_NAME)
+            ckpt.save(_best_state(state, None), self.run_dir / BEST_NAME)
+        dist.barrier()
+
+
+def trained_terms(stage: int, attributes: bool) -> tuple[str, ...]:
+    """Loss terms optimised in ``stage``."""
+    if stage == 1:
+        return ("heatmap",)
+    return ("category", "attributes") if attributes else ("category",)
+
+
+def _cpu_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+
+
+def _best_state(state: dict[str, Any], val: dict[str, Any] | None) -> dict[str, Any]:
+    keys = ("model_hparams", "model", "config", "stage", "epoch")
+    best = {k: state[k] for k in keys}
+    best["val"] = None if val is None else json.loads(json.dumps(_plain_metrics(val)))
+    return best
+
+
+def _plain_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in metrics.items() if k != "per_class"}
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4f}"
+
+
+def _epoch_line(row: dict[str, Any]) -> str:
+    losses = " ".join(f"{k[5:]} {_fmt(v)}" for k, v in row.items() if k.startswith("loss_"))
+    return (
+        f"stage {row['stage']} epoch {row['epoch']:>3}  lr {row['lr']:.2e}  loss {losses}  "
+        f"val NE {_fmt(row['val_ne_mean'])}  top-1 {_fmt(row['val_top1'])}  "
+        f"top-3 {_fmt(row['val_top3'])}  ({row['seconds']:.1f} s)"
+    )
+
+
+def _resume_config(
+    run_dir: Path, requested: cfg.Config | None, state: dict[str, Any]
+) -> cfg.Config:
+    """The config to resume with: the checkpoint's, unless ``requested`` differs in a setting
+    that changes what is computed (then RunFolderError listing the differences)."""
+    saved = cfg.from_dict(state["config"], where=str(run_dir / LAST_NAME))
+    if requested is None:
+        return saved
+    diff = cfg.differences(saved, requested)
+    if diff:
+        raise RunFolderError(
+            f"cannot resume {str(run_dir)!r} with a different config: " + "; ".join(diff)
+        )
+    return requested
+
+
+@contextlib.contextmanager
+def determinism(deterministic: bool) -> Iterator[None]:
+    """Deterministic kernels (warnings, not errors, where an op has none) and no cuDNN
+    autotuning when asked for, else autotuning on; the previous settings come back after."""
+    previous = (
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+        torch.backends.cudnn.benchmark,
+    )
+    if deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(deterministic, warn_only=True)
+    torch.backends.cudnn.benchmark = not deterministic
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous[0], warn_only=previous[1])
+        torch.backends.cudnn.benchmark = previous[2]
+
+
+def train(
+    config: cfg.Config | None,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+    figures: bool = True,
+) -> TrainResult:
+    """Train (or resume) a run in ``run_dir`` and score its best checkpoint on the test split.
+
+    Args:
+        config: the settings; with ``resume`` None means "as saved in the run", otherwise it
+            must match the saved config except for runtime keys (workers, device).
+        run_dir: run folder (must be missing or empty unless ``resume``).
+        resume: continue from ``run_dir/last.pt``.
+        progress: tqdm bars (default: when stderr is a terminal).
+        log: where progress lines go (default: print to stdout on rank 0).
+        figures: write the training curve and test overlays.
+
+    Raises:
+        RunFolderError, FileNotFoundError (dataset), ValueError (config, data),
+        fashionnet.checkpoint.CheckpointError (bad last.pt).
+    """
+    run_dir = Path(run_dir)
+    if config is None and not resume:
+        raise ValueError("config must be given for a new run (None is only valid with resume)")
+    device_choice = config.train.device if config is not None else "auto"
+    ctx = dist.init(device_choice)
+    try:
+        return _train(config, run_dir, ctx, resume, progress, log, figures)
+    finally:
+        dist.shutdown()
+
+
+def _train(config, run_dir, ctx, resume, progress, log, figures) -> TrainResult:
+    if log is None:
+
+        def log(line: str) -> None:
+            if ctx.is_main:
+                print(line, flush=True)
+    elif not ctx.is_main:
+
+        def log(line: str) -> None:
+            """Only rank 0 reports."""
+
+    if progress is None:
+        progress = sys.stderr.isatty()
+    problem = prepare_run_folder(run_dir, resume) if ctx.is_main else None
+    problem = dist.broadcast_object(problem)
+    if problem:
+        raise RunFolderError(problem)
+    state = None
+    if resume:
+        state = ckpt.load(run_dir / LAST_NAME) if ctx.is_main else None
+        state = dist.broadcast_object(state)
+        if "history" not in state or "optimizer" not in state:
+            raise ckpt.CheckpointError(f"{run_dir / LAST_NAME}: not a resumable checkpoint")
+        config = _resume_config(run_dir, config, state)
+    with determinism(config.train.deterministic):
+        return _run(config, run_dir, ctx, state, resume, progress, log, figures)
+
+
+def _run(config, run_dir, ctx, state, resume, progress, log, figures) -> TrainResult:
+    trainer = Trainer(config, run_dir, ctx, state, progress, log)
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_text_atomic(run_dir / CONFIG_NAME, cfg.dumps(config))
+        if not resume:
+            log(
+                f"run folder {run_dir}  data {trainer.data_root} ({trainer.data_fmt})  "
+                f"device {ctx.device}  processes {ctx.world_size}"
+            )
+    dist.barrier()
+    trainer.run()
+    return _finish(trainer, figures)
+
+
+def _finish(trainer: Trainer, figures: bool) -> TrainResult:
+    """Score best.pt on the test split; rank 0 writes metrics.json/md and figures."""
+    from fashionnet.loader import make_loader
+
+    ctx, run_dir, config = trainer.ctx, trainer.run_dir, trainer.config
+    best = ckpt.load(run_dir / BEST_NAME) if ctx.is_main else None
+    best = dist.broadcast_object(best)
+    ckpt.load_model_state(trainer.model, best, run_dir / BEST_NAME)
+    test_set = open_split(
+        trainer.data_root, trainer.data_fmt, "test", make_transform("none", config.model.input_size)
+    )
+
+    loader = make_loader(
+        shard(test_set, ctx),
+        batch_size=config.train.val_batch_size,
+        shuffle=False,
+        seed=config.train.seed,
+        num_workers=config.train.workers,
+        pin_memory=ctx.device.type == "cuda",
+    )
+    metrics = run_evaluation(
+        trainer.model, loader, ctx.device, precision=trainer.precision, gather=True
+    )
+    written: list[Path] = []
+    report = ""
+    if ctx.is_main:
+        label = "Ours" if config.model.kind == "paper" else "Liu & Lu"
+        if config.augment.preset != "none":
+            label += f" {config.augment.preset}"
+        report = write_report(metrics, run_dir, label=label, source=f"{trainer.data_root} test")
+        if figures:
+            from fashionnet import figures as figs
+
+            written.append(
+                figs.training_curves(trainer.history, run_dir / FIGURES_DIR / "training.png")
+            )
+            written += figs.dataset_overlays(
+                trainer.model, test_set, run_dir / FIGURES_DIR, OVERLAY_EXAMPLES, ctx.device
+            )
+    dist.barrier()
+    return TrainResult(run_dir=run_dir, test_metrics=metrics, report=report, figures=written)

@@ -1,0 +1,314 @@
+//! The displacement field of SPEC §1.1: a sum of normalised Gaussian bumps, evaluated
+//! analytically (no blur), accumulated in f64 and stored as f32.
+
+use std::f64::consts::PI;
+
+use crate::error::{try_filled, Error, Result};
+use crate::parallel::Executor;
+
+/// Largest accepted number of impulses.
+pub const MAX_IMPULSES: usize = 1 << 20;
+/// Columns accumulated at once on the stack while evaluating a row.
+const ROW_CHUNK: usize = 256;
+/// Pixels scanned side by side when checking a field.
+const SCAN_LANES: usize = 8;
+/// Largest accepted image (pixels), so that pixel indices fit in `u32`.
+pub const MAX_PIXELS: usize = (u32::MAX as usize) / 2;
+
+/// Impulse positions `s_i = (x, y)` in pixels and their values `(u_i, v_i)`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Impulses {
+    /// Positions (x, y).
+    pub points: Vec<[f64; 2]>,
+    /// Values (u, v).
+    pub values: Vec<[f64; 2]>,
+}
+
+/// Largest per-axis displacement one impulse can produce: `alpha^2 / (2 pi sigma^2)` pixels
+/// (the impulse's own pixel, |u| = alpha).
+pub fn peak_displacement(alpha: f64, sigma: f64) -> f64 {
+    alpha * alpha / (2.0 * PI * sigma * sigma)
+}
+
+/// A dense backward displacement field: source of output pixel `p` is `p + (dx, dy)(p)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DisplacementField {
+    height: usize,
+    width: usize,
+    /// Row-major (dx, dy) per pixel, interleaved so one load serves both.
+    d: Vec<[f32; 2]>,
+    bound: [f64; 2],
+}
+
+pub(crate) fn check_size(height: usize, width: usize) -> Result<usize> {
+    if height == 0 || width == 0 {
+        return Err(Error::invalid(
+            "height/width",
+            format!("must be >= 1, got {height} x {width}"),
+        ));
+    }
+    match height.checked_mul(width) {
+        Some(n) if n <= MAX_PIXELS => Ok(n),
+        _ => Err(Error::invalid(
+            "height/width",
+            format!("image of {height} x {width} exceeds {MAX_PIXELS} pixels"),
+        )),
+    }
+}
+
+impl DisplacementField {
+    /// Evaluates `alpha * sum_i (u_i, v_i) g(p - s_i)` at every pixel, with
+    /// `g(d) = exp(-|d|^2 / (2 sigma^2)) / (2 pi sigma^2)`; impulses are not reflected at the
+    /// border. Rows are independent, so the result does not depend on the executor.
+    pub fn from_impulses(
+        height: usize,
+        width: usize,
+        impulses: &Impulses,
+        alpha: f64,
+        sigma: f64,
+        executor: &Executor,
+    ) -> Result<Self> {
+        let pixels = check_size(height, width)?;
+        if !alpha.is_finite() || alpha < 0.0 {
+            return Err(Error::invalid(
+                "alpha",
+                format!("must be finite and >= 0, got {alpha}"),
+            ));
+        }
+        if !sigma.is_finite() || sigma <= 0.0 {
+            return Err(Error::invalid(
+                "sigma",
+                format!("must be finite and > 0, got {sigma}"),
+            ));
+        }
+        let n = impulses.points.len();
+        if impulses.values.len() != n {
+            return Err(Error::invalid(
+                "values",
+                format!("has {} rows but points has {n}", impulses.values.len()),
+            ));
+        }
+        if n > MAX_IMPULSES {
+            return Err(Error::invalid(
+                "points",
+                format!("at most {MAX_IMPULSES} impulses, got {n}"),
+            ));
+        }
+        let finite = |rows: &[[f64; 2]]| rows.iter().flatten().all(|v| v.is_finite());
+        if !finite(&impulses.points) {
+            return Err(Error::invalid("points", "must be finite"));
+        }
+        if !finite(&impulses.values) {
+            return Err(Error::invalid("values", "must be finite"));
+        }
+        let norm = alpha / (2.0 * PI * sigma * sigma);
+        let inv_two_var = 1.0 / (2.0 * sigma * sigma);
+        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) per impulse: n x width.
+        let mut columns = try_filled(n.saturating_mul(width), 0.0f64, "field columns")?;
+        for (i, p) in impulses.points.iter().enumerate() {
+            for (x, c) in columns[i * width..(i + 1) * width].iter_mut().enumerate() {
+                let d = x as f64 - p[0];
+                *c = (-d * d * inv_two_var).exp();
+            }
+        }
+        let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
+        executor.for_each_row(&mut d, width, |y, row| {
+            // Row factors norm * exp(-(y - s_y)^2 / (2 sigma^2)) times (u, v), per impulse.
+            let weights: Vec<(usize, f64, f64)> = impulses
+                .points
+                .iter()
+                .zip(&impulses.values)
+                .enumerate()
+                .filter_map(|(i, (p, v))| {
+                    let dist = y as f64 - p[1];
+                    let factor = norm * (-dist * dist * inv_two_var).exp();
+                    (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
+                })
+                .collect();
+            for (start, out) in (0..width).step_by(ROW_CHUNK).zip(row.chunks_mut(ROW_CHUNK)) {
+                let mut acc_x = [0.0f64; ROW_CHUNK];
+                let mut acc_y = [0.0f64; ROW_CHUNK];
+                let len = out.len();
+                for &(i, wu, wv) in &weights {
+                    let col = &columns[i * width + start..i * width + start + len];
+                    for ((ax, ay), c) in acc_x.iter_mut().zip(acc_y.iter_mut()).zip(col) {
+                        *ax += wu * c;
+                        *ay += wv * c;
+                    }
+                }
+                for ((o, ax), ay) in out.iter_mut().zip(&acc_x).zip(&acc_y) {
+                    *o = [*ax as f32, *ay as f32];
+                }
+            }
+        });
+        Self::from_interleaved(height, width, d).map_err(|_| {
+            Error::invalid(
+                "alpha/sigma",
+                format!("alpha={alpha}, sigma={sigma} give displacements beyond float32"),
+            )
+        })
+    }
+
+    /// Checks that every displacement is finite and records the per-axis bound.
+    fn from_interleaved(height: usize, width: usize, d: Vec<[f32; 2]>) -> Result<Self> {
+        // Lane-wise accumulators (max is exact, so the order does not matter) let the
+        // compiler vectorise the scan.
+        let mut finite = [true; SCAN_LANES];
+        let mut max = [[0.0f32; 2]; SCAN_LANES];
+        let chunks = d.chunks_exact(SCAN_LANES);
+        let rest = chunks.remainder();
+        for chunk in chunks.chain([rest]) {
+            for ((v, ok), m) in chunk.iter().zip(&mut finite).zip(&mut max) {
+                for k in 0..2 {
+                    let a = v[k].abs();
+                    *ok &= a <= f32::MAX;
+                    m[k] = if a > m[k] { a } else { m[k] };
+                }
+            }
+        }
+        let finite = finite.iter().all(|&ok| ok);
+        let lane_max = |k: usize| {
+            max.iter()
+                .fold(0.0f32, |b, m| if m[k] > b { m[k] } else { b })
+        };
+        let (bx, by) = (lane_max(0), lane_max(1));
+        if !finite {
+            let name = if d.iter().all(|v| v[0].is_finite()) {
+                "dy"
+            } else {
+                "dx"
+            };
+            return Err(Error::invalid(name, "must be finite"));
+        }
+        let bound = [bx, by];
+        Ok(DisplacementField {
+            height,
+            width,
+            d,
+            bound: [bound[0] as f64, bound[1] as f64],
+        })
+    }
+
+    /// Wraps user-supplied row-major planes (all values must be finite).
+    pub fn from_arrays(height: usize, width: usize, dx: Vec<f32>, dy: Vec<f32>) -> Result<Self> {
+        let pixels = check_size(height, width)?;
+        for (name, a) in [("dx", &dx), ("dy", &dy)] {
+            if a.len() != pixels {
+                return Err(Error::invalid(
+                    name,
+                    format!("has {} values, expected {height} x {width}", a.len()),
+                ));
+            }
+        }
+        let d = dx.iter().zip(&dy).map(|(&x, &y)| [x, y]).collect();
+        Self::from_interleaved(height, width, d)
+    }
+
+    /// Rows.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// Columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// Displacement `(dx, dy)` per pixel, row-major.
+    pub fn displacements(&self) -> &[[f32; 2]] {
+        &self.d
+    }
+    /// A row-major copy of one component (0: dx, 1: dy).
+    pub fn plane(&self, axis: usize) -> Vec<f32> {
+        self.d.iter().map(|v| v[axis]).collect()
+    }
+    /// Per-axis maximum |displacement| `[max |dx|, max |dy|]` in pixels.
+    pub fn bound(&self) -> [f64; 2] {
+        self.bound
+    }
+    /// Displacement at integer pixel (x, y) in f64.
+    #[inline]
+    pub fn at(&self, x: usize, y: usize) -> [f64; 2] {
+        let v = self.d[y * self.width + x];
+        [v[0] as f64, v[1] as f64]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn direct(h: usize, w: usize, imp: &Impulses, alpha: f64, sigma: f64) -> (Vec<f64>, Vec<f64>) {
+        let mut dx = vec![0.0; h * w];
+        let mut dy = vec![0.0; h * w];
+        for y in 0..h {
+            for x in 0..w {
+                for (p, v) in imp.points.iter().zip(&imp.values) {
+                    let d2 = (x as f64 - p[0]).powi(2) + (y as f64 - p[1]).powi(2);
+                    let g = (-d2 / (2.0 * sigma * sigma)).exp() / (2.0 * PI * sigma * sigma);
+                    dx[y * w + x] += alpha * v[0] * g;
+                    dy[y * w + x] += alpha * v[1] * g;
+                }
+            }
+        }
+        (dx, dy)
+    }
+
+    #[test]
+    fn matches_direct_per_pixel_sum() {
+        let imp = Impulses {
+            points: vec![[3.0, 4.0], [20.5, 1.0], [-5.0, 30.0]],
+            values: vec![[100.0, -50.0], [-30.0, 80.0], [60.0, 60.0]],
+        };
+        let (h, w, alpha, sigma) = (25, 31, 50.0, 6.0);
+        let f =
+            DisplacementField::from_impulses(h, w, &imp, alpha, sigma, &Executor::Serial).unwrap();
+        let (ex, ey) = direct(h, w, &imp, alpha, sigma);
+        for i in 0..h * w {
+            let d = f.displacements()[i];
+            assert!((d[0] as f64 - ex[i]).abs() <= 1e-5 * (1.0 + ex[i].abs()));
+            assert!((d[1] as f64 - ey[i]).abs() <= 1e-5 * (1.0 + ey[i].abs()));
+        }
+        let bx = ex.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!((f.bound()[0] - bx).abs() < 1e-4);
+    }
+
+    #[test]
+    fn single_impulse_peak_is_the_documented_bound() {
+        let (alpha, sigma) = (500.0, 40.0);
+        let imp = Impulses {
+            points: vec![[50.0, 60.0]],
+            values: vec![[alpha, -alpha]],
+        };
+        let f = DisplacementField::from_impulses(120, 100, &imp, alpha, sigma, &Executor::Serial)
+            .unwrap();
+        let peak = peak_displacement(alpha, sigma);
+        assert!((peak - 24.868).abs() < 1e-3);
+        assert!((f.at(50, 60)[0] - peak).abs() < 1e-4);
+        assert!((f.at(50, 60)[1] + peak).abs() < 1e-4);
+    }
+
+    #[test]
+    fn parallel_equals_serial_bitwise() {
+        let imp = crate::rng::sample_impulses(300, 200, 7, 40.0, 9).unwrap();
+        let a =
+            DisplacementField::from_impulses(300, 200, &imp, 40.0, 8.0, &Executor::Serial).unwrap();
+        let pool = Executor::with_threads(4).unwrap();
+        let b = DisplacementField::from_impulses(300, 200, &imp, 40.0, 8.0, &pool).unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn rejects_bad_arguments() {
+        let imp = Impulses::default();
+        let e = &Executor::Serial;
+        assert!(DisplacementField::from_impulses(0, 3, &imp, 1.0, 1.0, e).is_err());
+        assert!(DisplacementField::from_impulses(3, 3, &imp, f64::NAN, 1.0, e).is_err());
+        assert!(DisplacementField::from_impulses(3, 3, &imp, 1.0, 0.0, e).is_err());
+        let huge = Impulses {
+            points: vec![[0.0, 0.0]],
+            values: vec![[1e30, 0.0]],
+        };
+        assert!(DisplacementField::from_impulses(3, 3, &huge, 1e30, 1e-10, e).is_err());
+        assert!(DisplacementField::from_arrays(2, 2, vec![0.0; 3], vec![0.0; 4]).is_err());
+        assert!(DisplacementField::from_arrays(1, 1, vec![f32::NAN], vec![0.0]).is_err());
+    }
+}

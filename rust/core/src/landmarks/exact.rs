@@ -1,0 +1,517 @@
+//! Sub-pixel preimage of the bilinearly interpolated map `P(p) = p + d(p)`.
+//!
+//! Every preimage of `L` lies within `L +- bound` (per-axis max |d|), so only the cells of that
+//! window (plus a margin) are searched. In a cell the map is bilinear; a cell can hold a root
+//! only if `L` is inside the bounding box of its four corner images, and there the root is
+//! found in closed form (a quadratic) and polished by damped Gauss-Newton. Without any root
+//! (the content left the frame, or the map folds away) the few best pixels and grid-segment
+//! points of the window are refined to a local minimum of the residual instead.
+
+use crate::field::DisplacementField;
+
+/// Residuals at or below this count as exact; exact preimages are ranked by distance to L.
+pub const EXACT_RESIDUAL: f64 = 1e-6;
+/// Slack of the corner bounding-box test, in pixels.
+const BOX_SLACK: f64 = 1e-7;
+/// Gauss-Newton iterations per start.
+const MAX_ITERATIONS: usize = 40;
+/// Step halvings per iteration before giving up.
+const MAX_HALVINGS: usize = 20;
+/// Levenberg damping relative to the Jacobian's scale.
+const DAMPING: f64 = 1e-12;
+/// Parameter tolerance in cell units.
+const STEP_TOLERANCE: f64 = 1e-13;
+/// Best window pixels refined when no exact root exists.
+const FALLBACK_STARTS: usize = 8;
+
+/// The best point found and its residual |P(p) - L| in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Solution {
+    /// (x, y) in the field's domain [0, W-1] x [0, H-1].
+    pub point: [f64; 2],
+    /// |P(point) - L|.
+    pub residual: f64,
+}
+
+/// One bilinear cell: corner images and the pixel extent.
+struct Cell {
+    origin: [f64; 2],
+    size: [f64; 2],
+    p00: [f64; 2],
+    a: [f64; 2],
+    b: [f64; 2],
+    c: [f64; 2],
+}
+
+fn cross(u: [f64; 2], v: [f64; 2]) -> f64 {
+    u[0] * v[1] - u[1] * v[0]
+}
+
+impl Cell {
+    fn new(field: &DisplacementField, x0: usize, y0: usize) -> Self {
+        let x1 = (x0 + 1).min(field.width() - 1);
+        let y1 = (y0 + 1).min(field.height() - 1);
+        let image = |x: usize, y: usize| {
+            let d = field.at(x, y);
+            [x as f64 + d[0], y as f64 + d[1]]
+        };
+        let (p00, p10, p01, p11) = (image(x0, y0), image(x1, y0), image(x0, y1), image(x1, y1));
+        let sub = |u: [f64; 2], v: [f64; 2]| [u[0] - v[0], u[1] - v[1]];
+        Cell {
+            origin: [x0 as f64, y0 as f64],
+            size: [(x1 - x0) as f64, (y1 - y0) as f64],
+            p00,
+            a: sub(p10, p00),
+            b: sub(p01, p00),
+            c: [
+                p11[0] - p10[0] - p01[0] + p00[0],
+                p11[1] - p10[1] - p01[1] + p00[1],
+            ],
+        }
+    }
+
+    fn may_contain(&self, target: [f64; 2]) -> bool {
+        (0..2).all(|k| {
+            let corners = [
+                self.p00[k],
+                self.p00[k] + self.a[k],
+                self.p00[k] + self.b[k],
+                self.p00[k] + self.a[k] + self.b[k] + self.c[k],
+            ];
+            let lo = corners.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = corners.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            target[k] >= lo - BOX_SLACK && target[k] <= hi + BOX_SLACK
+        })
+    }
+
+    /// `P(s, t) - L` for local coordinates (s, t) in [0, 1]^2.
+    fn offset(&self, s: f64, t: f64, target: [f64; 2]) -> [f64; 2] {
+        let m =
+            |k: usize| self.p00[k] + self.a[k] * s + self.b[k] * t + self.c[k] * s * t - target[k];
+        [m(0), m(1)]
+    }
+
+    fn point(&self, s: f64, t: f64) -> [f64; 2] {
+        [
+            self.origin[0] + s * self.size[0],
+            self.origin[1] + t * self.size[1],
+        ]
+    }
+
+    /// Roots of `P(s, t) = L` from the quadratic `(a x c) s^2 + (a x b - q x c) s - q x b = 0`.
+    fn closed_form_roots(&self, target: [f64; 2]) -> Vec<[f64; 2]> {
+        let q = [target[0] - self.p00[0], target[1] - self.p00[1]];
+        let qa = cross(self.a, self.c);
+        let qb = cross(self.a, self.b) - cross(q, self.c);
+        let qc = -cross(q, self.b);
+        let scale = qa.abs().max(qb.abs()).max(qc.abs());
+        if scale == 0.0 {
+            return Vec::new();
+        }
+        let mut s_roots = Vec::with_capacity(2);
+        if qa.abs() <= 1e-12 * scale {
+            if qb != 0.0 {
+                s_roots.push(-qc / qb);
+            }
+        } else {
+            let disc = qb * qb - 4.0 * qa * qc;
+            if disc >= 0.0 {
+                let root = disc.sqrt();
+                let k = -0.5 * (qb + qb.signum() * root);
+                if k != 0.0 {
+                    s_roots.push(k / qa);
+                    s_roots.push(qc / k);
+                } else {
+                    s_roots.push(-qb / (2.0 * qa));
+                }
+            }
+        }
+        let mut roots = Vec::with_capacity(2);
+        for s in s_roots {
+            let denom = [self.b[0] + self.c[0] * s, self.b[1] + self.c[1] * s];
+            let k = if denom[0].abs() >= denom[1].abs() {
+                0
+            } else {
+                1
+            };
+            if denom[k] == 0.0 {
+                continue;
+            }
+            let t = (q[k] - self.a[k] * s) / denom[k];
+            let inside = |v: f64| (-1e-9..=1.0 + 1e-9).contains(&v);
+            if inside(s) && inside(t) {
+                roots.push([s.clamp(0.0, 1.0), t.clamp(0.0, 1.0)]);
+            }
+        }
+        roots
+    }
+
+    /// Damped Gauss-Newton on |P(s, t) - L|^2 within the cell, from `start`.
+    fn refine(&self, start: [f64; 2], target: [f64; 2]) -> ([f64; 2], f64) {
+        let [mut s, mut t] = start;
+        let norm2 = |r: [f64; 2]| r[0] * r[0] + r[1] * r[1];
+        let mut r = self.offset(s, t, target);
+        let mut f = norm2(r);
+        for _ in 0..MAX_ITERATIONS {
+            if f == 0.0 {
+                break;
+            }
+            // Columns of the Jacobian (zero along a degenerate axis).
+            let js = [self.a[0] + self.c[0] * t, self.a[1] + self.c[1] * t];
+            let jt = [self.b[0] + self.c[0] * s, self.b[1] + self.c[1] * s];
+            let (h00, h01, h11) = (norm2(js), js[0] * jt[0] + js[1] * jt[1], norm2(jt));
+            let (g0, g1) = (js[0] * r[0] + js[1] * r[1], jt[0] * r[0] + jt[1] * r[1]);
+            let lambda = DAMPING * (h00 + h11) + f64::MIN_POSITIVE;
+            let (h00, h11) = (h00 + lambda, h11 + lambda);
+            let det = h00 * h11 - h01 * h01;
+            if det <= 0.0 || !det.is_finite() {
+                break;
+            }
+            let mut ds = -(h11 * g0 - h01 * g1) / det;
+            let mut dt = -(h00 * g1 - h01 * g0) / det;
+            let mut improved = false;
+            for _ in 0..MAX_HALVINGS {
+                let (ns, nt) = ((s + ds).clamp(0.0, 1.0), (t + dt).clamp(0.0, 1.0));
+                let nr = self.offset(ns, nt, target);
+                let nf = norm2(nr);
+                if nf < f {
+                    let moved = (ns - s).abs().max((nt - t).abs());
+                    (s, t, r, f) = (ns, nt, nr, nf);
+                    improved = moved > STEP_TOLERANCE;
+                    break;
+                }
+                ds *= 0.5;
+                dt *= 0.5;
+            }
+            if !improved {
+                break;
+            }
+        }
+        ([s, t], f.sqrt())
+    }
+}
+
+/// Cheap necessary condition for [`Cell::may_contain`] from the raw corner images of a row
+/// of cells, each pixel's image computed once (the exact test reconstructs the corners and
+/// allows only `BOX_SLACK`).
+struct CellFilter<'a> {
+    field: &'a DisplacementField,
+    target: [f64; 2],
+    x_lo: usize,
+    /// Cells per row.
+    cells: usize,
+    /// Image x and y of the pixels of rows y0 and y1 of the current cell row, columns
+    /// `x_lo + i` for `i in 0..=cells` (clamped to the last column, like [`Cell::new`]).
+    xs: [Vec<f64>; 2],
+    ys: [Vec<f64>; 2],
+    /// Whether cell `x_lo + i` of the current row passes.
+    passes: Vec<bool>,
+}
+
+/// Slack of [`CellFilter`]: far above the rounding of the corner reconstruction, far below
+/// a pixel.
+const FILTER_SLACK: f64 = 1e-6;
+
+/// min and max of four finite values.
+#[inline(always)]
+fn range4(a: f64, b: f64, c: f64, d: f64) -> (f64, f64) {
+    let min = |u: f64, v: f64| if u < v { u } else { v };
+    let max = |u: f64, v: f64| if u > v { u } else { v };
+    (min(min(a, b), min(c, d)), max(max(a, b), max(c, d)))
+}
+
+impl<'a> CellFilter<'a> {
+    fn new(field: &'a DisplacementField, target: [f64; 2], x_lo: usize, cell_x_hi: usize) -> Self {
+        let cells = cell_x_hi + 1 - x_lo;
+        let plane = || vec![0.0; cells + 1];
+        CellFilter {
+            field,
+            target,
+            x_lo,
+            cells,
+            xs: [plane(), plane()],
+            ys: [plane(), plane()],
+            passes: vec![false; cells],
+        }
+    }
+
+    /// Tests the cells of row `y0` (pixel rows y0 and min(y0 + 1, H - 1)); read the outcome
+    /// with [`Self::may_contain`].
+    fn advance(&mut self, y0: usize) {
+        let (width, last) = (self.field.width(), self.field.width() - 1);
+        let y1 = (y0 + 1).min(self.field.height() - 1);
+        let d = self.field.displacements();
+        for (k, y) in [y0, y1].into_iter().enumerate() {
+            let row = &d[y * width..(y + 1) * width];
+            let yf = y as f64;
+            for (i, (px, py)) in self.xs[k].iter_mut().zip(&mut self.ys[k]).enumerate() {
+                let x = (self.x_lo + i).min(last);
+                *px = x as f64 + row[x][0] as f64;
+                *py = yf + row[x][1] as f64;
+            }
+        }
+        let [tx, ty] = self.target;
+        let (xs, ys) = (&self.xs, &self.ys);
+        for (i, pass) in self.passes.iter_mut().enumerate().take(self.cells) {
+            let (x_min, x_max) = range4(xs[0][i], xs[0][i + 1], xs[1][i], xs[1][i + 1]);
+            let (y_min, y_max) = range4(ys[0][i], ys[0][i + 1], ys[1][i], ys[1][i + 1]);
+            *pass = (tx >= x_min - FILTER_SLACK)
+                & (tx <= x_max + FILTER_SLACK)
+                & (ty >= y_min - FILTER_SLACK)
+                & (ty <= y_max + FILTER_SLACK);
+        }
+    }
+
+    /// Whether the target may lie in the bounding box of cell `x0`'s corner images.
+    #[inline]
+    fn may_contain(&self, x0: usize) -> bool {
+        self.passes[x0 - self.x_lo]
+    }
+}
+
+fn squared_distance(p: [f64; 2], q: [f64; 2]) -> f64 {
+    (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)
+}
+
+/// The point `p + u (q - p)`, `u` strictly inside (0, 1), of segment pq closest to `target`:
+/// `(u, squared distance)`; None when the closest point is an end point (or p == q).
+fn segment_closest(p: [f64; 2], q: [f64; 2], target: [f64; 2]) -> Option<(f64, f64)> {
+    let dir = [q[0] - p[0], q[1] - p[1]];
+    let len2 = dir[0] * dir[0] + dir[1] * dir[1];
+    if len2 == 0.0 {
+        return None;
+    }
+    let u = ((target[0] - p[0]) * dir[0] + (target[1] - p[1]) * dir[1]) / len2;
+    (u > 0.0 && u < 1.0).then(|| {
+        let closest = [p[0] + u * dir[0], p[1] + u * dir[1]];
+        (u, squared_distance(closest, target))
+    })
+}
+
+/// Ranking of candidate solutions: exact ones by distance to L, others by residual.
+fn rank(solution: &Solution, target: [f64; 2]) -> (f64, f64) {
+    let d2 = (solution.point[0] - target[0]).powi(2) + (solution.point[1] - target[1]).powi(2);
+    let r = if solution.residual <= EXACT_RESIDUAL {
+        0.0
+    } else {
+        solution.residual
+    };
+    (r, d2)
+}
+
+fn keep_better(best: &mut Option<Solution>, candidate: Solution, target: [f64; 2]) {
+    let better = match best {
+        None => true,
+        Some(current) => rank(&candidate, target) < rank(current, target),
+    };
+    if better {
+        *best = Some(candidate);
+    }
+}
+
+/// Inclusive index range `[lo, hi]` of `centre +- reach` clipped to `0..n`.
+fn window(centre: f64, reach: f64, n: usize) -> (usize, usize) {
+    let last = (n - 1) as f64;
+    let lo = (centre - reach).floor().clamp(0.0, last) as usize;
+    let hi = (centre + reach).ceil().clamp(0.0, last) as usize;
+    (lo, hi)
+}
+
+/// Point of the domain minimising |p + d(p) - L|, searched within `L +- (bound + margin)`.
+/// `target` must be finite.
+pub fn solve(field: &DisplacementField, target: [f64; 2], margin: f64) -> Solution {
+    let bound = field.bound();
+    let (x_lo, x_hi) = window(target[0], bound[0] + margin, field.width());
+    let (y_lo, y_hi) = window(target[1], bound[1] + margin, field.height());
+    let cell_x_hi = if x_hi > x_lo { x_hi - 1 } else { x_lo };
+    let cell_y_hi = if y_hi > y_lo { y_hi - 1 } else { y_lo };
+    let mut best: Option<Solution> = None;
+    let consider = |cell: &Cell, st: [f64; 2], best: &mut Option<Solution>| {
+        let (st, residual) = cell.refine(st, target);
+        let candidate = Solution {
+            point: cell.point(st[0], st[1]),
+            residual,
+        };
+        keep_better(best, candidate, target);
+    };
+    let mut candidates = CellFilter::new(field, target, x_lo, cell_x_hi);
+    for y0 in y_lo..=cell_y_hi {
+        candidates.advance(y0);
+        for x0 in x_lo..=cell_x_hi {
+            if !candidates.may_contain(x0) {
+                continue;
+            }
+            let cell = Cell::new(field, x0, y0);
+            if !cell.may_contain(target) {
+                continue;
+            }
+            let roots = cell.closed_form_roots(target);
+            if roots.is_empty() {
+                consider(&cell, [0.5, 0.5], &mut best);
+            }
+            for root in roots {
+                consider(&cell, root, &mut best);
+            }
+        }
+    }
+    if let Some(found) = best {
+        if found.residual <= EXACT_RESIDUAL {
+            return found;
+        }
+    }
+    // No exact root: the minimum lies inside a cell (a stationary point) or on a grid
+    // segment, where the map is linear. Rank the pixels and the closest points of the grid
+    // segments of the window, and refine the cells around the best of them.
+    let image = |x: usize, y: usize| {
+        let d = field.at(x, y);
+        [x as f64 + d[0], y as f64 + d[1]]
+    };
+    let mut points: Vec<(f64, [f64; 2])> = Vec::new();
+    for y in y_lo..=y_hi {
+        for x in x_lo..=x_hi {
+            let p = image(x, y);
+            points.push((squared_distance(p, target), [x as f64, y as f64]));
+            for (nx, ny) in [(x + 1, y), (x, y + 1)] {
+                if nx > x_hi || ny > y_hi {
+                    continue;
+                }
+                if let Some((u, r2)) = segment_closest(p, image(nx, ny), target) {
+                    let point = [
+                        x as f64 + u * (nx - x) as f64,
+                        y as f64 + u * (ny - y) as f64,
+                    ];
+                    points.push((r2, point));
+                }
+            }
+        }
+    }
+    let starts = FALLBACK_STARTS.min(points.len());
+    let order = |a: &(f64, [f64; 2]), b: &(f64, [f64; 2])| {
+        a.0.total_cmp(&b.0)
+            .then(a.1[1].total_cmp(&b.1[1]))
+            .then(a.1[0].total_cmp(&b.1[0]))
+    };
+    if starts < points.len() {
+        points.select_nth_unstable_by(starts - 1, order);
+    }
+    for &(r2, point) in &points[..starts] {
+        keep_better(
+            &mut best,
+            Solution {
+                point,
+                residual: r2.sqrt(),
+            },
+            target,
+        );
+        // The (up to four) cells holding the point, refined from it.
+        let (fx, fy) = (point[0] as usize, point[1] as usize);
+        for x0 in [fx.saturating_sub(1), fx] {
+            for y0 in [fy.saturating_sub(1), fy] {
+                if x0 + 1 >= field.width().max(2) || y0 + 1 >= field.height().max(2) {
+                    continue;
+                }
+                let cell = Cell::new(field, x0, y0);
+                let local = |k: usize, origin: usize| {
+                    let offset = point[k] - origin as f64;
+                    (0.0..=1.0)
+                        .contains(&offset)
+                        .then_some(offset.min(cell.size[k]))
+                };
+                if let (Some(s), Some(t)) = (local(0, x0), local(1, y0)) {
+                    consider(&cell, [s, t], &mut best);
+                }
+            }
+        }
+    }
+    best.unwrap_or(Solution {
+        point: [x_lo as f64, y_lo as f64],
+        residual: f64::INFINITY,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::parallel::Executor;
+    use crate::rng::{sample_impulses, PortableRng};
+
+    fn forward(field: &DisplacementField, p: [f64; 2]) -> [f64; 2] {
+        // Bilinear P(p) = p + d(p).
+        let (x0, y0) = (p[0].floor() as usize, p[1].floor() as usize);
+        let cell = Cell::new(field, x0.min(field.width() - 2), y0.min(field.height() - 2));
+        let s = p[0] - cell.origin[0];
+        let t = p[1] - cell.origin[1];
+        cell.offset(s, t, [0.0, 0.0])
+    }
+
+    #[test]
+    fn residual_is_tiny_on_random_smooth_fields() {
+        let mut rng = PortableRng::new(11);
+        for seed in 0..20u64 {
+            let (h, w) = (120, 90);
+            let imp = sample_impulses(h, w, 3, 150.0, seed).unwrap();
+            let field =
+                DisplacementField::from_impulses(h, w, &imp, 150.0, 25.0, &Executor::Serial)
+                    .unwrap();
+            for _ in 0..10 {
+                let p = [
+                    rng.next_f64() * (w - 1) as f64,
+                    rng.next_f64() * (h - 1) as f64,
+                ];
+                let target = forward(&field, p);
+                let sol = solve(&field, target, 2.0);
+                assert!(
+                    sol.residual <= 1e-3,
+                    "seed {seed}: residual {}",
+                    sol.residual
+                );
+                let back = forward(&field, sol.point);
+                let err = ((back[0] - target[0]).powi(2) + (back[1] - target[1]).powi(2)).sqrt();
+                assert!(err <= 1e-3, "seed {seed}: forward error {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn zero_field_gives_the_target_and_outside_is_far() {
+        let field = DisplacementField::from_arrays(10, 12, vec![0.0; 120], vec![0.0; 120]).unwrap();
+        let sol = solve(&field, [3.25, 7.5], 2.0);
+        assert!((sol.point[0] - 3.25).abs() < 1e-9 && (sol.point[1] - 7.5).abs() < 1e-9);
+        let sol = solve(&field, [-5.0, 4.0], 2.0);
+        assert!((sol.residual - 5.0).abs() < 1e-9);
+        assert!(sol.point[0] == 0.0 && (sol.point[1] - 4.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn uniform_shift_is_inverted() {
+        let (h, w) = (20, 30);
+        let field =
+            DisplacementField::from_arrays(h, w, vec![2.5; h * w], vec![-1.25; h * w]).unwrap();
+        let sol = solve(&field, [10.0, 10.0], 2.0);
+        assert!((sol.point[0] - 7.5).abs() < 1e-9 && (sol.point[1] - 11.25).abs() < 1e-9);
+    }
+
+    #[test]
+    fn minimum_on_a_frame_edge_segment_is_found() {
+        // No preimage; the closest source lies between pixels of the edge x = 2 with residual
+        // ~0.941 (the reference oracle's value; found by hypothesis).
+        let alpha = 11.209982432795858;
+        let imp = sample_impulses(38, 3, 2, alpha, 57579640157).unwrap();
+        let field =
+            DisplacementField::from_impulses(38, 3, &imp, alpha, 2.0, &Executor::Serial).unwrap();
+        let sol = solve(&field, [0.75, 20.5], 2.0);
+        assert!(sol.residual < 0.9412, "residual {}", sol.residual);
+        assert_eq!(sol.point[0], 2.0);
+    }
+
+    #[test]
+    fn single_row_and_column_images_work() {
+        let field = DisplacementField::from_arrays(1, 5, vec![1.0; 5], vec![0.0; 5]).unwrap();
+        let sol = solve(&field, [3.5, 0.0], 2.0);
+        assert!((sol.point[0] - 2.5).abs() < 1e-9 && sol.residual < 1e-9);
+        let field = DisplacementField::from_arrays(1, 1, vec![0.0], vec![0.0]).unwrap();
+        let sol = solve(&field, [0.5, 0.0], 2.0);
+        assert_eq!(sol.point, [0.0, 0.0]);
+        assert!((sol.residual - 0.5).abs() < 1e-12);
+    }
+}

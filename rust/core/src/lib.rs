@@ -1,0 +1,21 @@
+//! Pure-Rust kernels of elastic warping with landmark recovery.
+//!
+//! Conventions: points are `(x, y) = (column, row)` in pixels, pixel centres at integer
+//! coordinates, origin top-left; images are row-major `H x W x C` buffers.
+
+pub mod error;
+pub mod field;
+pub mod landmarks;
+pub mod parallel;
+pub mod remap;
+#[cfg(target_arch = "x86_64")]
+mod remap_avx2;
+pub mod rng;
+pub mod rotate;
+
+pub use error::{Error, Result};
+pub use field::{peak_displacement, DisplacementField, Impulses};
+pub use landmarks::{recover_landmarks, Method, Recovered};
+pub use parallel::Executor;
+pub use remap::{Border, Image, Sample};
+pub use rotate::{rotate, Rotation};

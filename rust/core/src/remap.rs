@@ -1,0 +1,868 @@
+//! Bilinear backward remapping: `out(p) = in(source(p))`, pixel centres at integers.
+//!
+//! One sampler serves the elastic field and the affine maps of rotation. Borders follow
+//! scipy.ndimage.map_coordinates(order=1): `Constant` = "grid-constant" (taps outside the
+//! image read the fill value, so edges blend into it), `Replicate` = "nearest" (clamp),
+//! `Reflect` = "mirror" (cv2 BORDER_REFLECT_101). Integer outputs are rounded to nearest
+//! and clamped to the dtype's range.
+//!
+//! Rows are processed in chunks: the chunk's source coordinates first, then the taps. A pixel
+//! whose four taps lie inside the image takes the interior kernel (`Sample::blend`; integer
+//! fixed-point for uint8), any other pixel the border path.
+
+use std::ops::{Add, Mul, Sub};
+
+use crate::error::{try_filled, Error, Result};
+use crate::field::DisplacementField;
+use crate::parallel::Executor;
+
+/// Source coordinates are clamped to +-this before flooring (far outside any image; the
+/// uint8 kernel's fixed-point coordinates stay exact in f64 and i64).
+pub(crate) const COORDINATE_LIMIT: f64 = (1u64 << 40) as f64;
+/// Output pixels per chunk of a row (their source coordinates live on the stack).
+const CHUNK: usize = 256;
+
+/// How taps outside the image are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Border {
+    /// The fill value.
+    Constant,
+    /// The nearest edge pixel.
+    Replicate,
+    /// Mirrored about the edge pixel (edge not repeated).
+    Reflect,
+}
+
+impl Border {
+    /// Parses "constant", "replicate" or "reflect".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "constant" => Ok(Border::Constant),
+            "replicate" => Ok(Border::Replicate),
+            "reflect" => Ok(Border::Reflect),
+            other => Err(Error::invalid(
+                "border",
+                format!("must be one of 'constant', 'replicate', 'reflect', got {other:?}"),
+            )),
+        }
+    }
+}
+
+/// Arithmetic type of the interpolation.
+pub trait Accumulator:
+    Copy + Send + Sync + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
+{
+    /// 0.
+    const ZERO: Self;
+    /// 1.
+    const ONE: Self;
+    /// Narrowing (or identity) conversion from f64.
+    fn from_f64(value: f64) -> Self;
+}
+
+impl Accumulator for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline]
+    fn from_f64(value: f64) -> Self {
+        value as f32
+    }
+}
+
+impl Accumulator for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline]
+    fn from_f64(value: f64) -> Self {
+        value
+    }
+}
+
+/// A pixel component type.
+pub trait Sample: Copy + Send + Sync + 'static {
+    /// Smallest representable value (as f64).
+    const MIN: f64;
+    /// Largest representable value (as f64).
+    const MAX: f64;
+    /// Interpolation arithmetic of pixels with a tap outside the image (and of all pixels
+    /// except uint8 ones, whose interior kernel is fixed-point): f32 for uint8, uint16 and
+    /// float32 (errors far below one level), f64 for float64. IEEE operations in a fixed
+    /// order, never fused: the same on every platform.
+    type Acc: Accumulator;
+    /// The fractional part of a coordinate, as the kernels use it.
+    type Frac: Copy;
+    /// Widening conversion.
+    fn widen(self) -> Self::Acc;
+    /// Narrowing conversion (rounded to nearest and clamped for integers).
+    fn narrow(value: Self::Acc) -> Self;
+    /// `(floor(v), fraction)` of a coordinate with |v| <= COORDINATE_LIMIT.
+    fn split(v: f64) -> (i64, Self::Frac);
+    /// The fraction in `Acc` arithmetic (border path).
+    fn frac(f: Self::Frac) -> Self::Acc;
+    /// Bilinear blend of the taps top-left, top-right, bottom-left, bottom-right at the
+    /// fractional offsets (fx, fy) from the top-left one.
+    fn blend(fx: Self::Frac, fy: Self::Frac, t00: Self, t10: Self, t01: Self, t11: Self) -> Self;
+    /// A vectorised kernel for `C`-channel images where one exists: writes the leading runs
+    /// of pixels of `sources` whose taps all lie inside `image` into `out` (bit-identical to
+    /// [`Self::blend`]) and returns how many; the default writes none.
+    #[inline(always)]
+    fn interior_runs<const C: usize>(
+        _image: &Image<'_, Self>,
+        _sources: &[[f64; 2]],
+        _out: &mut [Self],
+    ) -> usize {
+        0
+    }
+}
+
+/// The four bilinear weights in tap order (00, 10, 01, 11).
+#[inline(always)]
+fn float_weights<A: Accumulator>(ax: A, ay: A) -> [A; 4] {
+    let one = A::ONE;
+    [
+        (one - ax) * (one - ay),
+        ax * (one - ay),
+        (one - ax) * ay,
+        ax * ay,
+    ]
+}
+
+/// `sum_k weights[k] * taps[k]`, summed left to right.
+#[inline(always)]
+fn float_blend<A: Accumulator>(weights: [A; 4], taps: [A; 4]) -> A {
+    weights[0] * taps[0] + weights[1] * taps[1] + weights[2] * taps[2] + weights[3] * taps[3]
+}
+
+/// `v` clamped to +-COORDINATE_LIMIT; NaN becomes -COORDINATE_LIMIT.
+#[inline(always)]
+fn clamp_coordinate(v: f64) -> f64 {
+    let v = if v >= -COORDINATE_LIMIT {
+        v
+    } else {
+        -COORDINATE_LIMIT
+    };
+    if v <= COORDINATE_LIMIT {
+        v
+    } else {
+        COORDINATE_LIMIT
+    }
+}
+
+/// `floor` of a value in +-2^62 without a libm call (baseline x86-64 has no rounding
+/// instruction).
+#[inline(always)]
+fn floor_i64(value: f64) -> i64 {
+    debug_assert!(value.abs() <= (1u64 << 62) as f64);
+    // SAFETY: callers pass clamped coordinates (|value| <= 2^51), finite and within i64.
+    let truncated: i64 = unsafe { value.to_int_unchecked() };
+    if (truncated as f64) > value {
+        truncated - 1
+    } else {
+        truncated
+    }
+}
+
+/// `(floor, fraction)` in f64, the fraction narrowed to `A`.
+#[inline(always)]
+fn float_split<A: Accumulator>(v: f64) -> (i64, A) {
+    let floor = floor_i64(v);
+    (floor, A::from_f64(v - floor as f64))
+}
+
+/// Fractional bits of the fixed-point coordinates of the uint8 kernel: coordinates are
+/// rounded to multiples of 2^-11 px (error <= 2^-12 px per axis, so a blend is off by at most
+/// 255 * 2^-11 < 0.13 grey levels), the horizontal lerps are truncated to 2^-7 levels
+/// (< 0.008 more) so that every operand of the vertical lerp fits in 16 bits (as the AVX2
+/// kernel needs), and the result is rounded half up.
+pub(crate) const WEIGHT_BITS: u32 = 11;
+/// Fixed-point 1.
+pub(crate) const WEIGHT_ONE: u32 = 1 << WEIGHT_BITS;
+/// Right shift of the uint8 kernel's horizontal lerps (255 * 2^11 >> 4 < 2^15).
+pub(crate) const HORIZONTAL_SHIFT: u32 = 4;
+/// Right shift of the uint8 kernel's final value.
+pub(crate) const BLEND_SHIFT: u32 = 2 * WEIGHT_BITS - HORIZONTAL_SHIFT;
+/// Pixels per step of the vectorised kernels (and of the portable loop between them).
+const STEP: usize = 8;
+
+/// Round half up (negatives end at 0 anyway); `as` saturates, NaN gives 0.
+macro_rules! round_to {
+    ($t:ty, $value:expr) => {
+        ($value + 0.5) as $t
+    };
+}
+
+impl Sample for u8 {
+    const MIN: f64 = 0.0;
+    const MAX: f64 = u8::MAX as f64;
+    type Acc = f32;
+    /// Multiples of 2^-WEIGHT_BITS in 0..WEIGHT_ONE.
+    type Frac = u32;
+    #[inline(always)]
+    fn widen(self) -> f32 {
+        self as f32
+    }
+    #[inline(always)]
+    fn narrow(value: f32) -> Self {
+        round_to!(u8, value)
+    }
+    #[inline(always)]
+    fn split(v: f64) -> (i64, u32) {
+        // Exact scaling by a power of two; |v| * 2^11 + 0.5 <= 2^51 is exact too.
+        let q = floor_i64(v * WEIGHT_ONE as f64 + 0.5);
+        (q >> WEIGHT_BITS, (q & (WEIGHT_ONE as i64 - 1)) as u32)
+    }
+    #[inline(always)]
+    fn frac(f: u32) -> f32 {
+        f as f32 / WEIGHT_ONE as f32
+    }
+    #[inline(always)]
+    fn interior_runs<const C: usize>(
+        image: &Image<'_, u8>,
+        sources: &[[f64; 2]],
+        out: &mut [u8],
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if C == 3 && image.vector {
+            // SAFETY: `image.vector` was set only after checking AVX2 and the kernel's size
+            // conditions (Image::new); `out` holds C values per source (the row loop).
+            return unsafe {
+                crate::remap_avx2::interior_runs(
+                    image.data,
+                    image.height,
+                    image.width,
+                    sources,
+                    out,
+                )
+            };
+        }
+        let _ = (image, sources, out);
+        0
+    }
+    #[inline(always)]
+    fn blend(wx: u32, wy: u32, t00: u8, t10: u8, t01: u8, t11: u8) -> u8 {
+        // Horizontal lerps (< 2^19), truncated to 16 bits, then the vertical lerp (< 2^27),
+        // all in integers (exact on every platform), rounded half up.
+        let top = (t00 as u32 * (WEIGHT_ONE - wx) + t10 as u32 * wx) >> HORIZONTAL_SHIFT;
+        let bottom = (t01 as u32 * (WEIGHT_ONE - wx) + t11 as u32 * wx) >> HORIZONTAL_SHIFT;
+        let value = top * (WEIGHT_ONE - wy) + bottom * wy;
+        ((value + (1 << (BLEND_SHIFT - 1))) >> BLEND_SHIFT) as u8
+    }
+}
+
+macro_rules! float_kernel {
+    ($t:ty, $acc:ty) => {
+        type Frac = $acc;
+        #[inline(always)]
+        fn split(v: f64) -> (i64, $acc) {
+            float_split(v)
+        }
+        #[inline(always)]
+        fn frac(f: $acc) -> $acc {
+            f
+        }
+        #[inline(always)]
+        fn blend(fx: $acc, fy: $acc, t00: $t, t10: $t, t01: $t, t11: $t) -> $t {
+            let taps = [t00, t10, t01, t11].map(<$t>::widen);
+            Self::narrow(float_blend(float_weights(fx, fy), taps))
+        }
+    };
+}
+
+impl Sample for u16 {
+    const MIN: f64 = 0.0;
+    const MAX: f64 = u16::MAX as f64;
+    type Acc = f32;
+    float_kernel!(u16, f32);
+    #[inline(always)]
+    fn widen(self) -> f32 {
+        self as f32
+    }
+    #[inline(always)]
+    fn narrow(value: f32) -> Self {
+        round_to!(u16, value)
+    }
+}
+
+impl Sample for f32 {
+    const MIN: f64 = f32::MIN as f64;
+    const MAX: f64 = f32::MAX as f64;
+    type Acc = f32;
+    float_kernel!(f32, f32);
+    #[inline(always)]
+    fn widen(self) -> f32 {
+        self
+    }
+    #[inline(always)]
+    fn narrow(value: f32) -> Self {
+        value
+    }
+}
+
+impl Sample for f64 {
+    const MIN: f64 = f64::MIN;
+    const MAX: f64 = f64::MAX;
+    type Acc = f64;
+    float_kernel!(f64, f64);
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn narrow(value: f64) -> Self {
+        value
+    }
+}
+
+/// Whether the AVX2 kernel can serve an image of this size on this CPU (it needs two rows and
+/// columns and i32 byte offsets).
+fn vector_kernel_fits(height: usize, width: usize, len: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if height >= 2 && width >= 2 && len < i32::MAX as usize {
+        return crate::remap_avx2::available();
+    }
+    let _ = (height, width, len);
+    false
+}
+
+/// A borrowed row-major `height x width x channels` image.
+#[derive(Debug, Clone, Copy)]
+pub struct Image<'a, T> {
+    data: &'a [T],
+    height: usize,
+    width: usize,
+    channels: usize,
+    /// The AVX2 kernel may run: the CPU has it and the image meets its size conditions.
+    vector: bool,
+}
+
+impl<'a, T: Sample> Image<'a, T> {
+    /// Checks the buffer length against the shape.
+    pub fn new(data: &'a [T], height: usize, width: usize, channels: usize) -> Result<Self> {
+        if height == 0 || width == 0 || channels == 0 {
+            return Err(Error::invalid(
+                "image",
+                format!("must not be empty, got shape {height} x {width} x {channels}"),
+            ));
+        }
+        let expected = height
+            .checked_mul(width)
+            .and_then(|n| n.checked_mul(channels));
+        if expected != Some(data.len()) {
+            return Err(Error::invalid(
+                "image",
+                format!(
+                    "buffer of {} values does not match {height} x {width} x {channels}",
+                    data.len()
+                ),
+            ));
+        }
+        Ok(Image {
+            data,
+            height,
+            width,
+            channels,
+            vector: vector_kernel_fits(height, width, data.len()),
+        })
+    }
+    /// Rows.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// Columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// Channels.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+}
+
+/// Checks a fill value (one number, or one per channel) against the image and the dtype and
+/// expands it to one value per channel.
+pub fn expand_fill<T: Sample>(fill: &[f64], channels: usize) -> Result<Vec<f64>> {
+    let values = match fill.len() {
+        1 => vec![fill[0]; channels],
+        n if n == channels => fill.to_vec(),
+        n => {
+            return Err(Error::invalid(
+                "fill",
+                format!("needs 1 or {channels} values (one per channel), got {n}"),
+            ))
+        }
+    };
+    if let Some(bad) = values
+        .iter()
+        .find(|v| !v.is_finite() || **v < T::MIN || **v > T::MAX)
+    {
+        return Err(Error::invalid(
+            "fill",
+            format!(
+                "must be finite and within [{}, {}] for this dtype, got {bad}",
+                T::MIN,
+                T::MAX
+            ),
+        ));
+    }
+    Ok(values)
+}
+
+/// Maps output pixels to their source coordinates.
+pub trait SourceMap: Sync {
+    /// Sources `(x, y)` of the output pixels `(x_start + i, y)`, `i in 0..out.len()`.
+    fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]);
+}
+
+/// `p + d(p)` for a displacement field.
+pub struct ElasticMap<'a>(pub &'a DisplacementField);
+
+impl SourceMap for ElasticMap<'_> {
+    #[inline]
+    fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+        let start = y * self.0.width() + x_start;
+        let row = &self.0.displacements()[start..start + out.len()];
+        // Through i64: a single conversion instruction, unlike usize -> f64.
+        let y = y as i64 as f64;
+        for (i, (o, d)) in out.iter_mut().zip(row).enumerate() {
+            *o = [(x_start + i) as i64 as f64 + d[0] as f64, y + d[1] as f64];
+        }
+    }
+}
+
+/// `A (x, y, 1)` for a 2 x 3 affine matrix (row-major).
+pub struct AffineMap(pub [f64; 6]);
+
+impl SourceMap for AffineMap {
+    #[inline]
+    fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+        let m = &self.0;
+        let y = y as i64 as f64;
+        for (i, o) in out.iter_mut().enumerate() {
+            let x = (x_start + i) as i64 as f64;
+            *o = [m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]];
+        }
+    }
+}
+
+/// Index of tap `i` (any integer) inside `0..n`, or `None` for a constant border.
+#[inline]
+fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
+    let last = n as i64 - 1;
+    if (0..=last).contains(&i) {
+        return Some(i as usize);
+    }
+    match border {
+        Border::Constant => None,
+        Border::Replicate => Some(i.clamp(0, last) as usize),
+        Border::Reflect => {
+            if last == 0 {
+                return Some(0);
+            }
+            let period = 2 * last;
+            let r = i.rem_euclid(period);
+            Some(if r > last { period - r } else { r } as usize)
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Sampler<'a, T: Sample> {
+    image: Image<'a, T>,
+    border: Border,
+    fill: &'a [T::Acc],
+}
+
+impl<T: Sample> Sampler<'_, T> {
+    /// Writes the bilinear sample at (x, y) into `out` (one value per channel; `C` is the
+    /// channel count, or 0 for "read it from the image").
+    #[inline(always)]
+    fn sample<const C: usize>(&self, x: f64, y: f64, out: &mut [T]) {
+        let channels = if C == 0 { self.image.channels } else { C };
+        let out = &mut out[..channels];
+        let (x0, fx) = T::split(clamp_coordinate(x));
+        let (y0, fy) = T::split(clamp_coordinate(y));
+        let width = self.image.width;
+        // One unsigned compare per axis also rejects negative taps.
+        if (x0 as u64) < (width - 1) as u64 && (y0 as u64) < (self.image.height - 1) as u64 {
+            let i00 = (y0 as usize * width + x0 as usize) * channels;
+            let top = &self.image.data[i00..i00 + 2 * channels];
+            let bottom = &self.image.data[i00 + width * channels..][..2 * channels];
+            for (c, out) in out.iter_mut().enumerate() {
+                let (t00, t10) = (top[c], top[channels + c]);
+                *out = T::blend(fx, fy, t00, t10, bottom[c], bottom[channels + c]);
+            }
+            return;
+        }
+        let weights = float_weights(T::frac(fx), T::frac(fy));
+        self.sample_border(x0, y0, weights, out);
+    }
+
+    /// The border path of [`Self::sample`]: taps outside the image follow the border mode.
+    #[inline(never)]
+    fn sample_border(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
+        let channels = self.image.channels;
+        let data = self.image.data;
+        let xs = [
+            border_index(x0, self.image.width, self.border),
+            border_index(x0 + 1, self.image.width, self.border),
+        ];
+        let ys = [
+            border_index(y0, self.image.height, self.border),
+            border_index(y0 + 1, self.image.height, self.border),
+        ];
+        let taps = [
+            (ys[0], xs[0]),
+            (ys[0], xs[1]),
+            (ys[1], xs[0]),
+            (ys[1], xs[1]),
+        ];
+        for (c, out) in out[..channels].iter_mut().enumerate() {
+            let mut v = T::Acc::ZERO;
+            for (k, (ty, tx)) in taps.iter().enumerate() {
+                let value = match (ty, tx) {
+                    (Some(ty), Some(tx)) => {
+                        data[(ty * self.image.width + tx) * channels + c].widen()
+                    }
+                    _ => self.fill[c],
+                };
+                v = v + weights[k] * value;
+            }
+            *out = T::narrow(v);
+        }
+    }
+}
+
+/// Remaps `image` onto an `out_height x out_width` canvas: output pixel p reads
+/// `image(source(p))` (see [`SourceMap`]). `fill` is one value or one per channel (constant border).
+pub fn remap<T: Sample, M: SourceMap>(
+    image: Image<'_, T>,
+    out_height: usize,
+    out_width: usize,
+    map: &M,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    crate::field::check_size(out_height, out_width)?;
+    let channels = image.channels;
+    let fill: Vec<T::Acc> = expand_fill::<T>(fill, channels)?
+        .into_iter()
+        .map(T::Acc::from_f64)
+        .collect();
+    let len = out_height
+        .checked_mul(out_width)
+        .and_then(|n| n.checked_mul(channels))
+        .ok_or_else(|| Error::invalid("image", "output too large"))?;
+    let zero = T::narrow(T::Acc::ZERO);
+    let mut out = try_filled(len, zero, "output image")?;
+    let sampler = Sampler {
+        image,
+        border,
+        fill: &fill,
+    };
+    fn run<T: Sample, M: SourceMap, const C: usize>(
+        sampler: &Sampler<'_, T>,
+        out: &mut [T],
+        out_width: usize,
+        map: &M,
+        executor: &Executor,
+    ) {
+        let channels = if C == 0 { sampler.image.channels } else { C };
+        executor.for_each_row(out, out_width * channels, |y, row| {
+            // A local copy keeps the image's pointer and sizes in registers.
+            let sampler = *sampler;
+            let mut sources = [[0.0f64; 2]; CHUNK];
+            for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
+                let n = pixels.len() / channels;
+                let sources = &mut sources[..n];
+                map.sources(k * CHUNK, y, sources);
+                let mut i = 0;
+                while i < n {
+                    i += T::interior_runs::<C>(
+                        &sampler.image,
+                        &sources[i..],
+                        &mut pixels[i * channels..],
+                    );
+                    let end = (i + STEP).min(n);
+                    let out = pixels[i * channels..end * channels].chunks_exact_mut(channels);
+                    for (pixel, s) in out.zip(&sources[i..end]) {
+                        sampler.sample::<C>(s[0], s[1], pixel);
+                    }
+                    i = end;
+                }
+            }
+        });
+    }
+    match channels {
+        1 => run::<T, M, 1>(&sampler, &mut out, out_width, map, executor),
+        3 => run::<T, M, 3>(&sampler, &mut out, out_width, map, executor),
+        4 => run::<T, M, 4>(&sampler, &mut out, out_width, map, executor),
+        _ => run::<T, M, 0>(&sampler, &mut out, out_width, map, executor),
+    }
+    Ok(out)
+}
+
+/// Warps `image` (same size as the field) through the field: `out(p) = in(p + d(p))`.
+pub fn warp_image<T: Sample>(
+    image: Image<'_, T>,
+    field: &DisplacementField,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    if image.height != field.height() || image.width != field.width() {
+        return Err(Error::invalid(
+            "image",
+            format!(
+                "shape {} x {} does not match the field's {} x {}",
+                image.height,
+                image.width,
+                field.height(),
+                field.width()
+            ),
+        ));
+    }
+    remap(
+        image,
+        field.height(),
+        field.width(),
+        &ElasticMap(field),
+        border,
+        fill,
+        executor,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shift_field(h: usize, w: usize, sx: f32, sy: f32) -> DisplacementField {
+        DisplacementField::from_arrays(h, w, vec![sx; h * w], vec![sy; h * w]).unwrap()
+    }
+
+    #[test]
+    fn zero_field_is_identity_for_all_dtypes() {
+        let (h, w, c) = (5, 7, 3);
+        let data: Vec<u8> = (0..h * w * c).map(|i| (i * 37 % 256) as u8).collect();
+        let field = shift_field(h, w, 0.0, 0.0);
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            let img = Image::new(&data, h, w, c).unwrap();
+            let out = warp_image(img, &field, border, &[0.0], &Executor::Serial).unwrap();
+            assert_eq!(out, data);
+        }
+        let floats: Vec<f32> = data.iter().map(|&v| v as f32 * 0.37).collect();
+        let img = Image::new(&floats, h, w, c).unwrap();
+        let out = warp_image(img, &field, Border::Constant, &[0.0], &Executor::Serial).unwrap();
+        assert_eq!(out, floats);
+        let wide: Vec<u16> = data.iter().map(|&v| v as u16 * 250).collect();
+        let img = Image::new(&wide, h, w, c).unwrap();
+        let out = warp_image(img, &field, Border::Reflect, &[0.0], &Executor::Serial).unwrap();
+        assert_eq!(out, wide);
+    }
+
+    #[test]
+    fn integer_shift_is_exact() {
+        let (h, w) = (6, 9);
+        let data: Vec<u16> = (0..h * w).map(|i| (i * 1000) as u16).collect();
+        let field = shift_field(h, w, 2.0, -1.0);
+        let img = Image::new(&data, h, w, 1).unwrap();
+        let out = warp_image(img, &field, Border::Constant, &[7.0], &Executor::Serial).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let (sx, sy) = (x as i64 + 2, y as i64 - 1);
+                let expected = if sx < w as i64 && sy >= 0 {
+                    data[sy as usize * w + sx as usize]
+                } else {
+                    7
+                };
+                assert_eq!(out[y * w + x], expected, "pixel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn borders_on_a_hand_checked_row() {
+        // One row [10, 20, 30]; sample at x = -1.5, -0.5, 2.5, 3.5 (y = 0).
+        let data = [10.0f64, 20.0, 30.0];
+        let img = Image::new(&data, 1, 3, 1).unwrap();
+        let cases = [
+            (Border::Constant, [0.0, 5.0, 15.0, 0.0]),
+            (Border::Replicate, [10.0, 10.0, 30.0, 30.0]),
+            // mirror: -1.5 -> 1.5 (25), -0.5 -> 0.5 (15), 2.5 -> 1.5 (25), 3.5 -> 0.5 (15)
+            (Border::Reflect, [25.0, 15.0, 25.0, 15.0]),
+        ];
+        for (border, expected) in cases {
+            let xs = [-1.5, -0.5, 2.5, 3.5];
+            let sampler = Sampler::<f64> {
+                image: img,
+                border,
+                fill: &[0.0],
+            };
+            for (x, e) in xs.iter().zip(expected) {
+                let mut out = [0.0f64];
+                sampler.sample::<1>(*x, 0.0, &mut out);
+                assert!((out[0] - e).abs() < 1e-12, "{border:?} at {x}: {}", out[0]);
+            }
+        }
+    }
+
+    #[test]
+    fn floor_matches_std() {
+        for v in [
+            -2.5,
+            -2.0,
+            -1e-300,
+            0.0,
+            0.3,
+            1.0,
+            7.999,
+            -COORDINATE_LIMIT,
+            1e12 + 0.5,
+        ] {
+            assert_eq!(floor_i64(v), v.floor() as i64, "{v}");
+        }
+    }
+
+    #[test]
+    fn integer_outputs_round_to_nearest() {
+        let data = [0u8, 255, 1, 2];
+        let img = Image::new(&data, 1, 4, 1).unwrap();
+        let field = shift_field(1, 4, 0.5, 0.0);
+        let out = warp_image(img, &field, Border::Replicate, &[0.0], &Executor::Serial).unwrap();
+        assert_eq!(out, vec![128, 128, 2, 2]);
+    }
+
+    /// Bilinear value at (x, y) in f64 with a constant-0 border (taps outside read 0).
+    fn exact_bilinear(data: &[u8], h: usize, w: usize, c: usize, x: f64, y: f64, k: usize) -> f64 {
+        let (x0, y0) = (x.floor(), y.floor());
+        let (ax, ay) = (x - x0, y - y0);
+        let tap = |tx: f64, ty: f64| {
+            if tx < 0.0 || ty < 0.0 || tx >= w as f64 || ty >= h as f64 {
+                0.0
+            } else {
+                data[(ty as usize * w + tx as usize) * c + k] as f64
+            }
+        };
+        (1.0 - ax) * (1.0 - ay) * tap(x0, y0)
+            + ax * (1.0 - ay) * tap(x0 + 1.0, y0)
+            + (1.0 - ax) * ay * tap(x0, y0 + 1.0)
+            + ax * ay * tap(x0 + 1.0, y0 + 1.0)
+    }
+
+    #[test]
+    fn uint8_fixed_point_is_within_rounding_of_exact_bilinear() {
+        let (h, w, c) = (60, 70, 3);
+        let mut rng = crate::rng::PortableRng::new(5);
+        let data: Vec<u8> = (0..h * w * c)
+            .map(|_| (rng.next_f64() * 256.0) as u8)
+            .collect();
+        let imp = crate::rng::sample_impulses(h, w, 4, 80.0, 2).unwrap();
+        let field =
+            DisplacementField::from_impulses(h, w, &imp, 80.0, 9.0, &Executor::Serial).unwrap();
+        let img = Image::new(&data, h, w, c).unwrap();
+        let out = warp_image(img, &field, Border::Constant, &[0.0], &Executor::Serial).unwrap();
+        let mut worst = 0.0f64;
+        for y in 0..h {
+            for x in 0..w {
+                let d = field.at(x, y);
+                let (sx, sy) = (x as f64 + d[0], y as f64 + d[1]);
+                for k in 0..c {
+                    let exact = exact_bilinear(&data, h, w, c, sx, sy, k);
+                    worst = worst.max((out[(y * w + x) * c + k] as f64 - exact).abs());
+                }
+            }
+        }
+        // Rounding (0.5) plus the fixed-point error (< 0.13).
+        assert!(worst < 0.63, "worst deviation {worst}");
+    }
+
+    /// Explicit source coordinates per output pixel (row-major, `width` per row).
+    struct TableMap {
+        width: usize,
+        table: Vec<[f64; 2]>,
+    }
+
+    impl SourceMap for TableMap {
+        fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+            let start = y * self.width + x_start;
+            out.copy_from_slice(&self.table[start..start + out.len()]);
+        }
+    }
+
+    #[test]
+    fn vector_kernel_is_bit_identical_to_the_portable_one() {
+        let (h, w, c) = (37, 53, 3);
+        let mut rng = crate::rng::PortableRng::new(17);
+        let data: Vec<u8> = (0..h * w * c)
+            .map(|_| (rng.next_f64() * 256.0) as u8)
+            .collect();
+        // Mostly interior sources (long vector runs), some outside, some on exact grid and
+        // half-step positions, a few extreme or NaN.
+        let (out_h, out_w) = (41, 67);
+        let table: Vec<[f64; 2]> = (0..out_h * out_w)
+            .map(|i| {
+                let u = rng.next_f64();
+                let (x, y) = (rng.next_f64(), rng.next_f64());
+                match i % 29 {
+                    0 => [f64::NAN, y],
+                    1 => [1e300, -1e300],
+                    2 => [(x * w as f64).floor(), (y * h as f64).floor() + 0.5],
+                    _ if u < 0.1 => [x * (w as f64 + 8.0) - 4.0, y * (h as f64 + 8.0) - 4.0],
+                    _ => [x * (w - 1) as f64, y * (h - 1) as f64],
+                }
+            })
+            .collect();
+        let map = TableMap {
+            width: out_w,
+            table,
+        };
+        let mut image = Image::new(&data, h, w, c).unwrap();
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            let run = |image: Image<'_, u8>| {
+                remap(image, out_h, out_w, &map, border, &[7.0], &Executor::Serial).unwrap()
+            };
+            image.vector = vector_kernel_fits(h, w, data.len());
+            let fast = run(image);
+            image.vector = false;
+            let portable = run(image);
+            assert_eq!(fast, portable, "{border:?}");
+        }
+    }
+
+    #[test]
+    fn parallel_equals_serial_any_channels() {
+        let (h, w, c) = (200, 150, 5);
+        let data: Vec<f32> = (0..h * w * c).map(|i| ((i * 7919) % 1000) as f32).collect();
+        let imp = crate::rng::sample_impulses(h, w, 4, 60.0, 5).unwrap();
+        let field =
+            DisplacementField::from_impulses(h, w, &imp, 60.0, 10.0, &Executor::Serial).unwrap();
+        let img = Image::new(&data, h, w, c).unwrap();
+        let a = warp_image(img, &field, Border::Reflect, &[0.0], &Executor::Serial).unwrap();
+        let pool = Executor::with_threads(4).unwrap();
+        let b = warp_image(img, &field, Border::Reflect, &[0.0], &pool).unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn rejects_bad_fill_and_shapes() {
+        let data = [0u8; 12];
+        assert!(Image::new(&data, 2, 2, 2).is_err());
+        assert!(Image::new(&data, 0, 2, 2).is_err());
+        let img = Image::new(&data, 2, 2, 3).unwrap();
+        let field = shift_field(2, 2, 0.0, 0.0);
+        let e = &Executor::Serial;
+        assert!(warp_image(img, &field, Border::Constant, &[1.0, 2.0], e).is_err());
+        assert!(warp_image(img, &field, Border::Constant, &[300.0], e).is_err());
+        assert!(warp_image(img, &field, Border::Constant, &[f64::NAN], e).is_err());
+        assert!(warp_image(
+            img,
+            &shift_field(3, 2, 0.0, 0.0),
+            Border::Constant,
+            &[0.0],
+            e
+        )
+        .is_err());
+        assert!(Border::parse("wrap").is_err());
+    }
+}

@@ -1,0 +1,162 @@
+//! AVX2 version of the uint8 three-channel interior kernel of [`crate::remap`], eight output
+//! pixels at a time, selected at run time. It computes exactly the integer formula of
+//! `<u8 as Sample>::blend` (and the same coordinate rounding), so its output is bit-identical
+//! to the portable path; a test compares both on random inputs.
+
+use std::arch::x86_64::*;
+
+use crate::remap::{BLEND_SHIFT, COORDINATE_LIMIT, HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE};
+
+/// Pixels per step.
+pub(crate) const LANES: usize = 8;
+/// Channels the kernel handles.
+const CHANNELS: usize = 3;
+
+/// Whether the running CPU has the kernel's instruction set (cached by std).
+pub(crate) fn available() -> bool {
+    is_x86_feature_detected!("avx2")
+}
+
+/// Writes the leading runs of [`LANES`] pixels of `sources` whose taps all lie inside the
+/// `height x width x 3` image `data` into `out` and returns how many pixels it wrote: a
+/// multiple of LANES, stopping at the first group with a border pixel (or fewer than LANES
+/// left). The image's byte offsets must fit in i32.
+///
+/// # Safety
+/// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
+/// `out.len() >= 3 * sources.len()`, `height, width >= 2` and `data.len() < i32::MAX`.
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn interior_runs(
+    data: &[u8],
+    height: usize,
+    width: usize,
+    sources: &[[f64; 2]],
+    out: &mut [u8],
+) -> usize {
+    debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
+    debug_assert!(out.len() >= CHANNELS * sources.len() && height >= 2 && width >= 2);
+    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
+    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+    let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
+    let half = _mm256_set1_pd(0.5);
+    let frac_mask = _mm256_set1_epi32(WEIGHT_ONE as i32 - 1);
+    let one = _mm256_set1_epi32(WEIGHT_ONE as i32);
+    let minus_one = _mm256_set1_epi32(-1);
+    let x_end = _mm256_set1_epi32(width as i32 - 1);
+    let y_end = _mm256_set1_epi32(height as i32 - 1);
+    let row_bytes = _mm256_set1_epi32((width * CHANNELS) as i32);
+    let round = _mm256_set1_epi32(1 << (BLEND_SHIFT - 1));
+    // Byte shuffles (within each 32-bit lane) building (t00 | t10 << 16) pairs from the
+    // dwords at offsets 0 (r00 g00 b00 r10) and 2 (b00 r10 g10 b10) of a tap pair.
+    let z = -128i8; // selects zero
+    let keep = |a: i8, c: i8| {
+        // Byte a of the lane to byte 0 and byte c to byte 2, zeros elsewhere.
+        let pick = |v: i8, off: i8| if v < 0 { z } else { v + off };
+        let mut bytes = [z; 32];
+        for (l, chunk) in bytes.chunks_mut(4).enumerate() {
+            let off = (l % 4) as i8 * 4;
+            chunk[0] = pick(a, off);
+            chunk[2] = pick(c, off);
+        }
+        _mm256_loadu_si256(bytes.as_ptr().cast())
+    };
+    let red = keep(0, 3);
+    let green_lo = keep(1, -1);
+    let green_hi = keep(-1, 2);
+    let blue = keep(0, 3);
+    // Packs lanes r | g << 8 | b << 16 to 12 bytes per 128-bit half.
+    let pack = _mm256_setr_epi8(
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, z, z, z, z, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14,
+        z, z, z, z,
+    );
+    let base = data.as_ptr().cast::<i32>();
+    let mut done = 0;
+    while done + LANES <= sources.len() {
+        let src = sources.as_ptr().add(done).cast::<f64>();
+        // (x, y) pairs of pixels 0-1, 2-3, 4-5, 6-7.
+        let p01 = _mm256_loadu_pd(src);
+        let p23 = _mm256_loadu_pd(src.add(4));
+        let p45 = _mm256_loadu_pd(src.add(8));
+        let p67 = _mm256_loadu_pd(src.add(12));
+        // x0 x2 x1 x3 / y0 y2 y1 y3 and the same for 4-7: lane order fixed below.
+        let xa = _mm256_unpacklo_pd(p01, p23);
+        let ya = _mm256_unpackhi_pd(p01, p23);
+        let xb = _mm256_unpacklo_pd(p45, p67);
+        let yb = _mm256_unpackhi_pd(p45, p67);
+        let fixed = |v: __m256d| {
+            // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
+            // beyond i32 become i32::MIN and fail the interior test).
+            let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+            let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
+            _mm256_cvttpd_epi32(q)
+        };
+        // Lane order 0 2 1 3 | 4 6 5 7, restored by one permute.
+        let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
+        let qx = _mm256_permutevar8x32_epi32(_mm256_setr_m128i(fixed(xa), fixed(xb)), order);
+        let qy = _mm256_permutevar8x32_epi32(_mm256_setr_m128i(fixed(ya), fixed(yb)), order);
+        let x0 = _mm256_srai_epi32(qx, WEIGHT_BITS as i32);
+        let y0 = _mm256_srai_epi32(qy, WEIGHT_BITS as i32);
+        let inside = _mm256_and_si256(
+            _mm256_and_si256(
+                _mm256_cmpgt_epi32(x0, minus_one),
+                _mm256_cmpgt_epi32(x_end, x0),
+            ),
+            _mm256_and_si256(
+                _mm256_cmpgt_epi32(y0, minus_one),
+                _mm256_cmpgt_epi32(y_end, y0),
+            ),
+        );
+        if _mm256_movemask_epi8(inside) != -1 {
+            break;
+        }
+        let wx = _mm256_and_si256(qx, frac_mask);
+        let wy = _mm256_and_si256(qy, frac_mask);
+        // (1 - w) | w << 16 for madd: both fit i16.
+        let wxp = _mm256_or_si256(_mm256_sub_epi32(one, wx), _mm256_slli_epi32(wx, 16));
+        let wyp = _mm256_or_si256(_mm256_sub_epi32(one, wy), _mm256_slli_epi32(wy, 16));
+        let top = _mm256_add_epi32(
+            _mm256_mullo_epi32(y0, row_bytes),
+            _mm256_add_epi32(x0, _mm256_add_epi32(x0, x0)),
+        );
+        let bottom = _mm256_add_epi32(top, row_bytes);
+        let two = _mm256_set1_epi32(2);
+        // SAFETY (gathers): every offset reads 4 bytes within the 6-byte tap pair of an
+        // interior pixel, inside `data` (checked above).
+        let t0 = _mm256_i32gather_epi32::<1>(base, top);
+        let t2 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(top, two));
+        let b0 = _mm256_i32gather_epi32::<1>(base, bottom);
+        let b2 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(bottom, two));
+        let channel = |lo: __m256i, hi: __m256i| {
+            // Horizontal lerp per row, >> 4 to 16 bits, vertical lerp, rounded.
+            let h_top = _mm256_srli_epi32(_mm256_madd_epi16(lo, wxp), HORIZONTAL_SHIFT as i32);
+            let h_bottom = _mm256_srli_epi32(_mm256_madd_epi16(hi, wxp), HORIZONTAL_SHIFT as i32);
+            let pair = _mm256_or_si256(h_top, _mm256_slli_epi32(h_bottom, 16));
+            let v = _mm256_add_epi32(_mm256_madd_epi16(pair, wyp), round);
+            _mm256_srli_epi32(v, BLEND_SHIFT as i32)
+        };
+        let r = channel(_mm256_shuffle_epi8(t0, red), _mm256_shuffle_epi8(b0, red));
+        let g = channel(
+            _mm256_or_si256(
+                _mm256_shuffle_epi8(t0, green_lo),
+                _mm256_shuffle_epi8(t2, green_hi),
+            ),
+            _mm256_or_si256(
+                _mm256_shuffle_epi8(b0, green_lo),
+                _mm256_shuffle_epi8(b2, green_hi),
+            ),
+        );
+        let b = channel(_mm256_shuffle_epi8(t2, blue), _mm256_shuffle_epi8(b2, blue));
+        let rgb = _mm256_or_si256(
+            r,
+            _mm256_or_si256(_mm256_slli_epi32(g, 8), _mm256_slli_epi32(b, 16)),
+        );
+        let packed = _mm256_shuffle_epi8(rgb, pack);
+        let mut bytes = [0u8; 32];
+        _mm256_storeu_si256(bytes.as_mut_ptr().cast(), packed);
+        let dst = &mut out[done * CHANNELS..(done + LANES) * CHANNELS];
+        dst[..12].copy_from_slice(&bytes[..12]);
+        dst[12..].copy_from_slice(&bytes[16..28]);
+        done += LANES;
+    }
+    done
+}

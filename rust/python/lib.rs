@@ -1,0 +1,21 @@
+//! `elasticwarp._core`: the thin pyo3 layer over `elasticwarp-core`. It validates what it
+//! receives, releases the GIL for the kernels and returns new numpy arrays; the public API is
+//! `python/elasticwarp/__init__.py`.
+
+mod arrays;
+mod errors;
+mod field;
+mod rotate;
+mod threads;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<field::PyField>()?;
+    m.add_function(wrap_pyfunction!(rotate::rotate_image, m)?)?;
+    m.add_function(wrap_pyfunction!(threads::set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(threads::get_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(threads::_reset_after_fork, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,154 @@
+"""The ablation grid end to end on tiny settings: outputs, their schema, and resuming."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import cv2
+import pytest
+import torch
+
+from fashionnet import experiment as ex
+from fashionnet.data.labels import LANDMARK_NAMES
+from fashionnet.metrics import LANDMARK_TITLES
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+INLAB = SHARED_DATA / "inlab-sample"
+TINY = dataclasses.replace(
+    ex.QUICK,
+    synthetic_n=16,
+    robotic_n=8,
+    synthetic_size=64,
+    input_size=32,
+    width=0.125,
+    batch_size=8,
+    epochs1=1,
+    epochs2=1,
+    overlays=1,
+)
+CELLS = ["baseline-R+EW-s0", "paper-R+EW-s0"]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def ablation(tmp_path_factory):
+    """One tiny grid (2 settings x 1 seed, the cells in 2 processes) and its rerun."""
+    root = tmp_path_factory.mktemp("ablation")
+    inlab = INLAB if (INLAB / "info.csv").is_file() else None
+    kwargs = dict(
+        models=["baseline", "paper"],
+        augs=["R+EW"],
+        seeds=[0],
+        inlab=inlab,
+        use_default_inlab=False,
+        cache_dir=root / "cache",
+        device="cpu",
+        progress=False,
+        echo=lambda line: None,
+    )
+    first = ex.run_ablation(root / "out", TINY, jobs=2, **kwargs)
+    stamps = {
+        name: (root / "out" / "runs" / name / ex.CELL_JSON).stat().st_mtime_ns for name in CELLS
+    }
+    second = ex.run_ablation(root / "out", TINY, jobs=1, **kwargs)
+    return first, second, stamps, inlab
+
+
+def test_grid_trains_every_cell_then_rerun_skips_them(ablation):
+    first, second, stamps, _ = ablation
+    assert sorted(first.trained) == CELLS and first.skipped == []
+    assert second.trained == [] and second.skipped == CELLS
+    for name, stamp in stamps.items():
+        assert (first.out_dir / "runs" / name / ex.CELL_JSON).stat().st_mtime_ns == stamp
+    assert second.report["cells"] == first.report["cells"]
+
+
+def test_json_schema(ablation):
+    first, _, _, inlab = ablation
+    report = json.loads((first.out_dir / ex.ABLATION_JSON).read_text(encoding="utf-8"))
+    assert report["schema_version"] == ex.SCHEMA_VERSION
+    assert report["settings"] == TINY.to_dict()
+    assert report["grid"] == CELLS and report["seeds"] == [0]
+    assert report["warp"]["peak_relative"] == pytest.approx(24.867959858 / 224, rel=1e-6)
+    assert {"cpu", "cpus", "torch", "device"} <= set(report["machine"])
+    assert report["timing"]["wall_seconds"] > 0
+    assert [c["name"] for c in report["cells"]] == CELLS
+    for cell in report["cells"]:
+        for name in ("upright_test", "robotic"):
+            metrics = cell[name]
+            assert set(metrics["ne"]) == {*LANDMARK_NAMES, "mean"}
+            assert 0 <= metrics["top1"] <= metrics["top3"] <= 1
+        assert cell["robotic"]["n_images"] == TINY.robotic_n
+        if inlab is None:
+            assert cell["inlab"] is None
+        else:
+            assert cell["inlab"]["n_images"] == 10
+            assert set(cell["inlab"]["masked_classes"]) >= set(ex.INLAB_CLASSES)
+    assert list(report["summary"]) == ["baseline-R+EW", "paper-R+EW"]
+    for entry, cell in zip(report["summary"].values(), report["cells"], strict=True):
+        stat = entry["robotic"]["ne"]["mean"]
+        assert stat == {"mean": cell["robotic"]["ne"]["mean"], "std": None,
+                        "values": [cell["robotic"]["ne"]["mean"]]}  # fmt: skip
+        assert entry["robotic"]["top1"]["mean"] == cell["robotic"]["top1"]
+
+
+def _table_rows(text: str, header_start: str) -> list[list[str]]:
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header_start))
+    rows = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows
+
+
+def test_markdown_tables_in_the_papers_layout(ablation):
+    first, _, _, inlab = ablation
+    text = (first.out_dir / ex.ABLATION_MD).read_text(encoding="utf-8")
+    assert "## Synthetic robotic test set (8 images)" in text
+    header = "| Method (trained on synthetic upright) |"
+    rows = _table_rows(text.split("## Synthetic robotic test set")[1], header)
+    assert rows[0][1:] == [*LANDMARK_TITLES, "Avg."]
+    assert [r[0] for r in rows[2:]] == ["Liu & Lu R & EW", "Ours R & EW"]
+    robotic = {c["name"]: c["robotic"] for c in first.report["cells"]}
+    assert rows[2][-1] == f"{robotic['baseline-R+EW-s0']['ne']['mean']:.4f}"
+    assert rows[3][-1] == f"{robotic['paper-R+EW-s0']['ne']['mean']:.4f}"
+    if inlab is None:
+        assert "## In-lab images" not in text
+        assert "in-lab test skipped" in text
+    else:
+        section = text.split("## In-lab images")[1]
+        per_class = _table_rows(section, "| Method | Hoodie top-1 | Jacket top-1 |")
+        assert per_class[0] == ["Method", *(f"{c} top-1" for c in ex.INLAB_CLASSES),
+                                "Overall top-1"]  # fmt: skip
+        assert per_class[2][1] == "n/a"  # the sample has no hoodie
+        assert len(per_class) == 4
+
+
+def test_figures_are_written(ablation):
+    first, _, _, inlab = ablation
+    chart = first.out_dir / ex.ABLATION_PNG
+    assert chart.read_bytes()[:8] == PNG_SIGNATURE
+    height, width = cv2.imread(str(chart)).shape[:2]
+    assert width > 500 and height > 200
+    overlays = sorted(p.name for p in (first.out_dir / ex.OVERLAYS_DIR).glob("*.png"))
+    sets = ["inlab", "robotic"] if inlab is not None else ["robotic"]
+    assert overlays == sorted(f"{cell}-{s}-0.png" for cell in CELLS for s in sets)
+
+
+def test_other_settings_in_the_same_folder_are_refused(ablation):
+    first, _, _, _ = ablation
+    other = dataclasses.replace(TINY, epochs1=2)
+    with pytest.raises(ValueError, match="epochs1: 1 != 2"):
+        ex.run_ablation(first.out_dir, other, models=["paper"], augs=["none"], seeds=[0])

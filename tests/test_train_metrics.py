@@ -1,0 +1,241 @@
+"""Metrics of SPEC §2.4 on hand-computed cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fashionnet import metrics
+from fashionnet.data.labels import (
+    CATEGORY_INDEX,
+    CTU_CATEGORY_SETS,
+    LANDMARK_NAMES,
+    NUM_CATEGORIES,
+    category_set_mask,
+)
+
+
+def _batch(landmarks, visible, categories, sets=None, attributes=None):
+    n = len(categories)
+    if sets is None:
+        sets = np.stack(
+            [category_set_mask([c]) if c >= 0 else np.zeros(50, bool) for c in categories]
+        )
+    batch = {
+        "landmarks": torch.tensor(landmarks, dtype=torch.float32),
+        "visible": torch.tensor(visible, dtype=torch.bool),
+        "category": torch.tensor(categories, dtype=torch.long),
+        "category_set": torch.from_numpy(np.asarray(sets, dtype=bool)),
+    }
+    if attributes is not None:
+        batch["attributes"] = torch.as_tensor(attributes, dtype=torch.float32)
+    assert batch["landmarks"].shape == (n, 8, 2)
+    return batch
+
+
+def test_landmark_errors_normalise_x_by_width_and_y_by_height():
+    pred = torch.zeros(1, 2, 2)
+    target = torch.tensor([[[3.0, 4.0], [10.0, 0.0]]])
+    visible = torch.tensor([[True, False]])
+    errors = metrics.landmark_errors(pred, target, visible, width=10, height=20)
+    assert errors[0, 0].item() == pytest.approx(math.hypot(0.3, 0.2))
+    assert math.isnan(errors[0, 1].item())
+
+
+def test_ne_averages_visible_only_and_skips_slots_without_visible_landmarks():
+    # Input 100 x 100. Slot 0: visible in both samples, errors 0.1 and 0.3 -> 0.2.
+    # Slot 1: visible only in sample 0 with error 0.05; sample 1 is off by 50 px but invisible.
+    # Slots 2..7: never visible -> None, excluded from the mean.
+    target = np.zeros((2, 8, 2))
+    pred = np.zeros((2, 8, 2))
+    pred[0, 0] = (10, 0)
+    pred[1, 0] = (0, 30)
+    pred[0, 1] = (3, 4)
+    pred[1, 1] = (50, 0)
+    visible = np.zeros((2, 8), bool)
+    visible[:, 0] = True
+    visible[0, 1] = True
+    acc = metrics.EvaluationAccumulator(width=100, height=100)
+    batch = _batch(target, visible, [0, 1])
+    acc.update(torch.tensor(pred), torch.zeros(2, 50), None, batch)
+    result = acc.compute()
+    assert result["ne"]["collar_left"] == pytest.approx(0.2)
+    assert result["ne"]["collar_right"] == pytest.approx(0.05)
+    for name in LANDMARK_NAMES[2:]:
+        assert result["ne"][name] is None
+    assert result["ne"]["mean"] == pytest.approx((0.2 + 0.05) / 2)
+    assert result["n_images"] == 2
+
+
+def test_symmetric_scoring_takes_the_better_of_prediction_and_swapped_prediction():
+    target = np.zeros((1, 8, 2))
+    target[0, 0] = (10, 50)  # collar left
+    target[0, 1] = (90, 50)  # collar right
+    pred = target.copy()
+    pred[0, [0, 1]] = pred[0, [1, 0]]  # left/right confused, as in a mirrored robot view
+    visible = np.zeros((1, 8), bool)
+    visible[0, :2] = True
+    batch = _batch(target, visible, [0])
+    plain = metrics.EvaluationAccumulator(width=100, height=100)
+    symmetric = metrics.EvaluationAccumulator(width=100, height=100, symmetric=True)
+    for acc in (plain, symmetric):
+        acc.update(torch.tensor(pred), torch.zeros(1, 50), None, batch)
+    assert plain.compute()["ne"]["mean"] == pytest.approx(0.8)
+    assert symmetric.compute()["ne"]["mean"] == pytest.approx(0.0)
+    assert symmetric.compute()["symmetric"] is True
+
+
+def test_topk_hits_hand_computed():
+    logits = torch.tensor([[0.0, 3.0, 2.0, 1.0], [5.0, 4.0, 3.0, 2.0]])
+    sets = torch.tensor([[False, False, False, True], [False, True, False, False]])
+    hits = metrics.topk_hits(logits, sets, ks=(1, 2, 3))
+    # sample 0: ranking 1, 2, 3, 0 -> class 3 is third; sample 1: ranking 0, 1 -> second.
+    assert hits.tolist() == [[False, False, True], [False, True, True]]
+
+
+def test_masking_removes_classes_outside_the_target_mapping():
+    logits = torch.tensor([[9.0, 3.0, 2.0, 1.0]])
+    sets = torch.tensor([[False, False, True, False]])
+    allowed = torch.tensor([False, True, True, False])
+    # Unmasked, class 0 then 1 lead; masked to {1, 2}, class 2 is second.
+    assert metrics.topk_hits(logits, sets, ks=(1, 2)).tolist() == [[False, False]]
+    assert metrics.topk_hits(logits, sets, ks=(1, 2), allowed=allowed).tolist() == [[False, True]]
+
+
+def test_masked_cross_dataset_accuracy_with_ctu_sets_and_unscored_towels():
+    tee, sweater, dress = (CATEGORY_INDEX[n] for n in ("Tee", "Sweater", "Dress"))
+    sets = np.stack(
+        [
+            category_set_mask(CTU_CATEGORY_SETS["tshirt-long"]),  # Cardigan, Sweater, Tee
+            category_set_mask(CTU_CATEGORY_SETS["tshirt"]),  # Tee
+            category_set_mask(CTU_CATEGORY_SETS["towel"]),  # empty: not scored
+        ]
+    )
+    logits = torch.full((3, NUM_CATEGORIES), -5.0)
+    logits[0, dress] = 9.0  # Dress is not in CTU's mapping: masked away ...
+    logits[0, sweater] = 8.0  # ... so Sweater is top-1: right for tshirt-long
+    logits[1, sweater] = 8.0  # Sweater top-1 for a tshirt: wrong at top-1
+    logits[1, tee] = 7.0  # Tee second: right at top-3
+    logits[2, tee] = 9.0
+    batch = _batch(np.zeros((3, 8, 2)), np.zeros((3, 8), bool), [-1, -1, -1], sets)
+    allowed = torch.from_numpy(category_set_mask(set().union(*CTU_CATEGORY_SETS.values())))
+    acc = metrics.EvaluationAccumulator(width=64, height=64, allowed=allowed)
+    acc.update(torch.zeros(3, 8, 2), logits, None, batch)
+    result = acc.compute()
+    assert result["n_images"] == 3
+    assert result["n_scored"] == 2
+    assert result["top1"] == pytest.approx(0.5)
+    assert result["top3"] == pytest.approx(1.0)
+    assert result["per_class"] == {
+        "tshirt": {"n": 1, "top1": 0.0, "top3": 1.0},
+        "tshirt-long": {"n": 1, "top1": 1.0, "top3": 1.0},
+    }
+    assert "Dress" not in result["masked_classes"]
+    assert all(v is None for k, v in result["ne"].items())
+
+
+def test_dataset_mask_is_the_union_of_the_seen_sets():
+    logits = torch.zeros(2, NUM_CATEGORIES)
+    logits[:, 0] = 10.0  # class 0 never occurs in the data
+    logits[:, 1] = 5.0
+    batch = _batch(np.zeros((2, 8, 2)), np.zeros((2, 8), bool), [1, 2])
+    acc = metrics.EvaluationAccumulator(width=32, height=32, allowed="dataset")
+    acc.update(torch.zeros(2, 8, 2), logits, None, batch)
+    result = acc.compute()
+    assert result["masked_classes"] == ["Blazer", "Blouse"]
+    assert result["top1"] == pytest.approx(0.5)  # sample 0 (Blazer) right, sample 1 wrong
+    assert result["top3"] == pytest.approx(1.0)
+    unmasked = metrics.EvaluationAccumulator(width=32, height=32)
+    unmasked.update(torch.zeros(2, 8, 2), logits, None, batch)
+    assert unmasked.compute()["top1"] == 0.0
+
+
+def test_attribute_recall_is_hits_over_positives_summed_over_images():
+    logits = torch.tensor(
+        [
+            [5.0, 4.0, 3.0, 2.0, 1.0, 0.0],
+            [0.0, 1.0, 2.0, 3.0, 4.0, 5.0],
+            [1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+        ]
+    )
+    labels = torch.tensor(
+        [
+            [1, 0, 0, 1, 0, 1],  # top-3 = {0,1,2}: 1 hit of 3; top-5 adds 3: 2 hits
+            [1, 0, 0, 0, 0, 0],  # top-3 = {5,4,3}: 0 of 1; top-5 = {5..1}: 0
+            [-1, -1, -1, -1, -1, -1],  # unlabelled: not scored
+        ],
+        dtype=torch.float32,
+    )
+    hits, positives = metrics.attribute_hits(logits, labels)
+    assert hits[:2].tolist() == [[1, 2], [0, 0]]
+    assert positives.tolist() == [3, 1, 0]
+    batch = _batch(np.zeros((3, 8, 2)), np.zeros((3, 8), bool), [0, 0, 0], attributes=labels)
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(3, 8, 2), torch.zeros(3, 50), logits, batch)
+    result = acc.compute()
+    assert result["attr_recall@3"] == pytest.approx(1 / 4)
+    assert result["attr_recall@5"] == pytest.approx(2 / 4)
+
+
+def test_no_attribute_keys_without_attribute_labels():
+    batch = _batch(np.zeros((1, 8, 2)), np.zeros((1, 8), bool), [0], attributes=-np.ones((1, 1000)))
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(1, 8, 2), torch.zeros(1, 50), torch.zeros(1, 1000), batch)
+    assert "attr_recall@3" not in acc.compute()
+
+
+def test_merge_of_split_states_equals_one_pass():
+    rng = np.random.default_rng(0)
+    target = rng.uniform(0, 64, (6, 8, 2))
+    pred = rng.uniform(0, 64, (6, 8, 2))
+    visible = rng.random((6, 8)) > 0.3
+    logits = torch.from_numpy(rng.normal(size=(6, 50)))
+    batch = _batch(target, visible, [0, 3, 5, 17, 25, 40])
+    whole = metrics.EvaluationAccumulator(width=64, height=64)
+    whole.update(torch.from_numpy(pred), logits, None, batch)
+    parts = []
+    for rows in (slice(0, 2), slice(2, 6)):
+        part = metrics.EvaluationAccumulator(width=64, height=64)
+        sub = {k: v[rows] for k, v in batch.items()}
+        part.update(torch.from_numpy(pred[rows]), logits[rows], None, sub)
+        parts.append(part.state())
+    merged = metrics.EvaluationAccumulator(width=64, height=64)
+    merged.merge(parts)
+    assert merged.compute() == whole.compute()
+
+
+def test_report_prints_the_paper_tables():
+    batch = _batch(np.zeros((1, 8, 2)), np.ones((1, 8), bool), [CATEGORY_INDEX["Tee"]])
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(1, 8, 2), torch.zeros(1, 50), None, batch)
+    text = metrics.report(acc.compute(), label="Ours")
+    assert "| Method | L.Collar | R.Collar |" in text
+    assert "| Ours | 0.0000 |" in text
+    assert "Tee top-1" in text and "Overall top-3" in text
+    assert "L.Hem" in metrics.report(acc.compute(), fmt="plain")
+
+
+def test_bad_inputs_raise_with_the_value_seen():
+    with pytest.raises(ValueError, match="same"):
+        metrics.landmark_errors(torch.zeros(1, 8, 2), torch.zeros(1, 7, 2), torch.ones(1, 8), 8, 8)
+    with pytest.raises(TypeError, match="list"):
+        metrics.topk_hits([[1.0]], torch.ones(1, 1, dtype=torch.bool))
+    with pytest.raises(ValueError, match="allowed"):
+        metrics.topk_hits(
+            torch.zeros(1, 3), torch.ones(1, 3, dtype=torch.bool), allowed=torch.zeros(3)
+        )
+
+
+def test_merge_accepts_a_process_that_saw_no_samples():
+    # a DDP rank whose validation shard is empty contributes empty arrays
+    batch = _batch(np.zeros((2, 8, 2)), np.ones((2, 8), bool), [0, 1])
+    seen = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True)
+    seen.update(torch.ones(2, 8, 2), torch.zeros(2, 50), None, batch)
+    empty = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True)
+    merged = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True)
+    merged.merge([empty.state(), seen.state()])
+    assert merged.compute() == seen.compute()
+    assert merged.compute()["ne"]["mean"] == pytest.approx(2**0.5 / 32)
