@@ -13,6 +13,7 @@ import pytest
 import torch
 import torchvision
 
+import elasticwarp
 from fashionnet.transforms import (
     BBoxCrop,
     Compose,
@@ -226,16 +227,18 @@ def test_bad_arguments(factory, message):
         factory()
 
 
-def test_elastic_image_backends_agree():
+def test_elastic_warp_is_elasticwarp_warp_with_the_drawn_seed():
     ys, xs = np.mgrid[0:H, 0:W]
     smooth = np.stack([xs * 2, ys * 2, 128 + 60 * np.sin(xs / 9.0) * np.cos(ys / 7.0)], -1)
     sample = make_sample(image=np.clip(smooth, 0, 255).astype(np.uint8))
     for border in ("constant", "replicate", "reflect"):
-        fast = ElasticWarp(p=1.0, border=border, fill=30, **ELASTIC)
-        slow = ElasticWarp(p=1.0, border=border, fill=30, image_backend="elasticwarp", **ELASTIC)
-        params = fast.get_params(sample, np.random.default_rng(4))
-        a, b = fast.apply(sample, params), slow.apply(sample, params)
-        np.testing.assert_array_equal(a["landmarks"], b["landmarks"])
-        diff = np.abs(a["image"].astype(int) - b["image"].astype(int))
-        assert diff.max() <= 1, (border, diff.max())
-        assert not np.array_equal(a["image"], sample["image"])
+        transform = ElasticWarp(p=1.0, border=border, fill=30, **ELASTIC)
+        params = transform.get_params(sample, np.random.default_rng(4))
+        out = transform.apply(sample, params)
+        expected = elasticwarp.warp(
+            sample["image"], sample["landmarks"], seed=params["seed"], border=border, fill=30,
+            n_points=transform.n_points, alpha=transform.alpha, sigma=transform.sigma,
+        )  # fmt: skip
+        np.testing.assert_array_equal(out["image"], expected.image)
+        np.testing.assert_array_equal(out["landmarks"], expected.landmarks)
+        assert not np.array_equal(out["image"], sample["image"])

@@ -30,11 +30,7 @@ DEFAULT_HEATMAP_SIGMA = 5.0  # px of the network input, as fashionnet.losses
 SEED_BITS = 63
 PRESETS = ("none", "R", "EW", "R+EW")
 PRESET_ALIASES = {"R&EW": "R+EW", "R & EW": "R+EW"}
-CV2_BORDERS = {
-    "constant": cv2.BORDER_CONSTANT,
-    "replicate": cv2.BORDER_REPLICATE,
-    "reflect": cv2.BORDER_REFLECT_101,
-}
+WARP_BORDERS = ("constant", "replicate", "reflect")  # elasticwarp's border modes
 
 
 def _check_probability(p) -> float:
@@ -252,9 +248,8 @@ class ElasticWarp(Transform):
     seed drawn from the rng (the same field as ``elasticwarp.warp(seed=...)``) and landmarks
     from ``field.warp_landmarks(method=...)``; occluded (in-picture but not visible)
     landmarks are tracked too, and a landmark whose content leaves the frame loses visible and
-    in_picture. The image is remapped by ``image_backend``: "opencv" (cv2.remap with the
-    field: within 1 grey level of elasticwarp's remap and about 3.5x faster single-threaded)
-    or "elasticwarp" (``field.warp_image``). The bbox is left as it is.
+    in_picture. The image is remapped by ``field.warp_image`` (the same image as
+    ``elasticwarp.warp``). The bbox is left as it is.
     """
 
     def __init__(
@@ -266,7 +261,6 @@ class ElasticWarp(Transform):
         method: str = "exact",
         border: str = "constant",
         fill: float = 0,
-        image_backend: str = "opencv",
     ):
         self.p = _check_probability(p)
         if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 0:
@@ -279,15 +273,10 @@ class ElasticWarp(Transform):
         if method not in ("exact", "paper"):
             raise ValueError(f"method must be 'exact' or 'paper', got {method!r}")
         self.method = method
-        if border not in CV2_BORDERS:
-            raise ValueError(f"border must be one of {tuple(CV2_BORDERS)}, got {border!r}")
+        if border not in WARP_BORDERS:
+            raise ValueError(f"border must be one of {WARP_BORDERS}, got {border!r}")
         self.border = border
         self.fill = fill
-        if image_backend not in ("opencv", "elasticwarp"):
-            raise ValueError(
-                f"image_backend must be 'opencv' or 'elasticwarp', got {image_backend!r}"
-            )
-        self.image_backend = image_backend
 
     def get_params(self, sample, rng):
         applied = bool(rng.random() < self.p)
@@ -302,16 +291,7 @@ class ElasticWarp(Transform):
             height, width, n_points=self.n_points, alpha=self.alpha, sigma=self.sigma,
             seed=params["seed"],
         )  # fmt: skip
-        if self.image_backend == "opencv":
-            xs = np.arange(width, dtype=np.float32)
-            ys = np.arange(height, dtype=np.float32)
-            warped = cv2.remap(
-                image, xs[None, :] + field.dx, ys[:, None] + field.dy, cv2.INTER_LINEAR,
-                borderMode=CV2_BORDERS[self.border], borderValue=_border_value(self.fill),
-            )  # fmt: skip
-            warped = warped.reshape(image.shape)
-        else:
-            warped = field.warp_image(image, border=self.border, fill=self.fill)
+        warped = field.warp_image(image, border=self.border, fill=self.fill)
         points, ok = field.warp_landmarks(
             sample["landmarks"], sample["in_picture"], method=self.method
         )
@@ -323,10 +303,6 @@ class ElasticWarp(Transform):
         out["in_picture"] = kept
         out["visible"] = sample["visible"] & kept
         return out
-
-
-def _border_value(fill) -> tuple[float, float, float, float]:
-    return (float(fill),) * 4
 
 
 class HeatmapTargets(Transform):

@@ -12,7 +12,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::arrays::{contiguous, extract_image, image_dims, new_array, rows2, AnyImage, Pixel};
-use crate::errors::to_py;
+use crate::errors::{detached, to_py};
 
 /// Output landmarks (K, 2) and their visibility (K,).
 type Recovered<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>);
@@ -52,12 +52,10 @@ fn warp_typed<'py, T: Pixel>(
     let data = contiguous(&array);
     let data: &[T] = &data;
     let executor = Executor::configured().map_err(to_py)?;
-    let out = py
-        .detach(|| {
-            let image = Image::new(data, h, w, c)?;
-            warp_image(image, field, border, fill, &executor)
-        })
-        .map_err(to_py)?;
+    let out = detached(py, || {
+        let image = Image::new(data, h, w, c)?;
+        warp_image(image, field, border, fill, &executor)
+    })?;
     Ok(new_array(py, &shape, out)?.into_any())
 }
 
@@ -75,14 +73,13 @@ impl PyField {
         seed: u64,
     ) -> PyResult<Self> {
         let executor = Executor::configured().map_err(to_py)?;
-        py.detach(|| {
+        detached(py, || {
             let impulses = sample_impulses(height, width, n_points, alpha, seed)?;
             let field = DisplacementField::from_impulses(
                 height, width, &impulses, alpha, sigma, &executor,
             )?;
             Ok(PyField { field, impulses })
         })
-        .map_err(to_py)
     }
 
     /// Evaluates the field of given impulses: points (n, 2) as (x, y), values (n, 2) as (u, v).
@@ -101,13 +98,12 @@ impl PyField {
             values: rows2("values", &values)?,
         };
         let executor = Executor::configured().map_err(to_py)?;
-        py.detach(|| {
+        detached(py, || {
             let field = DisplacementField::from_impulses(
                 height, width, &impulses, alpha, sigma, &executor,
             )?;
             Ok(PyField { field, impulses })
         })
-        .map_err(to_py)
     }
 
     /// Wraps copies of float32 (H, W) arrays dx, dy (finite, same shape).
@@ -208,9 +204,9 @@ impl PyField {
         };
         let executor = Executor::configured().map_err(to_py)?;
         let field = &self.field;
-        let recovered = py
-            .detach(|| recover_landmarks(field, &marks, &visible, method, max_residual, &executor))
-            .map_err(to_py)?;
+        let recovered = detached(py, || {
+            recover_landmarks(field, &marks, &visible, method, max_residual, &executor)
+        })?;
         let points: Vec<[f64; 2]> = recovered.iter().map(|r| r.point).collect();
         let flags: Vec<bool> = recovered.iter().map(|r| r.visible).collect();
         Ok((array2(py, &points)?, flags.into_pyarray(py)))

@@ -9,7 +9,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::arrays::{contiguous, extract_image, image_dims, new_array, rows2, AnyImage, Pixel};
-use crate::errors::to_py;
+use crate::errors::{detached, to_py};
 
 type Rotated<'py> = (
     Bound<'py, PyAny>,
@@ -30,12 +30,10 @@ fn rotate_typed<'py, T: Pixel>(
     let data = contiguous(&array);
     let data: &[T] = &data;
     let executor = Executor::configured().map_err(to_py)?;
-    let out = py
-        .detach(|| {
-            let image = Image::new(data, h, w, c)?;
-            rotate(image, rotation, border, fill, &executor)
-        })
-        .map_err(to_py)?;
+    let out = detached(py, || {
+        let image = Image::new(data, h, w, c)?;
+        rotate(image, rotation, border, fill, &executor)
+    })?;
     let mut out_shape = vec![rotation.height, rotation.width];
     out_shape.extend_from_slice(&shape[2..]);
     Ok(new_array(py, &out_shape, out)?.into_any())

@@ -3,6 +3,8 @@
 
 use std::f64::consts::PI;
 
+use multiversion::multiversion;
+
 use crate::error::{try_filled, Error, Result};
 use crate::parallel::Executor;
 
@@ -54,6 +56,53 @@ pub(crate) fn check_size(height: usize, width: usize) -> Result<usize> {
             format!("image of {height} x {width} exceeds {MAX_PIXELS} pixels"),
         )),
     }
+}
+
+/// One row of the field: `row[x] = sum_i (wu_i, wv_i) * columns[i][x]` for the row's
+/// `(i, wu_i, wv_i)`, accumulated in f64 in impulse order. Compiled for AVX2 as well (picked at
+/// run time); it has no fused multiply-adds, so every version gives the same bits.
+#[multiversion(targets("x86_64+avx2"))]
+fn evaluate_row(
+    weights: &[(usize, f64, f64)],
+    columns: &[f64],
+    width: usize,
+    row: &mut [[f32; 2]],
+) {
+    for (start, out) in (0..width).step_by(ROW_CHUNK).zip(row.chunks_mut(ROW_CHUNK)) {
+        let mut acc_x = [0.0f64; ROW_CHUNK];
+        let mut acc_y = [0.0f64; ROW_CHUNK];
+        let len = out.len();
+        for &(i, wu, wv) in weights {
+            let col = &columns[i * width + start..i * width + start + len];
+            for ((ax, ay), c) in acc_x.iter_mut().zip(acc_y.iter_mut()).zip(col) {
+                *ax += wu * c;
+                *ay += wv * c;
+            }
+        }
+        for ((o, ax), ay) in out.iter_mut().zip(&acc_x).zip(&acc_y) {
+            *o = [*ax as f32, *ay as f32];
+        }
+    }
+}
+
+/// Lane-wise "all finite" flags and per-axis maxima of |d| (max is exact, so the order does
+/// not matter; lanes let the compiler vectorise the scan, also for AVX2).
+#[multiversion(targets("x86_64+avx2"))]
+fn scan_lanes(d: &[[f32; 2]]) -> ([bool; SCAN_LANES], [[f32; 2]; SCAN_LANES]) {
+    let mut finite = [true; SCAN_LANES];
+    let mut max = [[0.0f32; 2]; SCAN_LANES];
+    let chunks = d.chunks_exact(SCAN_LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks.chain([rest]) {
+        for ((v, ok), m) in chunk.iter().zip(&mut finite).zip(&mut max) {
+            for k in 0..2 {
+                let a = v[k].abs();
+                *ok &= a <= f32::MAX;
+                m[k] = if a > m[k] { a } else { m[k] };
+            }
+        }
+    }
+    (finite, max)
 }
 
 impl DisplacementField {
@@ -125,21 +174,7 @@ impl DisplacementField {
                     (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
                 })
                 .collect();
-            for (start, out) in (0..width).step_by(ROW_CHUNK).zip(row.chunks_mut(ROW_CHUNK)) {
-                let mut acc_x = [0.0f64; ROW_CHUNK];
-                let mut acc_y = [0.0f64; ROW_CHUNK];
-                let len = out.len();
-                for &(i, wu, wv) in &weights {
-                    let col = &columns[i * width + start..i * width + start + len];
-                    for ((ax, ay), c) in acc_x.iter_mut().zip(acc_y.iter_mut()).zip(col) {
-                        *ax += wu * c;
-                        *ay += wv * c;
-                    }
-                }
-                for ((o, ax), ay) in out.iter_mut().zip(&acc_x).zip(&acc_y) {
-                    *o = [*ax as f32, *ay as f32];
-                }
-            }
+            evaluate_row(&weights, &columns, width, row);
         });
         Self::from_interleaved(height, width, d).map_err(|_| {
             Error::invalid(
@@ -151,21 +186,7 @@ impl DisplacementField {
 
     /// Checks that every displacement is finite and records the per-axis bound.
     fn from_interleaved(height: usize, width: usize, d: Vec<[f32; 2]>) -> Result<Self> {
-        // Lane-wise accumulators (max is exact, so the order does not matter) let the
-        // compiler vectorise the scan.
-        let mut finite = [true; SCAN_LANES];
-        let mut max = [[0.0f32; 2]; SCAN_LANES];
-        let chunks = d.chunks_exact(SCAN_LANES);
-        let rest = chunks.remainder();
-        for chunk in chunks.chain([rest]) {
-            for ((v, ok), m) in chunk.iter().zip(&mut finite).zip(&mut max) {
-                for k in 0..2 {
-                    let a = v[k].abs();
-                    *ok &= a <= f32::MAX;
-                    m[k] = if a > m[k] { a } else { m[k] };
-                }
-            }
-        }
+        let (finite, max) = scan_lanes(&d);
         let finite = finite.iter().all(|&ok| ok);
         let lane_max = |k: usize| {
             max.iter()

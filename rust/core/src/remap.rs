@@ -12,6 +12,8 @@
 
 use std::ops::{Add, Mul, Sub};
 
+use multiversion::multiversion;
+
 use crate::error::{try_filled, Error, Result};
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
@@ -421,11 +423,18 @@ impl SourceMap for ElasticMap<'_> {
     fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
         let start = y * self.0.width() + x_start;
         let row = &self.0.displacements()[start..start + out.len()];
-        // Through i64: a single conversion instruction, unlike usize -> f64.
-        let y = y as i64 as f64;
-        for (i, (o, d)) in out.iter_mut().zip(row).enumerate() {
-            *o = [(x_start + i) as i64 as f64 + d[0] as f64, y + d[1] as f64];
-        }
+        displaced_sources(row, x_start, y, out);
+    }
+}
+
+/// `out[i] = (x_start + i + d_i.x, y + d_i.y)` in f64 (exact), also compiled for AVX2.
+#[multiversion(targets("x86_64+avx2"))]
+fn displaced_sources(row: &[[f32; 2]], x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+    // Through i32 (columns < MAX_PIXELS < 2^31): the conversion SSE2/AVX2 vectorise.
+    let y = y as f64;
+    let x_start = x_start as i32;
+    for (i, (o, d)) in out.iter_mut().zip(row).enumerate() {
+        *o = [(x_start + i as i32) as f64 + d[0] as f64, y + d[1] as f64];
     }
 }
 

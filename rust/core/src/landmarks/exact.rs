@@ -7,6 +7,8 @@
 //! (the content left the frame, or the map folds away) the few best pixels and grid-segment
 //! points of the window are refined to a local minimum of the residual instead.
 
+use multiversion::multiversion;
+
 use crate::field::DisplacementField;
 
 /// Residuals at or below this count as exact; exact preimages are ranked by distance to L.
@@ -31,6 +33,108 @@ pub struct Solution {
     pub point: [f64; 2],
     /// |P(point) - L|.
     pub residual: f64,
+}
+
+/// Cells per side of the tiles of [`TileBounds`].
+const TILE: usize = 16;
+
+/// Bounding boxes of the corner images `p + d(p)` of the cells of each `TILE x TILE` tile of
+/// cells (cell `(x0, y0)` has corners `x0..=min(x0 + 1, W - 1)`, likewise in y), so that a
+/// whole tile is skipped when the target is outside its box. Built once per field and
+/// shared by the landmarks of one call.
+pub struct TileBounds {
+    columns: usize,
+    /// `[x_min, x_max, y_min, y_max]` per tile, row-major.
+    boxes: Vec<[f64; 4]>,
+}
+
+impl TileBounds {
+    pub fn new(field: &DisplacementField) -> Self {
+        let (width, height) = (field.width(), field.height());
+        let tiles = |pixels: usize| (pixels - 1).max(1).div_ceil(TILE);
+        let (columns, rows) = (tiles(width), tiles(height));
+        let mut boxes = Vec::with_capacity(columns * rows);
+        // Per pixel column, the bounds over the corner rows of the current tile row.
+        let mut bounds = ColumnBounds::new(width);
+        let d = field.displacements();
+        for y in 0..height {
+            let row = &d[y * width..(y + 1) * width];
+            accumulate_row(row, y, &mut bounds);
+            let tile_row = boxes.len() / columns;
+            if y == (tile_row * TILE + TILE).min(height - 1) {
+                boxes.extend((0..columns).map(|t| bounds.reduce(t * TILE, t * TILE + TILE)));
+                // Row y is also the first corner row of the next tile row.
+                bounds = ColumnBounds::new(width);
+                accumulate_row(row, y, &mut bounds);
+            }
+        }
+        debug_assert_eq!(boxes.len(), columns * rows);
+        TileBounds { columns, boxes }
+    }
+
+    /// Whether the target may lie in the images of tile `(tx, ty)`'s cells.
+    fn may_contain(&self, tx: usize, ty: usize, target: [f64; 2]) -> bool {
+        let b = self.boxes[ty * self.columns + tx];
+        target[0] >= b[0] - FILTER_SLACK
+            && target[0] <= b[1] + FILTER_SLACK
+            && target[1] >= b[2] - FILTER_SLACK
+            && target[1] <= b[3] + FILTER_SLACK
+    }
+}
+
+/// Running per-column minima and maxima of the images `p + d(p)` (one array per bound, so
+/// that the row update vectorises).
+struct ColumnBounds {
+    x_min: Vec<f64>,
+    x_max: Vec<f64>,
+    y_min: Vec<f64>,
+    y_max: Vec<f64>,
+}
+
+impl ColumnBounds {
+    fn new(width: usize) -> Self {
+        let (lo, hi) = (vec![f64::INFINITY; width], vec![f64::NEG_INFINITY; width]);
+        ColumnBounds {
+            x_min: lo.clone(),
+            x_max: hi.clone(),
+            y_min: lo,
+            y_max: hi,
+        }
+    }
+
+    /// `[x_min, x_max, y_min, y_max]` over columns `start..=min(end, W - 1)`.
+    fn reduce(&self, start: usize, end: usize) -> [f64; 4] {
+        let range = start..(end + 1).min(self.x_min.len());
+        let fold = |v: &[f64], init: f64, pick: fn(f64, f64) -> f64| {
+            v[range.clone()].iter().fold(init, |a, &b| pick(a, b))
+        };
+        [
+            fold(&self.x_min, f64::INFINITY, f64::min),
+            fold(&self.x_max, f64::NEG_INFINITY, f64::max),
+            fold(&self.y_min, f64::INFINITY, f64::min),
+            fold(&self.y_max, f64::NEG_INFINITY, f64::max),
+        ]
+    }
+}
+
+/// Folds the images of pixel row `y` into `bounds` (also built for AVX2; min and max are
+/// exact, so every version agrees).
+#[multiversion(targets("x86_64+avx2"))]
+fn accumulate_row(row: &[[f32; 2]], y: usize, bounds: &mut ColumnBounds) {
+    let yf = y as f64;
+    let columns = bounds
+        .x_min
+        .iter_mut()
+        .zip(&mut bounds.x_max)
+        .zip(bounds.y_min.iter_mut().zip(&mut bounds.y_max));
+    for (x, (((x_min, x_max), (y_min, y_max)), v)) in columns.zip(row).enumerate() {
+        // Columns < MAX_PIXELS < 2^31: the i32 conversion (it vectorises) is exact.
+        let (px, py) = ((x as i32) as f64 + v[0] as f64, yf + v[1] as f64);
+        *x_min = if px < *x_min { px } else { *x_min };
+        *x_max = if px > *x_max { px } else { *x_max };
+        *y_min = if py < *y_min { py } else { *y_min };
+        *y_max = if py > *y_max { py } else { *y_max };
+    }
 }
 
 /// One bilinear cell: corner images and the pixel extent.
@@ -198,8 +302,6 @@ struct CellFilter<'a> {
     field: &'a DisplacementField,
     target: [f64; 2],
     x_lo: usize,
-    /// Cells per row.
-    cells: usize,
     /// Image x and y of the pixels of rows y0 and y1 of the current cell row, columns
     /// `x_lo + i` for `i in 0..=cells` (clamped to the last column, like [`Cell::new`]).
     xs: [Vec<f64>; 2],
@@ -228,31 +330,33 @@ impl<'a> CellFilter<'a> {
             field,
             target,
             x_lo,
-            cells,
             xs: [plane(), plane()],
             ys: [plane(), plane()],
             passes: vec![false; cells],
         }
     }
 
-    /// Tests the cells of row `y0` (pixel rows y0 and min(y0 + 1, H - 1)); read the outcome
-    /// with [`Self::may_contain`].
-    fn advance(&mut self, y0: usize) {
-        let (width, last) = (self.field.width(), self.field.width() - 1);
+    /// Tests the cells `first..=last` of row `y0` (pixel rows y0 and min(y0 + 1, H - 1));
+    /// read the outcome with [`Self::may_contain`].
+    fn advance(&mut self, y0: usize, first: usize, last: usize) {
+        let (width, last_column) = (self.field.width(), self.field.width() - 1);
         let y1 = (y0 + 1).min(self.field.height() - 1);
         let d = self.field.displacements();
+        let (lo, hi) = (first - self.x_lo, last - self.x_lo);
         for (k, y) in [y0, y1].into_iter().enumerate() {
             let row = &d[y * width..(y + 1) * width];
             let yf = y as f64;
-            for (i, (px, py)) in self.xs[k].iter_mut().zip(&mut self.ys[k]).enumerate() {
-                let x = (self.x_lo + i).min(last);
+            let xs = &mut self.xs[k][lo..=hi + 1];
+            let ys = &mut self.ys[k][lo..=hi + 1];
+            for (i, (px, py)) in xs.iter_mut().zip(ys).enumerate() {
+                let x = (first + i).min(last_column);
                 *px = x as f64 + row[x][0] as f64;
                 *py = yf + row[x][1] as f64;
             }
         }
         let [tx, ty] = self.target;
         let (xs, ys) = (&self.xs, &self.ys);
-        for (i, pass) in self.passes.iter_mut().enumerate().take(self.cells) {
+        for (i, pass) in self.passes.iter_mut().enumerate().take(hi + 1).skip(lo) {
             let (x_min, x_max) = range4(xs[0][i], xs[0][i + 1], xs[1][i], xs[1][i + 1]);
             let (y_min, y_max) = range4(ys[0][i], ys[0][i + 1], ys[1][i], ys[1][i + 1]);
             *pass = (tx >= x_min - FILTER_SLACK)
@@ -317,9 +421,14 @@ fn window(centre: f64, reach: f64, n: usize) -> (usize, usize) {
     (lo, hi)
 }
 
-/// Point of the domain minimising |p + d(p) - L|, searched within `L +- (bound + margin)`.
-/// `target` must be finite.
-pub fn solve(field: &DisplacementField, target: [f64; 2], margin: f64) -> Solution {
+/// Point of the domain minimising |p + d(p) - L|, searched within `L +- (bound + margin)`;
+/// `tiles` are the field's [`TileBounds`]. `target` must be finite.
+pub fn solve(
+    field: &DisplacementField,
+    tiles: &TileBounds,
+    target: [f64; 2],
+    margin: f64,
+) -> Solution {
     let bound = field.bound();
     let (x_lo, x_hi) = window(target[0], bound[0] + margin, field.width());
     let (y_lo, y_hi) = window(target[1], bound[1] + margin, field.height());
@@ -335,22 +444,43 @@ pub fn solve(field: &DisplacementField, target: [f64; 2], margin: f64) -> Soluti
         keep_better(best, candidate, target);
     };
     let mut candidates = CellFilter::new(field, target, x_lo, cell_x_hi);
-    for y0 in y_lo..=cell_y_hi {
-        candidates.advance(y0);
-        for x0 in x_lo..=cell_x_hi {
-            if !candidates.may_contain(x0) {
+    // Cells lo..=hi in tile `tile` of `count`; the last tile also holds the degenerate cell
+    // of the last pixel (a one-pixel-wide window at the far edge), whose corners are its own.
+    let clip = |tile: usize, count: usize, lo: usize, hi: usize| {
+        let end = if tile + 1 == count {
+            hi
+        } else {
+            hi.min(tile * TILE + TILE - 1)
+        };
+        (lo.max(tile * TILE), end)
+    };
+    let tile_of = |cell: usize, count: usize| (cell / TILE).min(count - 1);
+    let (columns, rows) = (tiles.columns, tiles.boxes.len() / tiles.columns);
+    for ty in tile_of(y_lo, rows)..=tile_of(cell_y_hi, rows) {
+        let (first_row, last_row) = clip(ty, rows, y_lo, cell_y_hi);
+        for tx in tile_of(x_lo, columns)..=tile_of(cell_x_hi, columns) {
+            if !tiles.may_contain(tx, ty, target) {
                 continue;
             }
-            let cell = Cell::new(field, x0, y0);
-            if !cell.may_contain(target) {
-                continue;
-            }
-            let roots = cell.closed_form_roots(target);
-            if roots.is_empty() {
-                consider(&cell, [0.5, 0.5], &mut best);
-            }
-            for root in roots {
-                consider(&cell, root, &mut best);
+            let (first, last) = clip(tx, columns, x_lo, cell_x_hi);
+            for y0 in first_row..=last_row {
+                candidates.advance(y0, first, last);
+                for x0 in first..=last {
+                    if !candidates.may_contain(x0) {
+                        continue;
+                    }
+                    let cell = Cell::new(field, x0, y0);
+                    if !cell.may_contain(target) {
+                        continue;
+                    }
+                    let roots = cell.closed_form_roots(target);
+                    if roots.is_empty() {
+                        consider(&cell, [0.5, 0.5], &mut best);
+                    }
+                    for root in roots {
+                        consider(&cell, root, &mut best);
+                    }
+                }
             }
         }
     }
@@ -445,6 +575,39 @@ mod tests {
     }
 
     #[test]
+    fn tile_pruning_does_not_change_the_solution() {
+        let mut rng = PortableRng::new(5);
+        for seed in 0..20u64 {
+            let (h, w) = (
+                20 + (seed as usize * 7) % 50,
+                17 + (seed as usize * 11) % 60,
+            );
+            let imp = sample_impulses(h, w, 4, 90.0, seed).unwrap();
+            let field =
+                DisplacementField::from_impulses(h, w, &imp, 90.0, 6.0, &Executor::Serial).unwrap();
+            let tiles = TileBounds::new(&field);
+            let everything = TileBounds {
+                columns: tiles.columns,
+                boxes: vec![
+                    [
+                        f64::NEG_INFINITY,
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                        f64::INFINITY
+                    ];
+                    tiles.boxes.len()
+                ],
+            };
+            for _ in 0..20 {
+                let target = [rng.next_f64() * w as f64, rng.next_f64() * h as f64];
+                let pruned = solve(&field, &tiles, target, 2.0);
+                let full = solve(&field, &everything, target, 2.0);
+                assert_eq!(pruned, full, "seed {seed} target {target:?}");
+            }
+        }
+    }
+
+    #[test]
     fn residual_is_tiny_on_random_smooth_fields() {
         let mut rng = PortableRng::new(11);
         for seed in 0..20u64 {
@@ -459,7 +622,7 @@ mod tests {
                     rng.next_f64() * (h - 1) as f64,
                 ];
                 let target = forward(&field, p);
-                let sol = solve(&field, target, 2.0);
+                let sol = solve(&field, &TileBounds::new(&field), target, 2.0);
                 assert!(
                     sol.residual <= 1e-3,
                     "seed {seed}: residual {}",
@@ -475,9 +638,9 @@ mod tests {
     #[test]
     fn zero_field_gives_the_target_and_outside_is_far() {
         let field = DisplacementField::from_arrays(10, 12, vec![0.0; 120], vec![0.0; 120]).unwrap();
-        let sol = solve(&field, [3.25, 7.5], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field), [3.25, 7.5], 2.0);
         assert!((sol.point[0] - 3.25).abs() < 1e-9 && (sol.point[1] - 7.5).abs() < 1e-9);
-        let sol = solve(&field, [-5.0, 4.0], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field), [-5.0, 4.0], 2.0);
         assert!((sol.residual - 5.0).abs() < 1e-9);
         assert!(sol.point[0] == 0.0 && (sol.point[1] - 4.0).abs() < 1e-9);
     }
@@ -487,7 +650,7 @@ mod tests {
         let (h, w) = (20, 30);
         let field =
             DisplacementField::from_arrays(h, w, vec![2.5; h * w], vec![-1.25; h * w]).unwrap();
-        let sol = solve(&field, [10.0, 10.0], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field), [10.0, 10.0], 2.0);
         assert!((sol.point[0] - 7.5).abs() < 1e-9 && (sol.point[1] - 11.25).abs() < 1e-9);
     }
 
@@ -499,18 +662,36 @@ mod tests {
         let imp = sample_impulses(38, 3, 2, alpha, 57579640157).unwrap();
         let field =
             DisplacementField::from_impulses(38, 3, &imp, alpha, 2.0, &Executor::Serial).unwrap();
-        let sol = solve(&field, [0.75, 20.5], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field), [0.75, 20.5], 2.0);
         assert!(sol.residual < 0.9412, "residual {}", sol.residual);
         assert_eq!(sol.point[0], 2.0);
     }
 
     #[test]
+    fn one_pixel_windows_on_the_far_edges_are_searched() {
+        // H - 1 and W - 1 multiples of TILE: the degenerate last cells open no new tile.
+        let (h, w) = (TILE * 7 + 1, TILE * 10 + 2);
+        let field = DisplacementField::from_arrays(h, w, vec![0.0; h * w], vec![0.0; h * w]);
+        let field = field.unwrap();
+        let tiles = TileBounds::new(&field);
+        for target in [
+            [3.0, (h - 1) as f64],
+            [(w - 1) as f64, 5.0],
+            [(w - 1) as f64, (h - 1) as f64],
+        ] {
+            let sol = solve(&field, &tiles, target, 0.0);
+            assert_eq!(sol.point, target);
+            assert!(sol.residual < 1e-12);
+        }
+    }
+
+    #[test]
     fn single_row_and_column_images_work() {
         let field = DisplacementField::from_arrays(1, 5, vec![1.0; 5], vec![0.0; 5]).unwrap();
-        let sol = solve(&field, [3.5, 0.0], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field), [3.5, 0.0], 2.0);
         assert!((sol.point[0] - 2.5).abs() < 1e-9 && sol.residual < 1e-9);
         let field = DisplacementField::from_arrays(1, 1, vec![0.0], vec![0.0]).unwrap();
-        let sol = solve(&field, [0.5, 0.0], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field), [0.5, 0.0], 2.0);
         assert_eq!(sol.point, [0.0, 0.0]);
         assert!((sol.residual - 0.5).abs() < 1e-12);
     }

@@ -94,6 +94,7 @@ pub fn recover_landmarks(
         .zip(visible.iter().copied())
         .collect();
     let (w, h) = ((field.width() - 1) as f64, (field.height() - 1) as f64);
+    let tiles = exact::TileBounds::new(field);
     Ok(executor.map(&items, |&(target, was_visible)| {
         if !(target[0].is_finite() && target[1].is_finite()) {
             return Recovered {
@@ -102,7 +103,7 @@ pub fn recover_landmarks(
                 residual: f64::NAN,
             };
         }
-        let solution = exact::solve(field, target, max_residual + SEARCH_MARGIN);
+        let solution = exact::solve(field, &tiles, target, max_residual + SEARCH_MARGIN);
         let point = match method {
             Method::Exact => solution.point,
             Method::Paper { n_candidates } => paper::recover(field, target, n_candidates),
