@@ -40,6 +40,8 @@ EXACT_TOLERANCE = 1e-3
 PREIMAGE_RESIDUAL = 1e-6
 #: Another library slower than this per image (s) is timed once, and not at larger sizes.
 SLOW_S = 2.0
+#: Minimum duration (s) of one timed run (short calls are repeated within it).
+MIN_RUN_S = 0.1
 #: Python threads of the scaling check.
 SCALING_THREADS = 4
 
@@ -72,18 +74,22 @@ def optional_version(module_name: str) -> str:
 
 
 def median_seconds(call, repeats: int, slow_s: float = math.inf) -> tuple[float, int]:
-    """Median time of ``repeats`` calls after a warm-up; a single run when the warm-up alone
-    exceeds ``slow_s``. Returns (seconds, runs)."""
+    """Median over ``repeats`` runs of the mean time per call, after a warm-up; each run
+    repeats the call (each time with a new seed, so a new field) for at least
+    ``MIN_RUN_S``. A single call is timed when the warm-up alone exceeds ``slow_s``.
+    Returns (seconds per call, runs)."""
     start = time.perf_counter()
     call(0)  # warm-up
     first = time.perf_counter() - start
     if first > slow_s:
         return first, 1
+    per_run = max(1, math.ceil(MIN_RUN_S / max(first, 1e-6)))
     times = []
     for repeat in range(repeats):
         start = time.perf_counter()
-        call(repeat + 1)
-        times.append(time.perf_counter() - start)
+        for k in range(per_run):
+            call(1 + repeat * per_run + k)
+        times.append((time.perf_counter() - start) / per_run)
     return statistics.median(times), repeats
 
 
@@ -284,7 +290,8 @@ def main() -> None:
         f"torch {optional_version('torch')}, torchvision {optional_version('torchvision')}"
     )
     print(f"- single thread everywhere; alpha={ALPHA}, sigma={SIGMA}, n_points={N_POINTS}, "
-          f"{N_LANDMARKS} landmarks; median of {repeats} runs after a warm-up")  # fmt: skip
+          f"{N_LANDMARKS} landmarks; median of {repeats} runs of >= {MIN_RUN_S} s (a new "
+          "field per call) after a warm-up")  # fmt: skip
     print("\n## Time per image (field + image warp + landmarks)\n")
     timing_table(repeats)
     print(f"\n{OTHER_LIBRARIES_NOTE}")
