@@ -14,6 +14,7 @@ from fashionnet import FashionNet, cli
 from fashionnet import config as cfg
 from fashionnet import experiment as ex
 from fashionnet import train as train_module
+from fashionnet.layers import HEAD_INIT_STD, HEATMAP_PRIOR_MAX
 from fashionnet.transforms import ElasticWarp
 
 PAPER_RELATIVE_PEAK = elasticwarp.peak_displacement(500.0, 40.0) / 224
@@ -21,53 +22,51 @@ PAPER_RELATIVE_PEAK = elasticwarp.peak_displacement(500.0, 40.0) / 224
 
 @pytest.mark.parametrize("size", [32, 64, 96, 224, 448])
 def test_warp_keeps_the_papers_displacement_relative_to_the_image(size):
-    alpha, sigma = ex.warp_parameters(size)
+    alpha, sigma = train_module.warp_parameters(size)
     assert sigma == pytest.approx(40.0 * size / 224)
     assert elasticwarp.peak_displacement(alpha, sigma) / size == pytest.approx(PAPER_RELATIVE_PEAK)
     assert ex.warp_summary(size)["peak_relative"] == pytest.approx(PAPER_RELATIVE_PEAK)
+    stages = [
+        t for t in train_module.make_transform("R+EW", size, 2.0).transforms
+        if isinstance(t, ElasticWarp)
+    ]  # fmt: skip
+    assert len(stages) == 1
+    assert (stages[0].alpha, stages[0].sigma) == pytest.approx((alpha, sigma))
 
 
 def test_warp_at_224_is_the_papers():
-    assert ex.warp_parameters(224) == pytest.approx((500.0, 40.0))
+    assert train_module.warp_parameters(224) == pytest.approx((500.0, 40.0))
 
 
-def _elastic_stage(transform):
-    stages = [t for t in transform.transforms if isinstance(t, ElasticWarp)]
-    assert len(stages) == 1
-    return stages[0]
+def test_built_models_start_at_the_target_background():
+    model = train_module.build_model(cfg.ModelConfig(width=0.125, input_size=32), 4.0)
+    prior = math.pi * 4.0**2 / 32**2
+    start = torch.sigmoid(model.landmark_branch.head.bias.detach()).tolist()
+    assert start == pytest.approx([prior] * 8)
 
 
-def test_training_glue_is_scoped_to_the_block():
-    originals = (train_module.make_transform, train_module.build_model)
-    with ex.training_glue(ex.QUICK):
-        stage = _elastic_stage(train_module.make_transform("R+EW", 64, 2.0))
-        assert (stage.alpha, stage.sigma) == pytest.approx(ex.warp_parameters(64))
-        model = train_module.build_model(cfg.ModelConfig(width=0.125, input_size=32))
-        prior = math.pi * ex.QUICK.heatmap_sigma**2 / 32**2
-        start = torch.sigmoid(model.landmark_branch.head.bias.detach()).tolist()
-        assert start == pytest.approx([prior] * 8)
-    assert (train_module.make_transform, train_module.build_model) == originals
-    with pytest.raises(RuntimeError), ex.training_glue(ex.QUICK):
-        raise RuntimeError("inside")
-    assert (train_module.make_transform, train_module.build_model) == originals
-
-
-def test_trainable_landmark_branch_starts_at_the_target_background():
+def test_landmark_branch_init_for_targets():
     torch.manual_seed(0)
     model = FashionNet(width=0.125, input_size=64, batch_norm=True)
     x = torch.randn(4, 3, 64, 64)
     with torch.no_grad():
         before = model(x)["heatmaps"].mean().item()
-        ex.make_landmark_branch_trainable(model, 8.0)
+        model.landmark_branch.init_for_targets(8.0, 64)
         after = model(x)["heatmaps"].mean().item()
     assert before == pytest.approx(0.5, abs=0.1)
     assert after == pytest.approx(math.pi * 64 / 64**2, rel=0.1)
     branch = model.landmark_branch
-    assert branch.head.weight.std().item() == pytest.approx(ex.HEAD_INIT_STD, rel=0.3)
+    assert branch.head.weight.std().item() == pytest.approx(HEAD_INIT_STD, rel=0.3)
     conv = branch.blocks[0][0]
     fan_in = conv.weight[0].numel()
     assert conv.weight.std().item() == pytest.approx(math.sqrt(2 / fan_in), rel=0.2)
     assert not conv.bias.any()
+    # a huge sigma saturates at the cap instead of logit(>= 1)
+    branch.init_for_targets(1e3, 64)
+    assert torch.sigmoid(branch.head.bias).tolist() == pytest.approx([HEATMAP_PRIOR_MAX] * 8)
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="heatmap_sigma"):
+            branch.init_for_targets(bad, 64)
 
 
 def test_grid_is_in_the_papers_row_order():

@@ -24,9 +24,10 @@ top-k with cross-dataset masking (robotic: the synthetic classes; in-lab: the pa
 in-lab classes plus any other class present in the folder). Evaluation images are cropped to
 their bbox and resized, as in training.
 
-Two things differ from a plain ``fashionnet train`` (see :func:`training_glue`): the elastic
-warp keeps the paper's displacement relative to the image at the small input, and the
-landmark branch is re-initialised so that it learns within the short CPU budget.
+Each cell is a plain ``fashionnet.train`` run: the elastic warp keeps the paper's displacement
+relative to the image at the small input (``fashionnet.train.warp_parameters``), and the
+landmark branch starts at the targets' background level
+(``LandmarkBranch.init_for_targets``).
 """
 
 from __future__ import annotations
@@ -63,12 +64,8 @@ INLAB_CLASSES = ("Hoodie", "Jacket", "Sweater", "Tank", "Tee", "Jeans")
 DEFAULT_INLAB = Path("..") / "shared" / "data" / "inlab-sample"
 #: The robotic test garments use data_seed + this, so none repeats a training garment.
 ROBOTIC_SEED_OFFSET = 1
-PAPER_INPUT_SIZE = 224
-PAPER_EW_ALPHA, PAPER_EW_SIGMA = 500.0, 40.0  # pixels of a 224 px input (paper Sec. III-B.2)
 EVAL_BATCH = 64
 TIMING_STEPS = 2
-HEAD_INIT_STD = 0.01
-HEATMAP_PRIOR_MAX = 0.5
 RUNS_DIR, LOGS_DIR, OVERLAYS_DIR = "runs", "logs", "overlays"
 CELL_JSON, SETTINGS_JSON = "cell.json", "settings.json"
 ABLATION_JSON, ABLATION_MD, ABLATION_PNG = "ablation.json", "ablation.md", "ablation.png"
@@ -234,23 +231,12 @@ def grid(models: Sequence[str], augs: Sequence[str], seeds: Sequence[int]) -> li
 # -- elastic warp at a small input -------------------------------------------------------------
 
 
-def warp_parameters(size: int) -> tuple[float, float]:
-    """(alpha, sigma) at ``size`` px giving the same warp, relative to the image, as the
-    paper's alpha = 500, sigma = 40 at 224 px.
-
-    The field is alpha² times a Gaussian of width sigma (SPEC §1.1, peak displacement
-    alpha² / (2π sigma²) px). Shrinking the image by s shrinks lengths by s, so sigma -> s·sigma
-    and the displacements -> s·d, which needs alpha² -> s³·alpha², i.e. alpha -> s**1.5·alpha.
-    (Scaling alpha by s keeps the displacement constant in pixels: 1/s times too strong.)
-    """
-    scale = size / PAPER_INPUT_SIZE
-    return PAPER_EW_ALPHA * scale**1.5, PAPER_EW_SIGMA * scale
-
-
 def warp_summary(size: int) -> dict[str, float]:
-    """The warp parameters used at ``size`` px and their peak displacement (px and relative),
-    checked against the paper's setting with ``elasticwarp.peak_displacement``."""
+    """The warp parameters used at ``size`` px (``fashionnet.train.warp_parameters``) and
+    their peak displacement (px and relative), checked against the paper's setting with
+    ``elasticwarp.peak_displacement``."""
     import elasticwarp
+    from fashionnet.train import PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE, warp_parameters
 
     alpha, sigma = warp_parameters(size)
     peak = elasticwarp.peak_displacement(alpha, sigma)
@@ -258,61 +244,6 @@ def warp_summary(size: int) -> dict[str, float]:
     if not math.isclose(peak / size, paper, rel_tol=1e-9):
         raise ValueError(f"warp at {size} px: peak/size {peak / size} != paper's {paper}")
     return {"alpha": alpha, "sigma": sigma, "peak_px": peak, "peak_relative": peak / size}
-
-
-def make_landmark_branch_trainable(model, heatmap_sigma: float) -> None:
-    """Re-initialise ``model.landmark_branch`` so that it learns from scratch in a short run.
-
-    With PyTorch's default init the branch's activations shrink about tenfold before the head
-    and every heatmap starts flat at sigmoid(0) = 0.5; in a few thousand steps it then often
-    settles on all-zero maps (the argmax is then the first pixel). Here its convolutions get
-    Kaiming-normal weights (ReLU gain, zero bias) as the backbone's do, and the head small
-    weights and the bias logit(p), p = the mean value of one target map
-    (π·sigma² / input², at most 0.5), so the maps start at the targets' background level.
-    """
-    import torch
-    from torch import nn
-
-    branch = model.landmark_branch
-    for module in branch.modules():
-        if isinstance(module, nn.Conv2d | nn.ConvTranspose2d) and module is not branch.head:
-            nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
-            nn.init.zeros_(module.bias)
-    prior = min(HEATMAP_PRIOR_MAX, math.pi * heatmap_sigma**2 / model.input_size**2)
-    with torch.no_grad():
-        nn.init.normal_(branch.head.weight, 0.0, HEAD_INIT_STD)
-        branch.head.bias.fill_(math.log(prior / (1.0 - prior)))
-
-
-@contextlib.contextmanager
-def training_glue(settings: Settings) -> Iterator[None]:
-    """Within the block, ``fashionnet.train`` builds the ablation's models and augmentations.
-
-    Two substitutions, for what fashionnet.train has no setting for: its make_transform
-    scales the elastic warp's alpha linearly with the input size (at 64 px 3.5x harder,
-    relative to the image, than the paper), here :func:`warp_parameters` is used; and its
-    build_model is followed by :func:`make_landmark_branch_trainable`.
-    """
-    from fashionnet import train as train_module
-    from fashionnet import transforms
-
-    original_transform, original_build = train_module.make_transform, train_module.build_model
-
-    def make_transform(aug: str, size: int, heatmap_sigma: float | None = None):
-        alpha, sigma = warp_parameters(size)
-        return transforms.preset(aug, size, alpha=alpha, sigma=sigma, heatmap_sigma=heatmap_sigma)
-
-    def build_model(model_config):
-        model = original_build(model_config)
-        make_landmark_branch_trainable(model, settings.heatmap_sigma)
-        return model
-
-    train_module.make_transform, train_module.build_model = make_transform, build_model
-    try:
-        yield
-    finally:
-        train_module.make_transform = original_transform
-        train_module.build_model = original_build
 
 
 # -- data ----------------------------------------------------------------------------------------
@@ -482,15 +413,14 @@ def run_cell(
     if not resume and run_dir.exists():
         shutil.rmtree(run_dir)  # an attempt that stopped before its first checkpoint
     began = time.perf_counter()
-    with training_glue(settings):
-        result = train_module.train(
-            config,
-            run_dir,
-            resume=resume,
-            progress=False,
-            log=_file_logger(out_dir / LOGS_DIR / f"{cell.name}.log"),
-            figures=False,
-        )
+    result = train_module.train(
+        config,
+        run_dir,
+        resume=resume,
+        progress=False,
+        log=_file_logger(out_dir / LOGS_DIR / f"{cell.name}.log"),
+        figures=False,
+    )
     trained = time.perf_counter()
     best_path = run_dir / train_module.BEST_NAME
     best = ckpt.load(best_path)
@@ -692,8 +622,7 @@ def markdown_report(report: dict[str, Any]) -> str:
         f"Sizes: {settings['synthetic_n']} upright garments (80/10/10 train/val/test), "
         f"{settings['robotic_n']} robotic test garments, {settings['synthetic_size']} px "
         f"pictures; input {settings['input_size']} px, width {settings['width']}, "
-        "BatchNorm, no pretraining, landmark branch re-initialised "
-        "(experiment.make_landmark_branch_trainable); "
+        "BatchNorm, no pretraining (landmark branch: LandmarkBranch.init_for_targets); "
         f"Adam lr {settings['lr']}, batch {settings['batch_size']}, "
         f"{settings['epochs1']} landmark + up to {settings['epochs2']} category epochs "
         f"(patience {settings['patience']}); heatmap sigma {settings['heatmap_sigma']} px; "
@@ -821,7 +750,7 @@ def estimate_seconds(
     try:
         for model_kind in sorted({c.model for c in cells}):
             config = settings.training_config(Cell(model_kind, "none", 0), Path("."), device, 0)
-            model = build_model(config.model).to(torch_device)
+            model = build_model(config.model, settings.heatmap_sigma).to(torch_device)
             optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
             size = settings.input_size
             x = torch.randn(settings.batch_size, 3, size, size, device=torch_device)

@@ -24,6 +24,10 @@ from torch import nn
 
 DEFAULT_ORIENTATIONS = 4
 SE_REDUCTION = 16
+#: Std of the landmark head's initial weights (LandmarkBranch.init_for_targets).
+HEAD_INIT_STD = 0.01
+#: Largest initial mean heatmap value (LandmarkBranch.init_for_targets).
+HEATMAP_PRIOR_MAX = 0.5
 
 
 def _positive_int(name: str, value: object) -> int:
@@ -336,6 +340,30 @@ class LandmarkBranch(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, h, w) -> heatmaps (B, K, h * 2^blocks, w * 2^blocks) in [0, 1]."""
         return torch.sigmoid(self.head(self.blocks(F.relu(self.reduce(x)))))
+
+    @torch.no_grad()
+    def init_for_targets(self, heatmap_sigma: float, input_size: int) -> None:
+        """Initialise the branch for training from scratch on Gaussian targets of
+        ``heatmap_sigma`` px in ``input_size`` px maps.
+
+        With PyTorch's default init the activations shrink about tenfold per block and every
+        map starts flat at sigmoid(0) = 0.5; a short run then often settles on all-zero maps
+        (whose argmax is the first pixel). Here the convolutions get Kaiming-normal weights
+        (ReLU gain, zero bias) as the backbone's do, the head small weights
+        (``HEAD_INIT_STD``) and the bias logit(p) with p = the mean of one target map,
+        π·sigma² / input² (at most ``HEATMAP_PRIOR_MAX``): the maps start at the targets'
+        background level.
+        """
+        if not (math.isfinite(heatmap_sigma) and heatmap_sigma > 0):
+            raise ValueError(f"heatmap_sigma must be finite and > 0, got {heatmap_sigma!r}")
+        _positive_int("input_size", input_size)
+        for module in [self.reduce, *self.blocks.modules()]:
+            if isinstance(module, nn.Conv2d | nn.ConvTranspose2d):
+                nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+                nn.init.zeros_(module.bias)
+        prior = min(HEATMAP_PRIOR_MAX, math.pi * heatmap_sigma**2 / input_size**2)
+        nn.init.normal_(self.head.weight, 0.0, HEAD_INIT_STD)
+        self.head.bias.fill_(math.log(prior / (1.0 - prior)))
 
 
 def landmark_attention(heatmaps: torch.Tensor, factor: int) -> torch.Tensor:

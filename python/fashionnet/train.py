@@ -66,7 +66,7 @@ TERMS = ("heatmap", "category", "attributes")
 OVERLAY_EXAMPLES = 4
 PAPER_INPUT_SIZE = 224
 PAPER_EW_ALPHA, PAPER_EW_SIGMA = 500.0, 40.0  # elastic warp at 224 px (paper Sec. III-B.2)
-EW_ALPHA_EXPONENT = 1.5  # see make_transform
+EW_ALPHA_EXPONENT = 1.5  # see warp_parameters
 
 
 class RunFolderError(ValueError):
@@ -92,15 +92,19 @@ def default_cache_dir() -> Path:
     return Path(base) / "fashionnet"
 
 
-def build_model(model_config: cfg.ModelConfig) -> FashionNet:
-    """A fresh FashionNet (kind "paper") or Liu & Lu baseline (kind "baseline")."""
-    return FashionNet(
+def build_model(model_config: cfg.ModelConfig, heatmap_sigma: float) -> FashionNet:
+    """A fresh FashionNet (kind "paper") or Liu & Lu baseline (kind "baseline") with its
+    landmark branch initialised for targets of ``heatmap_sigma`` px
+    (:meth:`LandmarkBranch.init_for_targets`)."""
+    model = FashionNet(
         rotation_invariant=model_config.kind == "paper",
         width=model_config.width,
         input_size=model_config.input_size,
         batch_norm=model_config.batch_norm,
         dropout=model_config.dropout,
     )
+    model.landmark_branch.init_for_targets(heatmap_sigma, model.input_size)
+    return model
 
 
 def model_from_checkpoint(state: dict[str, Any], path: str | Path) -> FashionNet:
@@ -156,24 +160,24 @@ def open_split(root: Path, fmt: str, split: str | None, transform: Callable | No
     return dataset
 
 
-def make_transform(aug: str, size: int, heatmap_sigma: float | None = None):
-    """The ``aug`` preset at input ``size`` px, with heatmap targets of ``heatmap_sigma`` px
-    (None: no targets, as evaluation needs none).
+def warp_parameters(size: int) -> tuple[float, float]:
+    """(alpha, sigma) of the elastic warp at ``size`` px: the paper's (500, 40) at 224 px,
+    rescaled to warp the same relative to the image. Lengths scale by s = size / 224, so
+    sigma -> s * sigma; the displacement (alpha^2 / (2 pi sigma^2) at its peak, SPEC §1.1)
+    must scale by s too, which needs alpha -> s^1.5 * alpha (alpha -> s * alpha would keep
+    the displacement constant in pixels: 1/s times too strong)."""
+    scale = size / PAPER_INPUT_SIZE
+    return PAPER_EW_ALPHA * scale**EW_ALPHA_EXPONENT, PAPER_EW_SIGMA * scale
 
-    The paper's elastic warp (alpha 500, sigma 40 at 224 px) is rescaled to warp the same
-    relative to the image: lengths scale by s = size / 224, so sigma -> s * sigma, and the
-    displacement (alpha^2 / (2 pi sigma^2) at its peak, SPEC §1.1) must scale by s too, which
-    needs alpha -> s^1.5 * alpha."""
+
+def make_transform(aug: str, size: int, heatmap_sigma: float | None = None):
+    """The ``aug`` preset at input ``size`` px (elastic warp by :func:`warp_parameters`),
+    with heatmap targets of ``heatmap_sigma`` px (None: no targets, as evaluation needs
+    none)."""
     from fashionnet import transforms
 
-    scale = size / PAPER_INPUT_SIZE
-    return transforms.preset(
-        aug,
-        size,
-        alpha=PAPER_EW_ALPHA * scale**EW_ALPHA_EXPONENT,
-        sigma=PAPER_EW_SIGMA * scale,
-        heatmap_sigma=heatmap_sigma,
-    )
+    alpha, sigma = warp_parameters(size)
+    return transforms.preset(aug, size, alpha=alpha, sigma=sigma, heatmap_sigma=heatmap_sigma)
 
 
 def shard(dataset, ctx: dist.Context):
@@ -424,7 +428,7 @@ class Trainer:
             num_workers=train_cfg.workers,
             pin_memory=pin,
         )
-        model = build_model(config.model)
+        model = build_model(config.model, train_cfg.heatmap_sigma)
         if config.model.vgg16_weights and resume_state is None:
             from fashionnet.vgg import load_vgg16_state_dict
 
