@@ -265,7 +265,8 @@ def _cell_preimages(sx: np.ndarray, sy: np.ndarray, landmark: np.ndarray) -> np.
     quad_c = _cross(q, a)
     rows, cols = np.indices(quad_a.shape)
     found = []
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # Degenerate quadratics give huge or infinite t (rejected by the cell test below).
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         discriminant = quad_b * quad_b - 4.0 * quad_a * quad_c
         half = -0.5 * (quad_b + np.copysign(np.sqrt(discriminant), quad_b))
         for t in (half / quad_a, quad_c / half):
