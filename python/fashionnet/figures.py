@@ -95,12 +95,7 @@ def prediction_overlay(
     axes.axis("off")
     if title:
         axes.set_title(title, fontsize=9)
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def denormalize(image: torch.Tensor) -> np.ndarray:
@@ -159,9 +154,14 @@ def training_curves(history: list[dict[str, Any]], path: str | Path) -> Path:
         axis.set_xlabel("epoch (stage 1, then stage 2)")
         if axis.lines:
             axis.legend(fontsize=7)
+    return _save(figure, path)
+
+
+def _save(figure, path: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close ``figure``; returns the path."""
     figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path)
-    plt.close(figure)
+    _pyplot().close(figure)
     return path

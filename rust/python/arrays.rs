@@ -2,13 +2,15 @@
 
 use std::borrow::Cow;
 
-use elasticwarp_core::Sample;
+use elasticwarp_core::{Executor, Image, Result, Sample};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{
     Element, IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
+
+use crate::errors::{detached, to_py};
 
 /// Image dtypes the kernels accept.
 pub const IMAGE_DTYPES: &str = "uint8, uint16, float32, float64";
@@ -105,3 +107,26 @@ pub fn rows2(name: &str, array: &numpy::PyReadonlyArray2<'_, f64>) -> PyResult<V
 /// Marker for the dtypes with a kernel.
 pub trait Pixel: Sample + Element {}
 impl<T: Sample + Element> Pixel for T {}
+
+/// Runs an image kernel on `array` (borrowed when C-contiguous) with the GIL released and
+/// returns its output as a new array: `out_size` (rows, columns) of the output, or None for
+/// the input's, and the input's channel axis.
+pub fn image_kernel<'py, T: Pixel>(
+    py: Python<'py>,
+    array: PyReadonlyArrayDyn<'py, T>,
+    out_size: Option<(usize, usize)>,
+    kernel: impl FnOnce(Image<'_, T>, &Executor) -> Result<Vec<T>> + Send,
+) -> PyResult<Bound<'py, PyAny>> {
+    let shape = array.shape().to_vec();
+    let (h, w, c) = image_dims(&shape);
+    let data = contiguous(&array);
+    let data: &[T] = &data;
+    let executor = Executor::configured().map_err(to_py)?;
+    let out = detached(py, || kernel(Image::new(data, h, w, c)?, &executor))?;
+    let mut out_shape = shape.clone();
+    if let Some((rows, columns)) = out_size {
+        out_shape[0] = rows;
+        out_shape[1] = columns;
+    }
+    Ok(new_array(py, &out_shape, out)?.into_any())
+}

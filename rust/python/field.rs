@@ -3,7 +3,7 @@
 use elasticwarp_core::landmarks::recover_landmarks;
 use elasticwarp_core::remap::warp_image;
 use elasticwarp_core::rng::sample_impulses;
-use elasticwarp_core::{Border, DisplacementField, Executor, Image, Impulses, Method};
+use elasticwarp_core::{Border, DisplacementField, Executor, Impulses, Method};
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2,
     PyReadonlyArrayDyn, PyUntypedArrayMethods,
@@ -11,7 +11,7 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{contiguous, extract_image, image_dims, new_array, rows2, AnyImage, Pixel};
+use crate::arrays::{contiguous, extract_image, image_kernel, new_array, rows2, AnyImage, Pixel};
 use crate::errors::{detached, to_py};
 
 /// Output landmarks (K, 2) and their visibility (K,).
@@ -47,16 +47,9 @@ fn warp_typed<'py, T: Pixel>(
     border: Border,
     fill: &[f64],
 ) -> PyResult<Bound<'py, PyAny>> {
-    let shape = array.shape().to_vec();
-    let (h, w, c) = image_dims(&shape);
-    let data = contiguous(&array);
-    let data: &[T] = &data;
-    let executor = Executor::configured().map_err(to_py)?;
-    let out = detached(py, || {
-        let image = Image::new(data, h, w, c)?;
-        warp_image(image, field, border, fill, &executor)
-    })?;
-    Ok(new_array(py, &shape, out)?.into_any())
+    image_kernel(py, array, None, |image, executor| {
+        warp_image(image, field, border, fill, executor)
+    })
 }
 
 #[pymethods]

@@ -1,6 +1,6 @@
 //! `_core.rotate`: rotation of an image with landmarks and bbox.
 
-use elasticwarp_core::{rotate, Border, Executor, Image, Rotation};
+use elasticwarp_core::{rotate, Border, Rotation};
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn,
     PyUntypedArrayMethods,
@@ -8,8 +8,8 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{contiguous, extract_image, image_dims, new_array, rows2, AnyImage, Pixel};
-use crate::errors::{detached, to_py};
+use crate::arrays::{extract_image, image_dims, image_kernel, rows2, AnyImage, Pixel};
+use crate::errors::to_py;
 
 type Rotated<'py> = (
     Bound<'py, PyAny>,
@@ -25,18 +25,10 @@ fn rotate_typed<'py, T: Pixel>(
     border: Border,
     fill: &[f64],
 ) -> PyResult<Bound<'py, PyAny>> {
-    let shape = array.shape().to_vec();
-    let (h, w, c) = image_dims(&shape);
-    let data = contiguous(&array);
-    let data: &[T] = &data;
-    let executor = Executor::configured().map_err(to_py)?;
-    let out = detached(py, || {
-        let image = Image::new(data, h, w, c)?;
-        rotate(image, rotation, border, fill, &executor)
-    })?;
-    let mut out_shape = vec![rotation.height, rotation.width];
-    out_shape.extend_from_slice(&shape[2..]);
-    Ok(new_array(py, &out_shape, out)?.into_any())
+    let size = Some((rotation.height, rotation.width));
+    image_kernel(py, array, size, |image, executor| {
+        rotate(image, rotation, border, fill, executor)
+    })
 }
 
 /// Rotates `image` counter-clockwise on screen by `angle_deg` about `center` (default: bbox
