@@ -958,7 +958,7 @@ def run_ablation(
         },
         "inlab_note": inlab_note,
         "timing": {
-            "wall_seconds": round(time.perf_counter() - started, 2),
+            "wall_seconds": time.perf_counter() - started,  # a rerun of finished cells: ms
             "estimate_seconds": round(estimate, 2),
             "cell_seconds": round(sum(r["train_seconds"] + r["eval_seconds"] for r in finished), 2),
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
