@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from fashionnet import config as cfg
+from fashionnet.argtypes import non_negative_int, positive_int
 
 EXIT_ERROR = 1
 EXIT_INTERRUPTED = 130
@@ -46,20 +47,6 @@ TRAIN_OVERRIDES = {
 }
 #: Optional modules that add subcommands with a ``register(subparsers)`` function.
 PLUGINS = ("fashionnet.experiment",)
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return value
 
 
 def _absolute_path(text: str) -> str:
@@ -184,22 +171,22 @@ def _add_train(subparsers) -> None:
     parser.add_argument("--model", choices=cfg.MODEL_KINDS, help="paper | baseline (Liu & Lu)")
     parser.add_argument("--aug", choices=cfg.AUG_PRESETS, help="augmentation preset")
     parser.add_argument("--out", help="run folder (default runs/<time>-<config>)")
-    parser.add_argument("--seed", type=_non_negative_int)
+    parser.add_argument("--seed", type=non_negative_int)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     parser.add_argument("--device", choices=cfg.DEVICES)
-    parser.add_argument("--epochs1", type=_non_negative_int, help="stage-1 (landmark) epochs")
-    parser.add_argument("--epochs2", type=_non_negative_int, help="max stage-2 epochs")
-    parser.add_argument("--batch-size", type=_positive_int, help="global training batch")
+    parser.add_argument("--epochs1", type=non_negative_int, help="stage-1 (landmark) epochs")
+    parser.add_argument("--epochs2", type=non_negative_int, help="max stage-2 epochs")
+    parser.add_argument("--batch-size", type=positive_int, help="global training batch")
     parser.add_argument("--lr", type=float, help="initial learning rate of both stages")
     parser.add_argument("--width", type=float, help="channel multiplier (1 = VGG-16)")
-    parser.add_argument("--input-size", type=_positive_int, help="input px (multiple of 32)")
+    parser.add_argument("--input-size", type=positive_int, help="input px (multiple of 32)")
     parser.add_argument(
         "--vgg16-weights", type=_absolute_path, help="torchvision VGG-16 file (baseline only)"
     )
-    parser.add_argument("--workers", type=_non_negative_int, help="DataLoader workers")
-    parser.add_argument("--synthetic-n", type=_positive_int, help="synthetic images")
+    parser.add_argument("--workers", type=non_negative_int, help="DataLoader workers")
+    parser.add_argument("--synthetic-n", type=positive_int, help="synthetic images")
     parser.add_argument("--synthetic-style", choices=cfg.SYNTHETIC_STYLES)
-    parser.add_argument("--synthetic-size", type=_positive_int, help="synthetic image px")
+    parser.add_argument("--synthetic-size", type=positive_int, help="synthetic image px")
     parser.add_argument("--cache-dir", help="folder for generated synthetic data")
     parser.add_argument(
         "--deterministic", action="store_const", const=True, help="deterministic kernels"
@@ -237,11 +224,11 @@ def _add_evaluate(subparsers) -> None:
         "--symmetric", action="store_true", help="score L/R-swapped landmarks too (robot views)"
     )
     parser.add_argument("--mask", choices=MASKS, default="auto", help="class masking")
-    parser.add_argument("--batch-size", type=_positive_int)
-    parser.add_argument("--workers", type=_non_negative_int, default=0)
+    parser.add_argument("--batch-size", type=positive_int)
+    parser.add_argument("--workers", type=non_negative_int, default=0)
     parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
     parser.add_argument("--synthetic-style", choices=cfg.SYNTHETIC_STYLES)
-    parser.add_argument("--synthetic-n", type=_positive_int)
+    parser.add_argument("--synthetic-n", type=positive_int)
     parser.add_argument("--force", action="store_true", help="replace an existing report")
     parser.set_defaults(func=_evaluate)
 
@@ -255,7 +242,7 @@ def _add_predict(subparsers) -> None:
     parser.add_argument("checkpoint")
     parser.add_argument("images", nargs="+", metavar="IMAGE")
     parser.add_argument("--out", default="predictions", help="output folder")
-    parser.add_argument("--topk", type=_positive_int, default=DEFAULT_TOPK)
+    parser.add_argument("--topk", type=positive_int, default=DEFAULT_TOPK)
     parser.add_argument(
         "--threshold",
         type=float,

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from fashionnet import config as cfg
+from fashionnet.argtypes import non_negative_int, positive_int
 from fashionnet.data.labels import CATEGORY_INDEX, CATEGORY_NAMES, LANDMARK_NAMES
 from fashionnet.metrics import LANDMARK_TITLES
 
@@ -1003,20 +1004,6 @@ def _ablation(args: argparse.Namespace) -> int:
     return 0
 
 
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
-
-
 def register(subparsers) -> None:
     """Add ``experiment ablation`` to the fashionnet command line (fashionnet.cli plugin)."""
     experiment = subparsers.add_parser(
@@ -1039,14 +1026,14 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--no-inlab", action="store_true", help="skip the in-lab test")
     parser.add_argument(
-        "--seeds", type=_non_negative_int, nargs="+", help="training seeds (default 0 1; quick 0)"
+        "--seeds", type=non_negative_int, nargs="+", help="training seeds (default 0 1; quick 0)"
     )
     parser.add_argument("--models", nargs="+", choices=MODELS, default=list(MODELS))
     parser.add_argument("--augs", nargs="+", choices=AUGS, default=list(AUGS))
     parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
-    parser.add_argument("--workers", type=_non_negative_int, default=0, help="loader workers")
+    parser.add_argument("--workers", type=non_negative_int, default=0, help="loader workers")
     parser.add_argument(
-        "--jobs", type=_positive_int, default=DEFAULT_JOBS, help="cells trained at once"
+        "--jobs", type=positive_int, default=DEFAULT_JOBS, help="cells trained at once"
     )
     parser.add_argument("--cache-dir", help="folder for the generated synthetic data")
     parser.add_argument(

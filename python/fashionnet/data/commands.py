@@ -11,6 +11,8 @@ import argparse
 import sys
 import time
 
+from fashionnet.argtypes import non_negative_int, positive_int
+
 from .check import CHECKERS, check_dataset, format_report
 from .synthetic import STYLES, generate
 
@@ -33,30 +35,16 @@ def _check(args: argparse.Namespace) -> int:
     return 1 if len(problems) else 0
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
-def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return value
-
-
 def register(subparsers) -> None:
     """Add ``synth`` and ``check-data`` to ``subparsers`` (from ArgumentParser.add_subparsers)."""
     synth = subparsers.add_parser(
         "synth", help="write a synthetic garment dataset in the DeepFashion layout"
     )
     synth.add_argument("--out", required=True, help="output folder")
-    synth.add_argument("--n", type=_positive, required=True, help="number of images")
+    synth.add_argument("--n", type=positive_int, required=True, help="number of images")
     synth.add_argument("--style", choices=STYLES, default="upright")
-    synth.add_argument("--seed", type=_non_negative, default=0)
-    synth.add_argument("--size", type=_positive, default=DEFAULT_SYNTH_SIZE, help="image px")
+    synth.add_argument("--seed", type=non_negative_int, default=0)
+    synth.add_argument("--size", type=positive_int, default=DEFAULT_SYNTH_SIZE, help="image px")
     synth.set_defaults(func=_synth)
     check = subparsers.add_parser(
         "check-data", help="report every problem in a dataset (exit code 1 if any)"
