@@ -254,6 +254,14 @@ impl DisplacementField {
 }
 
 #[cfg(test)]
+impl DisplacementField {
+    /// The uniform shift `(sx, sy)` on an `h x w` grid (for the crate's tests).
+    pub(crate) fn uniform(h: usize, w: usize, sx: f32, sy: f32) -> Self {
+        Self::from_arrays(h, w, vec![sx; h * w], vec![sy; h * w]).unwrap()
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
 

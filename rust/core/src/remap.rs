@@ -646,15 +646,11 @@ pub fn warp_image<T: Sample>(
 mod tests {
     use super::*;
 
-    fn shift_field(h: usize, w: usize, sx: f32, sy: f32) -> DisplacementField {
-        DisplacementField::from_arrays(h, w, vec![sx; h * w], vec![sy; h * w]).unwrap()
-    }
-
     #[test]
     fn zero_field_is_identity_for_all_dtypes() {
         let (h, w, c) = (5, 7, 3);
         let data: Vec<u8> = (0..h * w * c).map(|i| (i * 37 % 256) as u8).collect();
-        let field = shift_field(h, w, 0.0, 0.0);
+        let field = DisplacementField::uniform(h, w, 0.0, 0.0);
         for border in [Border::Constant, Border::Replicate, Border::Reflect] {
             let img = Image::new(&data, h, w, c).unwrap();
             let out = warp_image(img, &field, border, &[0.0], &Executor::Serial).unwrap();
@@ -674,7 +670,7 @@ mod tests {
     fn integer_shift_is_exact() {
         let (h, w) = (6, 9);
         let data: Vec<u16> = (0..h * w).map(|i| (i * 1000) as u16).collect();
-        let field = shift_field(h, w, 2.0, -1.0);
+        let field = DisplacementField::uniform(h, w, 2.0, -1.0);
         let img = Image::new(&data, h, w, 1).unwrap();
         let out = warp_image(img, &field, Border::Constant, &[7.0], &Executor::Serial).unwrap();
         for y in 0..h {
@@ -737,7 +733,7 @@ mod tests {
     fn integer_outputs_round_to_nearest() {
         let data = [0u8, 255, 1, 2];
         let img = Image::new(&data, 1, 4, 1).unwrap();
-        let field = shift_field(1, 4, 0.5, 0.0);
+        let field = DisplacementField::uniform(1, 4, 0.5, 0.0);
         let out = warp_image(img, &field, Border::Replicate, &[0.0], &Executor::Serial).unwrap();
         assert_eq!(out, vec![128, 128, 2, 2]);
     }
@@ -859,14 +855,14 @@ mod tests {
         assert!(Image::new(&data, 2, 2, 2).is_err());
         assert!(Image::new(&data, 0, 2, 2).is_err());
         let img = Image::new(&data, 2, 2, 3).unwrap();
-        let field = shift_field(2, 2, 0.0, 0.0);
+        let field = DisplacementField::uniform(2, 2, 0.0, 0.0);
         let e = &Executor::Serial;
         assert!(warp_image(img, &field, Border::Constant, &[1.0, 2.0], e).is_err());
         assert!(warp_image(img, &field, Border::Constant, &[300.0], e).is_err());
         assert!(warp_image(img, &field, Border::Constant, &[f64::NAN], e).is_err());
         assert!(warp_image(
             img,
-            &shift_field(3, 2, 0.0, 0.0),
+            &DisplacementField::uniform(3, 2, 0.0, 0.0),
             Border::Constant,
             &[0.0],
             e

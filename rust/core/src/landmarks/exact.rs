@@ -648,8 +648,7 @@ mod tests {
     #[test]
     fn uniform_shift_is_inverted() {
         let (h, w) = (20, 30);
-        let field =
-            DisplacementField::from_arrays(h, w, vec![2.5; h * w], vec![-1.25; h * w]).unwrap();
+        let field = DisplacementField::uniform(h, w, 2.5, -1.25);
         let sol = solve(&field, &TileBounds::new(&field), [10.0, 10.0], 2.0);
         assert!((sol.point[0] - 7.5).abs() < 1e-9 && (sol.point[1] - 11.25).abs() < 1e-9);
     }
@@ -671,8 +670,7 @@ mod tests {
     fn one_pixel_windows_on_the_far_edges_are_searched() {
         // H - 1 and W - 1 multiples of TILE: the degenerate last cells open no new tile.
         let (h, w) = (TILE * 7 + 1, TILE * 10 + 2);
-        let field = DisplacementField::from_arrays(h, w, vec![0.0; h * w], vec![0.0; h * w]);
-        let field = field.unwrap();
+        let field = DisplacementField::uniform(h, w, 0.0, 0.0);
         let tiles = TileBounds::new(&field);
         for target in [
             [3.0, (h - 1) as f64],

@@ -121,13 +121,9 @@ pub fn recover_landmarks(
 mod tests {
     use super::*;
 
-    fn shifted(h: usize, w: usize, sx: f32, sy: f32) -> DisplacementField {
-        DisplacementField::from_arrays(h, w, vec![sx; h * w], vec![sy; h * w]).unwrap()
-    }
-
     #[test]
     fn visibility_rules() {
-        let field = shifted(20, 20, 3.0, 0.0);
+        let field = DisplacementField::uniform(20, 20, 3.0, 0.0);
         let marks = [
             [10.0, 10.0],
             [1.0, 5.0],
@@ -169,7 +165,7 @@ mod tests {
 
     #[test]
     fn rejects_bad_arguments() {
-        let field = shifted(5, 5, 0.0, 0.0);
+        let field = DisplacementField::uniform(5, 5, 0.0, 0.0);
         let e = &Executor::Serial;
         assert!(recover_landmarks(&field, &[[1.0, 1.0]], &[], Method::Exact, 1.0, e).is_err());
         assert!(recover_landmarks(&field, &[], &[], Method::Exact, 0.0, e).is_err());
