@@ -251,6 +251,12 @@ impl DisplacementField {
         let v = self.d[y * self.width + x];
         [v[0] as f64, v[1] as f64]
     }
+    /// Source `p + d(p)` of integer pixel p = (x, y), in f64.
+    #[inline]
+    pub fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        let d = self.at(x, y);
+        [x as f64 + d[0], y as f64 + d[1]]
+    }
 }
 
 #[cfg(test)]

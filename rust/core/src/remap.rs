@@ -770,8 +770,7 @@ mod tests {
         let mut worst = 0.0f64;
         for y in 0..h {
             for x in 0..w {
-                let d = field.at(x, y);
-                let (sx, sy) = (x as f64 + d[0], y as f64 + d[1]);
+                let [sx, sy] = field.source(x, y);
                 for k in 0..c {
                     let exact = exact_bilinear(&data, h, w, c, sx, sy, k);
                     worst = worst.max((out[(y * w + x) * c + k] as f64 - exact).abs());

@@ -40,7 +40,7 @@ const TILE: usize = 16;
 
 /// Bounding boxes of the corner images `p + d(p)` of the cells of each `TILE x TILE` tile of
 /// cells (cell `(x0, y0)` has corners `x0..=min(x0 + 1, W - 1)`, likewise in y), so that a
-/// whole tile is skipped when the target is outside its box. Built once per field and
+/// whole tile is skipped when the target is outside its box. Built once per recovery call and
 /// shared by the landmarks of one call.
 pub struct TileBounds {
     columns: usize,
@@ -155,10 +155,7 @@ impl Cell {
     fn new(field: &DisplacementField, x0: usize, y0: usize) -> Self {
         let x1 = (x0 + 1).min(field.width() - 1);
         let y1 = (y0 + 1).min(field.height() - 1);
-        let image = |x: usize, y: usize| {
-            let d = field.at(x, y);
-            [x as f64 + d[0], y as f64 + d[1]]
-        };
+        let image = |x: usize, y: usize| field.source(x, y);
         let (p00, p10, p01, p11) = (image(x0, y0), image(x1, y0), image(x0, y1), image(x1, y1));
         let sub = |u: [f64; 2], v: [f64; 2]| [u[0] - v[0], u[1] - v[1]];
         Cell {
@@ -492,20 +489,16 @@ pub fn solve(
     // No exact root: the minimum lies inside a cell (a stationary point) or on a grid
     // segment, where the map is linear. Rank the pixels and the closest points of the grid
     // segments of the window, and refine the cells around the best of them.
-    let image = |x: usize, y: usize| {
-        let d = field.at(x, y);
-        [x as f64 + d[0], y as f64 + d[1]]
-    };
     let mut points: Vec<(f64, [f64; 2])> = Vec::new();
     for y in y_lo..=y_hi {
         for x in x_lo..=x_hi {
-            let p = image(x, y);
+            let p = field.source(x, y);
             points.push((squared_distance(p, target), [x as f64, y as f64]));
             for (nx, ny) in [(x + 1, y), (x, y + 1)] {
                 if nx > x_hi || ny > y_hi {
                     continue;
                 }
-                if let Some((u, r2)) = segment_closest(p, image(nx, ny), target) {
+                if let Some((u, r2)) = segment_closest(p, field.source(nx, ny), target) {
                     let point = [
                         x as f64 + u * (nx - x) as f64,
                         y as f64 + u * (ny - y) as f64,

@@ -75,9 +75,9 @@ pub fn recover(field: &DisplacementField, target: [f64; 2], n_candidates: usize)
 
     let x_members: HashSet<u32> = x_set.iter().copied().collect();
     let residual2 = |i: u32| {
-        let p = pixel(i);
-        let d = field.at(p[0] as usize, p[1] as usize);
-        (p[0] + d[0] - target[0]).powi(2) + (p[1] + d[1] - target[1]).powi(2)
+        let (x, y) = (i as usize % w, i as usize / w);
+        let s = field.source(x, y);
+        (s[0] - target[0]).powi(2) + (s[1] - target[1]).powi(2)
     };
     let common = y_set
         .iter()
