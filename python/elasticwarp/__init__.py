@@ -6,6 +6,7 @@ origin top-left. Images are H x W or H x W x C numpy arrays (uint8, uint16, floa
 * :class:`ElasticField` — the paper's random field, its image warp and landmark recovery;
   :func:`warp` does all three at once; :func:`peak_displacement` bounds one impulse.
 * :func:`rotate` — rotation with landmarks and bounding box.
+* :data:`BORDERS` / :data:`METHODS` — the accepted ``border`` and landmark ``method`` names.
 * :func:`set_num_threads` / :func:`get_num_threads` — worker threads of the kernels
   (1 = serial); results never depend on it. Forked children (DataLoader workers) get a fresh
   pool of their own.
@@ -21,6 +22,7 @@ from . import _core
 from . import _validation as _check
 from ._field import ElasticField, WarpResult, peak_displacement, warp
 from ._rotate import RotateResult, rotate
+from ._validation import BORDERS, METHODS
 
 #: Largest accepted thread count.
 MAX_THREADS = 1024
@@ -46,6 +48,8 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_core._reset_after_fork)
 
 __all__ = [
+    "BORDERS",
+    "METHODS",
     "ElasticField",
     "RotateResult",
     "WarpResult",

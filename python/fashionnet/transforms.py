@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 import torch
 
+import elasticwarp
 from fashionnet.heatmaps import gaussian_heatmaps
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -30,7 +31,6 @@ DEFAULT_HEATMAP_SIGMA = 5.0  # px of the network input, as fashionnet.losses
 SEED_BITS = 63
 PRESETS = ("none", "R", "EW", "R+EW")
 PRESET_ALIASES = {"R&EW": "R+EW", "R & EW": "R+EW"}
-WARP_BORDERS = ("constant", "replicate", "reflect")  # elasticwarp's border modes
 
 
 def _check_probability(p) -> float:
@@ -124,8 +124,6 @@ class RandomRotation(Transform):
         return {"apply": applied, "angle": float(rng.uniform(-self.degrees, self.degrees))}
 
     def _apply(self, sample, params):
-        import elasticwarp
-
         result = elasticwarp.rotate(
             sample["image"],
             sample["landmarks"],
@@ -270,11 +268,11 @@ class ElasticWarp(Transform):
         if not math.isfinite(self.alpha):
             raise ValueError(f"alpha must be finite, got {alpha!r}")
         self.sigma = float(_check_positive("sigma", sigma))
-        if method not in ("exact", "paper"):
-            raise ValueError(f"method must be 'exact' or 'paper', got {method!r}")
+        if method not in elasticwarp.METHODS:
+            raise ValueError(f"method must be one of {elasticwarp.METHODS}, got {method!r}")
         self.method = method
-        if border not in WARP_BORDERS:
-            raise ValueError(f"border must be one of {WARP_BORDERS}, got {border!r}")
+        if border not in elasticwarp.BORDERS:
+            raise ValueError(f"border must be one of {elasticwarp.BORDERS}, got {border!r}")
         self.border = border
         self.fill = fill
 
@@ -283,8 +281,6 @@ class ElasticWarp(Transform):
         return {"apply": applied, "seed": int(rng.integers(0, 2**SEED_BITS))}
 
     def _apply(self, sample, params):
-        import elasticwarp
-
         image = sample["image"]
         height, width = image.shape[:2]
         field = elasticwarp.ElasticField.sample(
