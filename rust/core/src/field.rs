@@ -10,8 +10,8 @@ use crate::parallel::Executor;
 
 /// Largest accepted number of impulses.
 pub const MAX_IMPULSES: usize = 1 << 20;
-/// Columns accumulated at once on the stack while evaluating a row.
-const ROW_CHUNK: usize = 256;
+/// Columns of a row whose sums stay in registers while every impulse is added.
+const REGISTER_COLUMNS: usize = 16;
 /// Pixels scanned side by side when checking a field.
 const SCAN_LANES: usize = 8;
 /// Largest accepted image (pixels), so that pixel indices fit in `u32`.
@@ -59,8 +59,8 @@ pub(crate) fn check_size(height: usize, width: usize) -> Result<usize> {
 }
 
 /// One row of the field: `row[x] = sum_i (wu_i, wv_i) * columns[i][x]` for the row's
-/// `(i, wu_i, wv_i)`, accumulated in f64 in impulse order. Compiled for AVX2 as well (picked at
-/// run time); it has no fused multiply-adds, so every version gives the same bits.
+/// `(i, wu_i, wv_i)`, accumulated in f64 from 0 in impulse order. Compiled for AVX2 as well
+/// (picked at run time); it has no fused multiply-adds, so every version gives the same bits.
 #[multiversion(targets("x86_64+avx2"))]
 fn evaluate_row(
     weights: &[(usize, f64, f64)],
@@ -68,20 +68,47 @@ fn evaluate_row(
     width: usize,
     row: &mut [[f32; 2]],
 ) {
-    for (start, out) in (0..width).step_by(ROW_CHUNK).zip(row.chunks_mut(ROW_CHUNK)) {
-        let mut acc_x = [0.0f64; ROW_CHUNK];
-        let mut acc_y = [0.0f64; ROW_CHUNK];
-        let len = out.len();
-        for &(i, wu, wv) in weights {
-            let col = &columns[i * width + start..i * width + start + len];
-            for ((ax, ay), c) in acc_x.iter_mut().zip(acc_y.iter_mut()).zip(col) {
-                *ax += wu * c;
-                *ay += wv * c;
-            }
+    let mut blocks = row.chunks_exact_mut(REGISTER_COLUMNS);
+    let mut start = 0;
+    for out in &mut blocks {
+        let out: &mut [[f32; 2]; REGISTER_COLUMNS] = out.try_into().expect("exact chunk");
+        accumulate_block(weights, columns, width, start, out);
+        start += REGISTER_COLUMNS;
+    }
+    for (x, out) in blocks.into_remainder().iter_mut().enumerate() {
+        accumulate_block::<1>(
+            weights,
+            columns,
+            width,
+            start + x,
+            std::array::from_mut(out),
+        );
+    }
+}
+
+/// `N` consecutive columns from `start` of a row (see [`evaluate_row`]); the sums of a block
+/// live in registers while the impulses are added.
+#[inline(always)]
+fn accumulate_block<const N: usize>(
+    weights: &[(usize, f64, f64)],
+    columns: &[f64],
+    width: usize,
+    start: usize,
+    out: &mut [[f32; 2]; N],
+) {
+    let mut acc_x = [0.0f64; N];
+    let mut acc_y = [0.0f64; N];
+    for &(i, wu, wv) in weights {
+        let col: &[f64; N] = columns[i * width + start..][..N]
+            .try_into()
+            .expect("N columns");
+        for k in 0..N {
+            acc_x[k] += wu * col[k];
+            acc_y[k] += wv * col[k];
         }
-        for ((o, ax), ay) in out.iter_mut().zip(&acc_x).zip(&acc_y) {
-            *o = [*ax as f32, *ay as f32];
-        }
+    }
+    for k in 0..N {
+        out[k] = [acc_x[k] as f32, acc_y[k] as f32];
     }
 }
 
