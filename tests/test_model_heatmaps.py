@@ -31,6 +31,23 @@ def test_subpixel_landmark_keeps_symmetry():
     assert maps[0].max() < 1.0
 
 
+@pytest.mark.parametrize("sigma", [0.7, 5.0, 40.0])
+def test_windowed_rendering_equals_the_full_float64_product_bit_for_bit(sigma):
+    # Reference: the whole (K, H, W) product in float64, rounded once to float32.
+    rng = np.random.default_rng(int(sigma * 10))
+    for _ in range(20):
+        points = rng.uniform(-60, 260, size=(8, 2))
+        visible = rng.uniform(size=8) > 0.2
+        height, width = rng.integers(1, 230, size=2)
+        xs, ys = np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)
+        gx = np.exp(-((xs[None, :] - points[:, 0:1]) ** 2) / (2.0 * sigma**2))
+        gy = np.exp(-((ys[None, :] - points[:, 1:2]) ** 2) / (2.0 * sigma**2))
+        expected = (gy[:, :, None] * gx[:, None, :]).astype(np.float32)
+        expected[~visible] = 0.0
+        maps = gaussian_heatmaps(points, visible, int(height), int(width), sigma)
+        assert maps.tobytes() == expected.tobytes()
+
+
 def test_torch_twin_matches_numpy():
     rng = np.random.default_rng(0)
     points = rng.uniform(-2, 20, size=(3, 4, 2))

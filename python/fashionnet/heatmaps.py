@@ -11,6 +11,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+#: Products below this round to +0 in float32 (half the smallest subnormal).
+FLOAT32_ZERO_BELOW = float(np.finfo(np.float32).smallest_subnormal) / 2
+
 
 def _check_size(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -56,9 +59,23 @@ def gaussian_heatmaps(
     # The 2-D Gaussian is separable: outer product of a row profile and a column profile.
     gx = np.exp(-((xs[None, :] - safe[:, 0:1]) ** 2) / (2.0 * sigma**2))  # (K, W)
     gy = np.exp(-((ys[None, :] - safe[:, 1:2]) ** 2) / (2.0 * sigma**2))  # (K, H)
-    maps = gy[:, :, None] * gx[:, None, :]
-    maps[~mask] = 0.0
-    return maps.astype(np.float32)
+    # The product is formed in float64 and rounded once to float32 straight into the output.
+    # Rows / columns whose factor is below half the smallest float32 subnormal give products
+    # that round to +0 (the other factor is <= 1), so only the window around each landmark
+    # is computed; the result equals rounding the full float64 product. Invisible maps are 0.
+    maps = np.zeros((len(points), height, width), dtype=np.float32)
+    for k in np.flatnonzero(mask):
+        rows, cols = _support(gy[k]), _support(gx[k])
+        if rows.stop > rows.start and cols.stop > cols.start:
+            np.multiply(gy[k, rows, None], gx[k, None, cols], out=maps[k, rows, cols],
+                        casting="same_kind")  # fmt: skip
+    return maps
+
+
+def _support(profile: np.ndarray) -> slice:
+    """The index range where a unimodal Gaussian profile can give a nonzero float32 product."""
+    kept = np.flatnonzero(profile >= FLOAT32_ZERO_BELOW)
+    return slice(int(kept[0]), int(kept[-1]) + 1) if len(kept) else slice(0, 0)
 
 
 def gaussian_heatmaps_torch(
