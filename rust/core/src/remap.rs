@@ -104,16 +104,18 @@ pub trait Sample: Copy + Send + Sync + 'static {
     /// Bilinear blend of the taps top-left, top-right, bottom-left, bottom-right at the
     /// fractional offsets (fx, fy) from the top-left one.
     fn blend(fx: Self::Frac, fy: Self::Frac, t00: Self, t10: Self, t01: Self, t11: Self) -> Self;
-    /// A vectorised kernel for `C`-channel images where one exists: writes the leading runs
-    /// of pixels of `sources` whose taps all lie inside `image` into `out` (bit-identical to
-    /// [`Self::blend`]) and returns how many; the default writes none.
+    /// A vectorised kernel for `C`-channel images where one exists: writes the pixels of the
+    /// leading whole groups of `sources` into `out` (bit-identical to [`Self::blend`]) except
+    /// those with a tap outside `image`, whose indices it lists in `border` for the border
+    /// path; returns (pixels covered, border pixels listed). The default covers none.
     #[inline(always)]
-    fn interior_runs<const C: usize>(
+    fn vector_groups<const C: usize>(
         _image: &Image<'_, Self>,
         _sources: &[[f64; 2]],
         _out: &mut [Self],
-    ) -> usize {
-        0
+        _border: &mut [u16],
+    ) -> (usize, usize) {
+        (0, 0)
     }
 }
 
@@ -183,8 +185,6 @@ pub(crate) const WEIGHT_ONE: u32 = 1 << WEIGHT_BITS;
 pub(crate) const HORIZONTAL_SHIFT: u32 = 4;
 /// Right shift of the uint8 kernel's final value.
 pub(crate) const BLEND_SHIFT: u32 = 2 * WEIGHT_BITS - HORIZONTAL_SHIFT;
-/// Pixels per step of the vectorised kernels (and of the portable loop between them).
-const STEP: usize = 8;
 
 /// Round half up (negatives end at 0 anyway); `as` saturates, NaN gives 0.
 macro_rules! round_to {
@@ -218,27 +218,30 @@ impl Sample for u8 {
         f as f32 / WEIGHT_ONE as f32
     }
     #[inline(always)]
-    fn interior_runs<const C: usize>(
+    fn vector_groups<const C: usize>(
         image: &Image<'_, u8>,
         sources: &[[f64; 2]],
         out: &mut [u8],
-    ) -> usize {
+        border: &mut [u16],
+    ) -> (usize, usize) {
         #[cfg(target_arch = "x86_64")]
         if C == 3 && image.vector {
             // SAFETY: `image.vector` was set only after checking AVX2 and the kernel's size
-            // conditions (Image::new); `out` holds C values per source (the row loop).
+            // conditions (Image::new); the row loop passes at most CHUNK sources, C values
+            // per source in `out` and CHUNK border slots.
             return unsafe {
-                crate::remap_avx2::interior_runs(
+                crate::remap_avx2::vector_groups(
                     image.data,
                     image.height,
                     image.width,
                     sources,
                     out,
+                    border,
                 )
             };
         }
-        let _ = (image, sources, out);
-        0
+        let _ = (image, sources, out, border);
+        (0, 0)
     }
     #[inline(always)]
     fn blend(wx: u32, wy: u32, t00: u8, t10: u8, t01: u8, t11: u8) -> u8 {
@@ -581,23 +584,17 @@ pub fn remap<T: Sample, M: SourceMap>(
             // A local copy keeps the image's pointer and sizes in registers.
             let sampler = *sampler;
             let mut sources = [[0.0f64; 2]; CHUNK];
+            let mut border = [0u16; CHUNK];
             for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
                 let n = pixels.len() / channels;
                 let sources = &mut sources[..n];
                 map.sources(k * CHUNK, y, sources);
-                let mut i = 0;
-                while i < n {
-                    i += T::interior_runs::<C>(
-                        &sampler.image,
-                        &sources[i..],
-                        &mut pixels[i * channels..],
-                    );
-                    let end = (i + STEP).min(n);
-                    let out = pixels[i * channels..end * channels].chunks_exact_mut(channels);
-                    for (pixel, s) in out.zip(&sources[i..end]) {
-                        sampler.sample::<C>(s[0], s[1], pixel);
-                    }
-                    i = end;
+                let (done, listed) =
+                    T::vector_groups::<C>(&sampler.image, sources, pixels, &mut border);
+                let rest = (done..n).map(|i| i as u16);
+                for i in border[..listed].iter().copied().chain(rest) {
+                    let (s, i) = (sources[i as usize], i as usize);
+                    sampler.sample::<C>(s[0], s[1], &mut pixels[i * channels..]);
                 }
             }
         });
@@ -801,14 +798,16 @@ mod tests {
         let data: Vec<u8> = (0..h * w * c)
             .map(|_| (rng.next_f64() * 256.0) as u8)
             .collect();
-        // Mostly interior sources (long vector runs), some outside, some on exact grid and
-        // half-step positions, a few extreme or NaN.
+        // Mostly interior sources (long vector runs), some outside (scattered, and whole
+        // rows), some on exact grid and half-step positions, a few extreme or NaN.
         let (out_h, out_w) = (41, 67);
         let table: Vec<[f64; 2]> = (0..out_h * out_w)
             .map(|i| {
                 let u = rng.next_f64();
                 let (x, y) = (rng.next_f64(), rng.next_f64());
                 match i % 29 {
+                    // Whole rows outside: groups with no interior pixel at all.
+                    _ if (i / out_w) % 9 == 4 => [-3.0 - x * 10.0, y * (h - 1) as f64],
                     0 => [f64::NAN, y],
                     1 => [1e300, -1e300],
                     2 => [(x * w as f64).floor(), (y * h as f64).floor() + 0.5],

@@ -11,30 +11,36 @@ use crate::remap::{BLEND_SHIFT, COORDINATE_LIMIT, HORIZONTAL_SHIFT, WEIGHT_BITS,
 pub(crate) const LANES: usize = 8;
 /// Channels the kernel handles.
 const CHANNELS: usize = 3;
+/// The movemask of a group whose pixels are all interior.
+const ALL_LANES: u32 = (1 << LANES) - 1;
 
 /// Whether the running CPU has the kernel's instruction set (cached by std).
 pub(crate) fn available() -> bool {
     is_x86_feature_detected!("avx2")
 }
 
-/// Writes the leading runs of [`LANES`] pixels of `sources` whose taps all lie inside the
-/// `height x width x 3` image `data` into `out` and returns how many pixels it wrote: a
-/// multiple of LANES, stopping at the first group with a border pixel (or fewer than LANES
-/// left). The image's byte offsets must fit in i32.
+/// Writes the pixels of the leading groups of [`LANES`] sources of `sources` (all whole
+/// groups) into `out` and returns how many pixels that is. Pixels with a tap outside the
+/// `height x width x 3` image `data` are not computed here: their indices (into `sources`)
+/// go to `border`, in order, and the count of them is returned second, so the caller can
+/// fill them in with the border path; groups without any such pixel take no extra work.
 ///
 /// # Safety
 /// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
-/// `out.len() >= 3 * sources.len()`, `height, width >= 2` and `data.len() < i32::MAX`.
+/// `out.len() >= 3 * sources.len()`, `border.len() >= sources.len()`, `height, width >= 2`,
+/// `data.len() < i32::MAX` and `sources.len() <= u16::MAX`.
 #[target_feature(enable = "avx2")]
-pub(crate) unsafe fn interior_runs(
+pub(crate) unsafe fn vector_groups(
     data: &[u8],
     height: usize,
     width: usize,
     sources: &[[f64; 2]],
     out: &mut [u8],
-) -> usize {
+    border: &mut [u16],
+) -> (usize, usize) {
     debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
     debug_assert!(out.len() >= CHANNELS * sources.len() && height >= 2 && width >= 2);
+    debug_assert!(border.len() >= sources.len() && sources.len() <= u16::MAX as usize);
     let limit = _mm256_set1_pd(COORDINATE_LIMIT);
     let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
     let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
@@ -71,6 +77,7 @@ pub(crate) unsafe fn interior_runs(
     );
     let base = data.as_ptr().cast::<i32>();
     let mut done = 0;
+    let mut borders = 0;
     while done + LANES <= sources.len() {
         let src = sources.as_ptr().add(done).cast::<f64>();
         // (x, y) pairs of pixels 0-1, 2-3, 4-5, 6-7.
@@ -106,22 +113,34 @@ pub(crate) unsafe fn interior_runs(
                 _mm256_cmpgt_epi32(y_end, y0),
             ),
         );
-        if _mm256_movemask_epi8(inside) != -1 {
-            break;
+        let lanes = _mm256_movemask_ps(_mm256_castsi256_ps(inside)) as u32;
+        if lanes != ALL_LANES {
+            for lane in (0..LANES).filter(|&l| lanes & (1 << l) == 0) {
+                border[borders] = (done + lane) as u16;
+                borders += 1;
+            }
+            if lanes == 0 {
+                done += LANES;
+                continue;
+            }
         }
         let wx = _mm256_and_si256(qx, frac_mask);
         let wy = _mm256_and_si256(qy, frac_mask);
         // (1 - w) | w << 16 for madd: both fit i16.
         let wxp = _mm256_or_si256(_mm256_sub_epi32(one, wx), _mm256_slli_epi32(wx, 16));
         let wyp = _mm256_or_si256(_mm256_sub_epi32(one, wy), _mm256_slli_epi32(wy, 16));
-        let top = _mm256_add_epi32(
-            _mm256_mullo_epi32(y0, row_bytes),
-            _mm256_add_epi32(x0, _mm256_add_epi32(x0, x0)),
+        // Border lanes read the image's first tap pair instead (their values are replaced).
+        let top = _mm256_and_si256(
+            inside,
+            _mm256_add_epi32(
+                _mm256_mullo_epi32(y0, row_bytes),
+                _mm256_add_epi32(x0, _mm256_add_epi32(x0, x0)),
+            ),
         );
         let bottom = _mm256_add_epi32(top, row_bytes);
         let two = _mm256_set1_epi32(2);
         // SAFETY (gathers): every offset reads 4 bytes within the 6-byte tap pair of an
-        // interior pixel, inside `data` (checked above).
+        // interior pixel (checked above) or of pixel (0, 0), inside `data`.
         let t0 = _mm256_i32gather_epi32::<1>(base, top);
         let t2 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(top, two));
         let b0 = _mm256_i32gather_epi32::<1>(base, bottom);
@@ -158,5 +177,5 @@ pub(crate) unsafe fn interior_runs(
         dst[12..].copy_from_slice(&bytes[16..28]);
         done += LANES;
     }
-    done
+    (done, borders)
 }
