@@ -1,9 +1,10 @@
 """Loader throughput (samples/s) at 224 px on synthetic data, per augmentation setting.
 
 Rows: decode+crop+resize ("none"), + R, + EW, + R & EW (paper parameters: R p=0.9 U(-180,
-180); EW p=0.6, n=3, alpha=500, sigma=40, exact landmark recovery), each followed by the rest
-of the training pipeline (heatmap targets, ToTensor, Normalize, collate into batches of 32);
-"R unfused" shows what fusing rotation+crop+resize into one warp saves. Every library runs
+180); EW p=0.6, n=3, alpha=500, sigma=40, exact landmark recovery); "R unfused" shows what
+fusing rotation+crop+resize into one warp saves. Two pipelines: the training one (then
+heatmap targets, ToTensor, Normalize, collate into batches of 32) and the bare one the issue
+names (no heatmap targets: ToTensor, Normalize, collate only). Every library runs
 single-threaded. With 0 workers the rate is from CPU time (robust on a shared machine) and
 wall time; with 2 workers from wall time. Settings are measured interleaved, one epoch each
 per round; medians over rounds. Ratio = time per sample / that of "none" (issue 4 target:
@@ -23,6 +24,7 @@ import time
 
 import cv2
 import torch
+from tqdm import tqdm
 
 import elasticwarp
 from fashionnet.data import open_dataset
@@ -31,6 +33,10 @@ from fashionnet.loader import AugmentedDataset, make_loader
 from fashionnet.transforms import preset
 
 ROWS = (("none", {}), ("R", {}), ("EW", {}), ("R+EW", {}), ("R unfused", {"fuse": False}))
+PIPELINES = (
+    ("training pipeline (with heatmap targets)", {}),
+    ("bare pipeline (no heatmap targets)", {"heatmap_sigma": None}),
+)
 BATCH = 32
 
 
@@ -62,30 +68,34 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         base = open_dataset(generate(tmp, n, "robotic", seed=0, size=256), "deepfashion")
         loaders = {}
-        for name, options in ROWS:
-            dataset = AugmentedDataset(base, preset(name.split()[0], args.size, **options), 0)
-            loaders[name] = [
-                make_loader(dataset, batch_size=BATCH, shuffle=True, seed=0, num_workers=w)
-                for w in (0, args.workers)
-            ]
-        results = {name: ([], [], []) for name, _ in ROWS}
+        for pipeline, extra in PIPELINES:
+            for name, options in ROWS:
+                transform = preset(name.split()[0], args.size, **options, **extra)
+                dataset = AugmentedDataset(base, transform, 0)
+                loaders[pipeline, name] = [
+                    make_loader(dataset, batch_size=BATCH, shuffle=True, seed=0, num_workers=w)
+                    for w in (0, args.workers)
+                ]
+        results = {key: ([], [], []) for key in loaders}
         for _, parallel in loaders.values():
             _epoch(parallel, 0)  # start the persistent workers
-        for round_ in range(1, repeats + 1):
-            for name, (serial, parallel) in loaders.items():
+        for round_ in tqdm(range(1, repeats + 1), desc="rounds", leave=False):
+            for key, (serial, parallel) in loaders.items():
                 count, wall, cpu = _epoch(serial, round_)
-                results[name][0].append(count / cpu)
-                results[name][1].append(count / wall)
+                results[key][0].append(count / cpu)
+                results[key][1].append(count / wall)
                 count, wall, _ = _epoch(parallel, round_)
-                results[name][2].append(count / wall)
-    medians = {name: [statistics.median(r) for r in rs] for name, rs in results.items()}
+                results[key][2].append(count / wall)
+    medians = {key: [statistics.median(r) for r in rs] for key, rs in results.items()}
     header = ("0 workers CPU/s", "0 workers wall/s", f"{args.workers} workers wall/s")
-    print(f"{'setting':<11}" + "".join(f"{h:>18}{'ratio':>7}" for h in header))
-    for name, values in medians.items():
-        line = f"{name:<11}"
-        for value, reference in zip(values, medians["none"], strict=True):
-            line += f"{value:>18.1f}{reference / value:>7.2f}"
-        print(line)
+    for pipeline, _ in PIPELINES:
+        print(f"\n{pipeline}")
+        print(f"{'setting':<11}" + "".join(f"{h:>18}{'ratio':>7}" for h in header))
+        for name, _ in ROWS:
+            line = f"{name:<11}"
+            for value, ref in zip(medians[pipeline, name], medians[pipeline, "none"], strict=True):
+                line += f"{value:>18.1f}{ref / value:>7.2f}"
+            print(line)
     print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15)")
 
 
