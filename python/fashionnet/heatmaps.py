@@ -66,9 +66,8 @@ def gaussian_heatmaps(
     maps = np.zeros((len(points), height, width), dtype=np.float32)
     for k in np.flatnonzero(mask):
         rows, cols = _support(gy[k]), _support(gx[k])
-        if rows.stop > rows.start and cols.stop > cols.start:
-            np.multiply(gy[k, rows, None], gx[k, None, cols], out=maps[k, rows, cols],
-                        casting="same_kind")  # fmt: skip
+        np.multiply(gy[k, rows, None], gx[k, None, cols], out=maps[k, rows, cols],
+                    casting="same_kind")  # fmt: skip
     return maps
 
 

@@ -591,10 +591,10 @@ pub fn remap<T: Sample, M: SourceMap>(
                 map.sources(k * CHUNK, y, sources);
                 let (done, listed) =
                     T::vector_groups::<C>(&sampler.image, sources, pixels, &mut border);
-                let rest = (done..n).map(|i| i as u16);
-                for i in border[..listed].iter().copied().chain(rest) {
-                    let (s, i) = (sources[i as usize], i as usize);
-                    sampler.sample::<C>(s[0], s[1], &mut pixels[i * channels..]);
+                let listed = border[..listed].iter().map(|&i| usize::from(i));
+                for i in listed.chain(done..n) {
+                    let [sx, sy] = sources[i];
+                    sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
                 }
             }
         });

@@ -8,7 +8,7 @@ use std::arch::x86_64::*;
 use crate::remap::{BLEND_SHIFT, COORDINATE_LIMIT, HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE};
 
 /// Pixels per step.
-pub(crate) const LANES: usize = 8;
+const LANES: usize = 8;
 /// Channels the kernel handles.
 const CHANNELS: usize = 3;
 /// The movemask of a group whose pixels are all interior.
