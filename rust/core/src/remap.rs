@@ -12,8 +12,6 @@
 
 use std::ops::{Add, Mul, Sub};
 
-use multiversion::multiversion;
-
 use crate::error::{try_filled, Error, Result};
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
@@ -21,8 +19,15 @@ use crate::parallel::Executor;
 /// Source coordinates are clamped to +-this before flooring (far outside any image; the
 /// uint8 kernel's fixed-point coordinates stay exact in f64 and i64).
 pub(crate) const COORDINATE_LIMIT: f64 = (1u64 << 40) as f64;
-/// Output pixels per chunk of a row (their source coordinates live on the stack).
+/// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
 const CHUNK: usize = 256;
+/// Largest field height and width whose displacements the vector kernel reads directly:
+/// within it, the f64 sums `p + d` of every |d| < [`DISPLACED_SHIFT_LIMIT`] are exact, so
+/// the kernel's exact f32 rounding gives the same fixed-point coordinates.
+pub(crate) const DISPLACED_EXTENT: usize = 1 << 15;
+/// Largest |displacement| (px, exclusive) the vector kernel reads directly; pixels with
+/// larger ones take the border path.
+pub(crate) const DISPLACED_SHIFT_LIMIT: f32 = 65536.0;
 
 /// How taps outside the image are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,19 +109,38 @@ pub trait Sample: Copy + Send + Sync + 'static {
     /// Bilinear blend of the taps top-left, top-right, bottom-left, bottom-right at the
     /// fractional offsets (fx, fy) from the top-left one.
     fn blend(fx: Self::Frac, fy: Self::Frac, t00: Self, t10: Self, t01: Self, t11: Self) -> Self;
-    /// A vectorised kernel for `C`-channel images where one exists: writes the pixels of the
-    /// leading whole groups of `sources` into `out` (bit-identical to [`Self::blend`]) except
-    /// those with a tap outside `image`, whose indices it lists in `border` for the border
-    /// path; returns (pixels covered, border pixels listed). The default covers none.
+    /// Whether a vectorised kernel exists for images of this many channels.
+    fn has_vector_kernel(_channels: usize) -> bool {
+        false
+    }
+    /// The vectorised kernel for `C`-channel images where one exists: writes the pixels of
+    /// the leading whole groups of `coordinates` into `out` (bit-identical to
+    /// [`Self::blend`]) except those with a tap outside `image`, whose indices it lists in
+    /// `border` for the border path; returns (pixels covered, border pixels listed). The
+    /// default covers none.
     #[inline(always)]
     fn vector_groups<const C: usize>(
         _image: &Image<'_, Self>,
-        _sources: &[[f64; 2]],
+        _coordinates: Coordinates<'_>,
         _out: &mut [Self],
         _border: &mut [u16],
     ) -> (usize, usize) {
         (0, 0)
     }
+}
+
+/// The source coordinates of a run of output pixels of one row, as a vector kernel reads them.
+#[derive(Debug, Clone, Copy)]
+pub enum Coordinates<'a> {
+    /// `(x, y)` per pixel.
+    Sources(&'a [[f64; 2]]),
+    /// Pixels `(x_start + i, y)` displaced by `row[i]`, in a field of at most
+    /// [`DISPLACED_EXTENT`] rows and columns.
+    Displaced {
+        row: &'a [[f32; 2]],
+        x_start: usize,
+        y: usize,
+    },
 }
 
 /// The four bilinear weights in tap order (00, 10, 01, 11).
@@ -217,30 +241,33 @@ impl Sample for u8 {
     fn frac(f: u32) -> f32 {
         f as f32 / WEIGHT_ONE as f32
     }
+    fn has_vector_kernel(channels: usize) -> bool {
+        channels == 3
+    }
     #[inline(always)]
     fn vector_groups<const C: usize>(
         image: &Image<'_, u8>,
-        sources: &[[f64; 2]],
+        coordinates: Coordinates<'_>,
         out: &mut [u8],
         border: &mut [u16],
     ) -> (usize, usize) {
         #[cfg(target_arch = "x86_64")]
         if C == 3 && image.vector {
             // SAFETY: `image.vector` was set only after checking AVX2 and the kernel's size
-            // conditions (Image::new); the row loop passes at most CHUNK sources, C values
-            // per source in `out` and CHUNK border slots.
+            // conditions (Image::new); the row loop passes runs of at most CHUNK pixels, C
+            // values per pixel in `out` and CHUNK border slots.
             return unsafe {
                 crate::remap_avx2::vector_groups(
                     image.data,
                     image.height,
                     image.width,
-                    sources,
+                    coordinates,
                     out,
                     border,
                 )
             };
         }
-        let _ = (image, sources, out, border);
+        let _ = (image, coordinates, out, border);
         (0, 0)
     }
     #[inline(always)]
@@ -336,7 +363,8 @@ pub struct Image<'a, T> {
     height: usize,
     width: usize,
     channels: usize,
-    /// The AVX2 kernel may run: the CPU has it and the image meets its size conditions.
+    /// The AVX2 kernel may run: it exists for this sample type and channel count, the CPU
+    /// has it and the image meets its size conditions.
     vector: bool,
 }
 
@@ -366,7 +394,7 @@ impl<'a, T: Sample> Image<'a, T> {
             height,
             width,
             channels,
-            vector: vector_kernel_fits(height, width, data.len()),
+            vector: T::has_vector_kernel(channels) && vector_kernel_fits(height, width, data.len()),
         })
     }
     /// Rows.
@@ -414,8 +442,35 @@ pub fn expand_fill<T: Sample>(fill: &[f64], channels: usize) -> Result<Vec<f64>>
 
 /// Maps output pixels to their source coordinates.
 pub trait SourceMap: Sync {
-    /// Sources `(x, y)` of the output pixels `(x_start + i, y)`, `i in 0..out.len()`.
-    fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]);
+    /// Source `(x, y)` of output pixel `(x, y)`.
+    fn source(&self, x: usize, y: usize) -> [f64; 2];
+    /// `kernel` applied to the coordinates of the output pixels `(x_start + i, y)`,
+    /// `i in 0..n` (n <= CHUNK).
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        with_sources(self, x_start, y, n, kernel)
+    }
+}
+
+/// [`SourceMap::with_coordinates`] through explicit sources (computed on the stack).
+fn with_sources<M: SourceMap + ?Sized, R>(
+    map: &M,
+    x_start: usize,
+    y: usize,
+    n: usize,
+    kernel: impl FnOnce(Coordinates<'_>) -> R,
+) -> R {
+    let mut sources = [[0.0f64; 2]; CHUNK];
+    let sources = &mut sources[..n];
+    for (i, s) in sources.iter_mut().enumerate() {
+        *s = map.source(x_start + i, y);
+    }
+    kernel(Coordinates::Sources(sources))
 }
 
 /// `p + d(p)` for a displacement field.
@@ -423,21 +478,24 @@ pub struct ElasticMap<'a>(pub &'a DisplacementField);
 
 impl SourceMap for ElasticMap<'_> {
     #[inline]
-    fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
-        let start = y * self.0.width() + x_start;
-        let row = &self.0.displacements()[start..start + out.len()];
-        displaced_sources(row, x_start, y, out);
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        self.0.source(x, y)
     }
-}
-
-/// `out[i] = (x_start + i + d_i.x, y + d_i.y)` in f64 (exact), also compiled for AVX2.
-#[multiversion(targets("x86_64+avx2"))]
-fn displaced_sources(row: &[[f32; 2]], x_start: usize, y: usize, out: &mut [[f64; 2]]) {
-    // Through i32 (columns < MAX_PIXELS < 2^31): the conversion SSE2/AVX2 vectorise.
-    let y = y as f64;
-    let x_start = x_start as i32;
-    for (i, (o, d)) in out.iter_mut().zip(row).enumerate() {
-        *o = [(x_start + i as i32) as f64 + d[0] as f64, y + d[1] as f64];
+    #[inline]
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        let field = self.0;
+        if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
+            return with_sources(self, x_start, y, n, kernel);
+        }
+        let start = y * field.width() + x_start;
+        let row = &field.displacements()[start..start + n];
+        kernel(Coordinates::Displaced { row, x_start, y })
     }
 }
 
@@ -446,13 +504,10 @@ pub struct AffineMap(pub [f64; 6]);
 
 impl SourceMap for AffineMap {
     #[inline]
-    fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
         let m = &self.0;
-        let y = y as i64 as f64;
-        for (i, o) in out.iter_mut().enumerate() {
-            let x = (x_start + i) as i64 as f64;
-            *o = [m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]];
-        }
+        let (x, y) = (x as i64 as f64, y as i64 as f64);
+        [m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]]
     }
 }
 
@@ -583,17 +638,19 @@ pub fn remap<T: Sample, M: SourceMap>(
         executor.for_each_row(out, out_width * channels, |y, row| {
             // A local copy keeps the image's pointer and sizes in registers.
             let sampler = *sampler;
-            let mut sources = [[0.0f64; 2]; CHUNK];
             let mut border = [0u16; CHUNK];
             for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
-                let n = pixels.len() / channels;
-                let sources = &mut sources[..n];
-                map.sources(k * CHUNK, y, sources);
-                let (done, listed) =
-                    T::vector_groups::<C>(&sampler.image, sources, pixels, &mut border);
+                let (x_start, n) = (k * CHUNK, pixels.len() / channels);
+                let (done, listed) = if sampler.image.vector {
+                    map.with_coordinates(x_start, y, n, |coordinates| {
+                        T::vector_groups::<C>(&sampler.image, coordinates, pixels, &mut border)
+                    })
+                } else {
+                    (0, 0)
+                };
                 let listed = border[..listed].iter().map(|&i| usize::from(i));
                 for i in listed.chain(done..n) {
-                    let [sx, sy] = sources[i];
+                    let [sx, sy] = map.source(x_start + i, y);
                     sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
                 }
             }
@@ -785,9 +842,8 @@ mod tests {
     }
 
     impl SourceMap for TableMap {
-        fn sources(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
-            let start = y * self.width + x_start;
-            out.copy_from_slice(&self.table[start..start + out.len()]);
+        fn source(&self, x: usize, y: usize) -> [f64; 2] {
+            self.table[y * self.width + x]
         }
     }
 
@@ -831,6 +887,53 @@ mod tests {
             let portable = run(image);
             assert_eq!(fast, portable, "{border:?}");
         }
+    }
+
+    /// A float32 shift whose 2^11-scaled value is `k + 0.5` nudged by `ulps` (the rounding
+    /// boundaries of the fixed-point coordinates).
+    fn near_half_step(k: i32, ulps: i32) -> f32 {
+        let boundary = (k as f32 + 0.5) / WEIGHT_ONE as f32;
+        f32::from_bits((boundary.to_bits() as i32 + ulps) as u32)
+    }
+
+    #[test]
+    fn vector_kernel_reads_displacements_bit_identically() {
+        let (h, w, c) = (29, 45, 3);
+        let mut rng = crate::rng::PortableRng::new(23);
+        let data: Vec<u8> = (0..h * w * c)
+            .map(|_| (rng.next_f64() * 256.0) as u8)
+            .collect();
+        // Shifts at and next to every rounding boundary (both signs, small and large), tiny
+        // and signed-zero shifts, ones at and beyond the kernel's limit, and plain ones.
+        let mut shift = |i: usize| -> f32 {
+            let k = (rng.below(64) as i32) - 32;
+            match i % 11 {
+                0 => near_half_step(k, (rng.below(5) as i32) - 2),
+                1 => near_half_step(k * 4099, (rng.below(3) as i32) - 1),
+                2 => [1e-30, -1e-30, 0.0, -0.0, f32::MIN_POSITIVE][rng.below(5) as usize],
+                3 => {
+                    let big = DISPLACED_SHIFT_LIMIT;
+                    [big, -big, big * 2.0, f32::MAX, next_down(big)][rng.below(5) as usize]
+                }
+                4 => -(rng.below(4) as f32) / WEIGHT_ONE as f32,
+                _ => ((rng.next_f64() - 0.5) * 12.0) as f32,
+            }
+        };
+        let dx: Vec<f32> = (0..h * w).map(&mut shift).collect();
+        let dy: Vec<f32> = (0..h * w).map(|i| shift(i + 5)).collect();
+        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+        let mut image = Image::new(&data, h, w, c).unwrap();
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            image.vector = vector_kernel_fits(h, w, data.len());
+            let fast = warp_image(image, &field, border, &[3.0], &Executor::Serial).unwrap();
+            image.vector = false;
+            let portable = warp_image(image, &field, border, &[3.0], &Executor::Serial).unwrap();
+            assert_eq!(fast, portable, "{border:?}");
+        }
+    }
+
+    fn next_down(v: f32) -> f32 {
+        f32::from_bits(v.to_bits() - 1)
     }
 
     #[test]

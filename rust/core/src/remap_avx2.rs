@@ -5,7 +5,10 @@
 
 use std::arch::x86_64::*;
 
-use crate::remap::{BLEND_SHIFT, COORDINATE_LIMIT, HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE};
+use crate::remap::{
+    Coordinates, BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT,
+    HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE,
+};
 
 /// Pixels per step.
 const LANES: usize = 8;
@@ -19,32 +22,123 @@ pub(crate) fn available() -> bool {
     is_x86_feature_detected!("avx2")
 }
 
-/// Writes the pixels of the leading groups of [`LANES`] sources of `sources` (all whole
+/// Writes the pixels of the leading groups of [`LANES`] pixels of `coordinates` (all whole
 /// groups) into `out` and returns how many pixels that is. Pixels with a tap outside the
-/// `height x width x 3` image `data` are not computed here: their indices (into `sources`)
+/// `height x width x 3` image `data` are not computed here: their indices (into the run)
 /// go to `border`, in order, and the count of them is returned second, so the caller can
 /// fill them in with the border path; groups without any such pixel take no extra work.
 ///
 /// # Safety
 /// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
-/// `out.len() >= 3 * sources.len()`, `border.len() >= sources.len()`, `height, width >= 2`,
-/// `data.len() < i32::MAX` and `sources.len() <= u16::MAX`.
+/// `out.len() >= 3 * n`, `border.len() >= n` for the run's `n` pixels, `height, width >= 2`,
+/// `data.len() < i32::MAX` and `n <= u16::MAX`.
 #[target_feature(enable = "avx2")]
 pub(crate) unsafe fn vector_groups(
     data: &[u8],
     height: usize,
     width: usize,
-    sources: &[[f64; 2]],
+    coordinates: Coordinates<'_>,
+    out: &mut [u8],
+    border: &mut [u16],
+) -> (usize, usize) {
+    match coordinates {
+        Coordinates::Sources(sources) => {
+            let limit = _mm256_set1_pd(COORDINATE_LIMIT);
+            let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+            let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
+            let half = _mm256_set1_pd(0.5);
+            // Lane order 0 2 1 3 | 4 6 5 7 after the unpacks, restored by one permute.
+            let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
+            let fixed = |v: __m256d| {
+                // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
+                // beyond i32 become i32::MIN and fail the interior test).
+                let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+                let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
+                _mm256_cvttpd_epi32(q)
+            };
+            let group = |start: usize| {
+                // SAFETY: the blend loop asks only for whole groups within `sources`.
+                let src = sources.as_ptr().add(start).cast::<f64>();
+                // (x, y) pairs of pixels 0-1, 2-3, 4-5, 6-7.
+                let p01 = _mm256_loadu_pd(src);
+                let p23 = _mm256_loadu_pd(src.add(4));
+                let p45 = _mm256_loadu_pd(src.add(8));
+                let p67 = _mm256_loadu_pd(src.add(12));
+                let (xa, ya) = (_mm256_unpacklo_pd(p01, p23), _mm256_unpackhi_pd(p01, p23));
+                let (xb, yb) = (_mm256_unpacklo_pd(p45, p67), _mm256_unpackhi_pd(p45, p67));
+                let qx = _mm256_setr_m128i(fixed(xa), fixed(xb));
+                let qy = _mm256_setr_m128i(fixed(ya), fixed(yb));
+                let all = _mm256_set1_epi32(-1);
+                (
+                    _mm256_permutevar8x32_epi32(qx, order),
+                    _mm256_permutevar8x32_epi32(qy, order),
+                    all,
+                )
+            };
+            blend_groups(data, height, width, sources.len(), group, out, border)
+        }
+        Coordinates::Displaced { row, x_start, y } => {
+            debug_assert!(height <= DISPLACED_EXTENT && width <= DISPLACED_EXTENT);
+            let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
+            let half = _mm256_set1_ps(0.5);
+            let shift_limit = _mm256_set1_ps(DISPLACED_SHIFT_LIMIT);
+            let sign = _mm256_set1_ps(-0.0);
+            let lane_columns = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            let row_q = _mm256_set1_epi32((y << WEIGHT_BITS) as i32);
+            // floor(2^11 (p + d) + 0.5) for an integer pixel coordinate p (as p << 11) and a
+            // float32 shift d, exactly as the f64 path rounds it: with a = 2^11 d (exact),
+            // p << 11 + floor(a) + (a - floor(a) >= 0.5), where the difference and the test
+            // are exact in f32. Lanes with |d| beyond the limit (or NaN) are flagged.
+            let fixed = |p: __m256i, d: __m256| {
+                let a = _mm256_mul_ps(d, scale);
+                let floor = _mm256_floor_ps(a);
+                let up = _mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_sub_ps(a, floor), half);
+                let q = _mm256_sub_epi32(
+                    _mm256_add_epi32(p, _mm256_cvttps_epi32(floor)),
+                    _mm256_castps_si256(up),
+                );
+                let ok = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_andnot_ps(sign, d), shift_limit);
+                (q, _mm256_castps_si256(ok))
+            };
+            let group = |start: usize| {
+                // SAFETY: the blend loop asks only for whole groups within `row`.
+                let d = row.as_ptr().add(start).cast::<f32>();
+                // dx dy of pixels 0-3 and 4-7; the even / odd floats are dx / dy of pixels
+                // 0 1 4 5 | 2 3 6 7, put in order by one 64-bit permute.
+                let (lo, hi) = (_mm256_loadu_ps(d), _mm256_loadu_ps(d.add(8)));
+                let order = |v: __m256| {
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)))
+                };
+                let dx = order(_mm256_shuffle_ps::<0b10_00_10_00>(lo, hi));
+                let dy = order(_mm256_shuffle_ps::<0b11_01_11_01>(lo, hi));
+                let columns =
+                    _mm256_add_epi32(_mm256_set1_epi32((x_start + start) as i32), lane_columns);
+                let (qx, x_ok) = fixed(_mm256_slli_epi32::<{ WEIGHT_BITS as i32 }>(columns), dx);
+                let (qy, y_ok) = fixed(row_q, dy);
+                (qx, qy, _mm256_and_si256(x_ok, y_ok))
+            };
+            blend_groups(data, height, width, row.len(), group, out, border)
+        }
+    }
+}
+
+/// The body of [`vector_groups`] for `n` pixels whose fixed-point coordinates (x, y with
+/// [`WEIGHT_BITS`] fractional bits, in pixel order) and validity mask `group(start)` gives
+/// for the group of pixels `start..start + LANES`; invalid lanes take the border path.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn blend_groups(
+    data: &[u8],
+    height: usize,
+    width: usize,
+    n: usize,
+    group: impl Fn(usize) -> (__m256i, __m256i, __m256i),
     out: &mut [u8],
     border: &mut [u16],
 ) -> (usize, usize) {
     debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
-    debug_assert!(out.len() >= CHANNELS * sources.len() && height >= 2 && width >= 2);
-    debug_assert!(border.len() >= sources.len() && sources.len() <= u16::MAX as usize);
-    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
-    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
-    let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
-    let half = _mm256_set1_pd(0.5);
+    debug_assert!(out.len() >= CHANNELS * n && height >= 2 && width >= 2);
+    debug_assert!(border.len() >= n && n <= u16::MAX as usize);
     let frac_mask = _mm256_set1_epi32(WEIGHT_ONE as i32 - 1);
     let one = _mm256_set1_epi32(WEIGHT_ONE as i32);
     let minus_one = _mm256_set1_epi32(-1);
@@ -75,43 +169,27 @@ pub(crate) unsafe fn vector_groups(
         0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, z, z, z, z, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14,
         z, z, z, z,
     );
-    let base = data.as_ptr().cast::<i32>();
+    let pixels = data.as_ptr();
+    // The bottom row's 8-byte load starts two bytes before its tap pair.
+    let bottom_shift = width * CHANNELS - 2;
     let mut done = 0;
     let mut borders = 0;
-    while done + LANES <= sources.len() {
-        let src = sources.as_ptr().add(done).cast::<f64>();
-        // (x, y) pairs of pixels 0-1, 2-3, 4-5, 6-7.
-        let p01 = _mm256_loadu_pd(src);
-        let p23 = _mm256_loadu_pd(src.add(4));
-        let p45 = _mm256_loadu_pd(src.add(8));
-        let p67 = _mm256_loadu_pd(src.add(12));
-        // x0 x2 x1 x3 / y0 y2 y1 y3 and the same for 4-7: lane order fixed below.
-        let xa = _mm256_unpacklo_pd(p01, p23);
-        let ya = _mm256_unpackhi_pd(p01, p23);
-        let xb = _mm256_unpacklo_pd(p45, p67);
-        let yb = _mm256_unpackhi_pd(p45, p67);
-        let fixed = |v: __m256d| {
-            // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
-            // beyond i32 become i32::MIN and fail the interior test).
-            let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
-            let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
-            _mm256_cvttpd_epi32(q)
-        };
-        // Lane order 0 2 1 3 | 4 6 5 7, restored by one permute.
-        let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
-        let qx = _mm256_permutevar8x32_epi32(_mm256_setr_m128i(fixed(xa), fixed(xb)), order);
-        let qy = _mm256_permutevar8x32_epi32(_mm256_setr_m128i(fixed(ya), fixed(yb)), order);
+    while done + LANES <= n {
+        let (qx, qy, valid) = group(done);
         let x0 = _mm256_srai_epi32(qx, WEIGHT_BITS as i32);
         let y0 = _mm256_srai_epi32(qy, WEIGHT_BITS as i32);
         let inside = _mm256_and_si256(
             _mm256_and_si256(
-                _mm256_cmpgt_epi32(x0, minus_one),
-                _mm256_cmpgt_epi32(x_end, x0),
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(x0, minus_one),
+                    _mm256_cmpgt_epi32(x_end, x0),
+                ),
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(y0, minus_one),
+                    _mm256_cmpgt_epi32(y_end, y0),
+                ),
             ),
-            _mm256_and_si256(
-                _mm256_cmpgt_epi32(y0, minus_one),
-                _mm256_cmpgt_epi32(y_end, y0),
-            ),
+            valid,
         );
         let lanes = _mm256_movemask_ps(_mm256_castsi256_ps(inside)) as u32;
         if lanes != ALL_LANES {
@@ -137,14 +215,45 @@ pub(crate) unsafe fn vector_groups(
                 _mm256_add_epi32(x0, _mm256_add_epi32(x0, x0)),
             ),
         );
-        let bottom = _mm256_add_epi32(top, row_bytes);
-        let two = _mm256_set1_epi32(2);
-        // SAFETY (gathers): every offset reads 4 bytes within the 6-byte tap pair of an
-        // interior pixel (checked above) or of pixel (0, 0), inside `data`.
-        let t0 = _mm256_i32gather_epi32::<1>(base, top);
-        let t2 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(top, two));
-        let b0 = _mm256_i32gather_epi32::<1>(base, bottom);
-        let b2 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(bottom, two));
+        let mut offsets = [0i32; LANES];
+        _mm256_storeu_si256(offsets.as_mut_ptr().cast(), top);
+        // Each pixel's taps as one 8-byte load per row (no gathers, which are slow on many
+        // CPUs): top row from the tap pair, r00 g00 b00 r10 g10 b10 . ., bottom row from two
+        // bytes before its pair, . . r01 g01 b01 r11 g11 b11. Vector a holds pixels 0 1 | 4 5,
+        // vector b pixels 2 3 | 6 7, so that the even / odd dwords of (a, b) are in pixel
+        // order.
+        let rows = |shift: usize| {
+            let load = |lane: usize| {
+                // SAFETY: offsets[lane] is the tap pair of an interior pixel (checked above)
+                // or of pixel (0, 0); with height, width >= 2 both 8-byte reads lie in `data`.
+                _mm_loadl_epi64(pixels.add(offsets[lane] as usize + shift).cast())
+            };
+            let pair = |l: usize| _mm_unpacklo_epi64(load(l), load(l + 1));
+            (
+                _mm256_setr_m128i(pair(0), pair(4)),
+                _mm256_setr_m128i(pair(2), pair(6)),
+            )
+        };
+        let (top_a, top_b) = rows(0);
+        let (bottom_a, bottom_b) = rows(bottom_shift);
+        let even = |a: __m256i, b: __m256i| {
+            _mm256_castps_si256(_mm256_shuffle_ps::<0b10_00_10_00>(
+                _mm256_castsi256_ps(a),
+                _mm256_castsi256_ps(b),
+            ))
+        };
+        let odd = |a: __m256i, b: __m256i| {
+            _mm256_castps_si256(_mm256_shuffle_ps::<0b11_01_11_01>(
+                _mm256_castsi256_ps(a),
+                _mm256_castsi256_ps(b),
+            ))
+        };
+        let drop_two = |v: __m256i| _mm256_srli_epi64::<16>(v);
+        // Bytes 0-3 and 2-5 of each row's tap pair, as the shuffles below expect.
+        let t0 = even(top_a, top_b);
+        let t2 = even(drop_two(top_a), drop_two(top_b));
+        let b0 = even(drop_two(bottom_a), drop_two(bottom_b));
+        let b2 = odd(bottom_a, bottom_b);
         let channel = |lo: __m256i, hi: __m256i| {
             // Horizontal lerp per row, >> 4 to 16 bits, vertical lerp, rounded.
             let h_top = _mm256_srli_epi32(_mm256_madd_epi16(lo, wxp), HORIZONTAL_SHIFT as i32);
