@@ -55,7 +55,7 @@ impl TileBounds {
         let (columns, rows) = (tiles(width), tiles(height));
         let mut boxes = Vec::with_capacity(columns * rows);
         // Per pixel column, the bounds over the corner rows of the current tile row.
-        let mut bounds = ColumnBounds::new(width);
+        let mut bounds = ColumnBounds::new(width, height);
         let d = field.displacements();
         for y in 0..height {
             let row = &d[y * width..(y + 1) * width];
@@ -64,7 +64,7 @@ impl TileBounds {
             if y == (tile_row * TILE + TILE).min(height - 1) {
                 boxes.extend((0..columns).map(|t| bounds.reduce(t * TILE, t * TILE + TILE)));
                 // Row y is also the first corner row of the next tile row.
-                bounds = ColumnBounds::new(width);
+                bounds = ColumnBounds::new(width, height);
                 accumulate_row(row, y, &mut bounds);
             }
         }
@@ -82,58 +82,74 @@ impl TileBounds {
     }
 }
 
-/// Running per-column minima and maxima of the images `p + d(p)` (one array per bound, so
-/// that the row update vectorises).
+/// Running per-column minima and maxima of the images `p + d(p)`, in float32 (one array per
+/// bound, so that the row update vectorises eight lanes wide); [`Self::reduce`] widens them by
+/// the float32 rounding error, so the boxes contain the exact ones.
 struct ColumnBounds {
-    x_min: Vec<f64>,
-    x_max: Vec<f64>,
-    y_min: Vec<f64>,
-    y_max: Vec<f64>,
+    x_min: Vec<f32>,
+    x_max: Vec<f32>,
+    y_min: Vec<f32>,
+    y_max: Vec<f32>,
+    /// Bound of the rounding error of `p + d(p)` relative to `|p + d(p)| + extent`.
+    relative_error: f64,
+    /// The larger of the field's width and height (px).
+    extent: f64,
 }
 
 impl ColumnBounds {
-    fn new(width: usize) -> Self {
-        let (lo, hi) = (vec![f64::INFINITY; width], vec![f64::NEG_INFINITY; width]);
+    fn new(width: usize, height: usize) -> Self {
+        let (lo, hi) = (vec![f32::INFINITY; width], vec![f32::NEG_INFINITY; width]);
         ColumnBounds {
             x_min: lo.clone(),
             x_max: hi.clone(),
             y_min: lo,
             y_max: hi,
+            // A pixel coordinate as f32 is off by at most 2^-24 of the extent (it is exact
+            // below 2^24), and the sum by at most 2^-24 of its value: 2^-23 covers both.
+            relative_error: f64::from(f32::EPSILON),
+            extent: width.max(height) as f64,
         }
     }
 
-    /// `[x_min, x_max, y_min, y_max]` over columns `start..=min(end, W - 1)`.
+    /// `[x_min, x_max, y_min, y_max]` over columns `start..=min(end, W - 1)`, each moved
+    /// outwards by its rounding error bound.
     fn reduce(&self, start: usize, end: usize) -> [f64; 4] {
         let range = start..(end + 1).min(self.x_min.len());
-        let fold = |v: &[f64], init: f64, pick: fn(f64, f64) -> f64| {
+        let fold = |v: &[f32], init: f32, pick: fn(f32, f32) -> f32| {
             v[range.clone()].iter().fold(init, |a, &b| pick(a, b))
         };
+        let widen = |v: f32, outwards: f64| {
+            let v = f64::from(v);
+            v + outwards * self.relative_error * (v.abs() + self.extent)
+        };
         [
-            fold(&self.x_min, f64::INFINITY, f64::min),
-            fold(&self.x_max, f64::NEG_INFINITY, f64::max),
-            fold(&self.y_min, f64::INFINITY, f64::min),
-            fold(&self.y_max, f64::NEG_INFINITY, f64::max),
+            widen(fold(&self.x_min, f32::INFINITY, f32::min), -1.0),
+            widen(fold(&self.x_max, f32::NEG_INFINITY, f32::max), 1.0),
+            widen(fold(&self.y_min, f32::INFINITY, f32::min), -1.0),
+            widen(fold(&self.y_max, f32::NEG_INFINITY, f32::max), 1.0),
         ]
     }
 }
 
-/// Folds the images of pixel row `y` into `bounds` (also built for AVX2; min and max are
-/// exact, so every version agrees).
+/// Folds the images of pixel row `y` into `bounds` (also built for AVX2; every version
+/// computes the same float32 sums and exact minima and maxima).
 #[multiversion(targets("x86_64+avx2"))]
 fn accumulate_row(row: &[[f32; 2]], y: usize, bounds: &mut ColumnBounds) {
-    let yf = y as f64;
+    let yf = y as f32;
     let columns = bounds
         .x_min
         .iter_mut()
         .zip(&mut bounds.x_max)
         .zip(bounds.y_min.iter_mut().zip(&mut bounds.y_max));
     for (x, (((x_min, x_max), (y_min, y_max)), v)) in columns.zip(row).enumerate() {
-        // Columns < MAX_PIXELS < 2^31: the i32 conversion (it vectorises) is exact.
-        let (px, py) = ((x as i32) as f64 + v[0] as f64, yf + v[1] as f64);
-        *x_min = if px < *x_min { px } else { *x_min };
-        *x_max = if px > *x_max { px } else { *x_max };
-        *y_min = if py < *y_min { py } else { *y_min };
-        *y_max = if py > *y_max { py } else { *y_max };
+        // Through i32 (columns < MAX_PIXELS < 2^31): the conversion that vectorises.
+        let (px, py) = ((x as i32) as f32 + v[0], yf + v[1]);
+        // Finite values (fields are checked), so min/max are exact selections; as plain
+        // min/max (not conditional stores) they vectorise without masked stores.
+        *x_min = x_min.min(px);
+        *x_max = x_max.max(px);
+        *y_min = y_min.min(py);
+        *y_max = y_max.max(py);
     }
 }
 
@@ -565,6 +581,44 @@ mod tests {
         let s = p[0] - cell.origin[0];
         let t = p[1] - cell.origin[1];
         cell.offset(s, t, [0.0, 0.0])
+    }
+
+    #[test]
+    fn tile_boxes_contain_the_exact_corner_image_boxes() {
+        // Small and large coordinates (f32 sums round there), wide and tall grids.
+        for (seed, (h, w, scale)) in [(40, 37, 3.0f32), (3, 70_001, 9000.0), (33, 2, 0.5)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut rng = PortableRng::new(seed as u64);
+            let mut shift = || ((rng.next_f64() - 0.5) * 2.0) as f32 * scale;
+            let dx: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let dy: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+            let tiles = TileBounds::new(&field);
+            let tile_rows = tiles.boxes.len() / tiles.columns;
+            for (i, b) in tiles.boxes.iter().enumerate() {
+                let (tx, ty) = (i % tiles.columns, i / tiles.columns);
+                // Corner pixels of the tile's cells; the last tile also holds the last pixel.
+                let end = |t: usize, count: usize, n: usize| {
+                    if t + 1 == count {
+                        n - 1
+                    } else {
+                        (t * TILE + TILE).min(n - 1)
+                    }
+                };
+                for y in ty * TILE..=end(ty, tile_rows, h) {
+                    for x in tx * TILE..=end(tx, tiles.columns, w) {
+                        let [px, py] = field.source(x, y);
+                        let inside = b[0] <= px && px <= b[1] && b[2] <= py && py <= b[3];
+                        assert!(
+                            inside,
+                            "pixel ({x}, {y}) maps to ({px}, {py}) outside {b:?}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
