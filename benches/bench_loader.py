@@ -8,7 +8,7 @@ names (no heatmap targets: ToTensor, Normalize, collate only). Every library run
 single-threaded. With 0 workers the rate is from CPU time (robust on a shared machine) and
 wall time; with 2 workers from wall time. Settings are measured interleaved, one epoch each
 per round; medians over rounds. Ratio = time per sample / that of "none" (issue 4 target:
-R & EW <= 1.15).
+R & EW <= 1.15); the last column is the CPU time each setting adds per sample.
 
     python benches/bench_loader.py [--quick] [--n 256] [--repeats 5] [--size 224]
 """
@@ -90,13 +90,16 @@ def main() -> None:
     header = ("0 workers CPU/s", "0 workers wall/s", f"{args.workers} workers wall/s")
     for pipeline, _ in PIPELINES:
         print(f"\n{pipeline}")
-        print(f"{'setting':<11}" + "".join(f"{h:>18}{'ratio':>7}" for h in header))
+        print(f"{'setting':<11}" + "".join(f"{h:>18}{'ratio':>7}" for h in header)
+              + f"{'added CPU ms/sample':>21}")  # fmt: skip
         for name, _ in ROWS:
             line = f"{name:<11}"
             for value, ref in zip(medians[pipeline, name], medians[pipeline, "none"], strict=True):
                 line += f"{value:>18.1f}{ref / value:>7.2f}"
-            print(line)
-    print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15)")
+            cpu, cpu_ref = medians[pipeline, name][0], medians[pipeline, "none"][0]
+            print(line + f"{1e3 / cpu - 1e3 / cpu_ref:>21.3f}")
+    print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15); added = "
+          "CPU time per sample over 'none' with 0 workers")  # fmt: skip
 
 
 if __name__ == "__main__":
