@@ -85,10 +85,12 @@ pub(crate) unsafe fn vector_groups(
             let sign = _mm256_set1_ps(-0.0);
             let lane_columns = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
             let row_q = _mm256_set1_epi32((y << WEIGHT_BITS) as i32);
-            // floor(2^11 (p + d) + 0.5) for an integer pixel coordinate p (as p << 11) and a
-            // float32 shift d, exactly as the f64 path rounds it: with a = 2^11 d (exact),
-            // p << 11 + floor(a) + (a - floor(a) >= 0.5), where the difference and the test
-            // are exact in f32. Lanes with |d| beyond the limit (or NaN) are flagged.
+            // floor(2^11 (p + d) + 0.5) for an integer pixel coordinate p (given as p << 11)
+            // and a float32 shift d: with a = 2^11 d (exact), (p << 11) + floor(a) +
+            // [a - floor(a) >= 0.5], where the difference and the test are exact in f32. Within
+            // DISPLACED_EXTENT and DISPLACED_SHIFT_LIMIT the f64 path's sums are exact too, so
+            // both give the same value. Lanes with |d| at or beyond the limit (or NaN) are
+            // flagged for the border path.
             let fixed = |p: __m256i, d: __m256| {
                 let a = _mm256_mul_ps(d, scale);
                 let floor = _mm256_floor_ps(a);
