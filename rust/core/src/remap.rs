@@ -22,8 +22,9 @@ pub(crate) const COORDINATE_LIMIT: f64 = (1u64 << 40) as f64;
 /// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
 const CHUNK: usize = 256;
 /// Largest field height and width whose displacements the vector kernel reads directly:
-/// within it, the f64 sums `p + d` of every |d| < [`DISPLACED_SHIFT_LIMIT`] are exact, so
-/// the kernel's exact f32 rounding gives the same fixed-point coordinates.
+/// within it, the f64 path's `floor(2^11 (p + d) + 0.5)` is the exact value for every
+/// |d| < [`DISPLACED_SHIFT_LIMIT`] (its sums are exact for |d| >= 2^-15; smaller shifts
+/// leave the value far from a rounding boundary), as is the kernel's float32 formula.
 pub(crate) const DISPLACED_EXTENT: usize = 1 << 15;
 /// Largest |displacement| (px, exclusive) the vector kernel reads directly; pixels with
 /// larger ones take the border path.

@@ -88,8 +88,8 @@ pub(crate) unsafe fn vector_groups(
             // floor(2^11 (p + d) + 0.5) for an integer pixel coordinate p (given as p << 11)
             // and a float32 shift d: with a = 2^11 d (exact), (p << 11) + floor(a) +
             // [a - floor(a) >= 0.5], where the difference and the test are exact in f32. Within
-            // DISPLACED_EXTENT and DISPLACED_SHIFT_LIMIT the f64 path's sums are exact too, so
-            // both give the same value. Lanes with |d| at or beyond the limit (or NaN) are
+            // DISPLACED_EXTENT and DISPLACED_SHIFT_LIMIT the f64 path gives the exact value
+            // too (see there), so both agree. Lanes with |d| at or beyond the limit (or NaN) are
             // flagged for the border path.
             let fixed = |p: __m256i, d: __m256| {
                 let a = _mm256_mul_ps(d, scale);
