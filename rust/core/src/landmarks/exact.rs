@@ -82,6 +82,11 @@ impl TileBounds {
     }
 }
 
+/// Bound of the float32 rounding error of a tile bound `p + d(p)`, relative to
+/// `|p + d(p)|` plus the field's extent: a pixel coordinate as f32 is off by at most 2^-24 of
+/// the extent (it is exact below 2^24), and the sum by at most 2^-24 of its value.
+const TILE_ROUNDING: f64 = f32::EPSILON as f64;
+
 /// Running per-column minima and maxima of the images `p + d(p)`, in float32 (one array per
 /// bound, so that the row update vectorises eight lanes wide); [`Self::reduce`] widens them by
 /// the float32 rounding error, so the boxes contain the exact ones.
@@ -90,8 +95,6 @@ struct ColumnBounds {
     x_max: Vec<f32>,
     y_min: Vec<f32>,
     y_max: Vec<f32>,
-    /// Bound of the rounding error of `p + d(p)` relative to `|p + d(p)| + extent`.
-    relative_error: f64,
     /// The larger of the field's width and height (px).
     extent: f64,
 }
@@ -104,9 +107,6 @@ impl ColumnBounds {
             x_max: hi.clone(),
             y_min: lo,
             y_max: hi,
-            // A pixel coordinate as f32 is off by at most 2^-24 of the extent (it is exact
-            // below 2^24), and the sum by at most 2^-24 of its value: 2^-23 covers both.
-            relative_error: f64::from(f32::EPSILON),
             extent: width.max(height) as f64,
         }
     }
@@ -120,7 +120,7 @@ impl ColumnBounds {
         };
         let widen = |v: f32, outwards: f64| {
             let v = f64::from(v);
-            v + outwards * self.relative_error * (v.abs() + self.extent)
+            v + outwards * TILE_ROUNDING * (v.abs() + self.extent)
         };
         [
             widen(fold(&self.x_min, f32::INFINITY, f32::min), -1.0),
