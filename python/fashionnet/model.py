@@ -12,7 +12,9 @@ Data flow at input 224, width 1 (SPEC 2.1)::
 
 Submodules (names used by training to freeze stage-1 parts): ``encoder`` (conv1-conv4 and
 S-ORAlign), ``landmark_branch``, ``attention``, ``conv5``, ``category_head``,
-``attribute_head``.
+``attribute_head``. With ``backbone="efficientnet-lite0"`` the encoder is
+:class:`fashionnet.backbones.LiteEncoder` and conv5 :class:`fashionnet.backbones.LiteTail`
+(same names, same roles).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from fashionnet.backbones import STRIDE8_CHANNELS, STRIDE16_CHANNELS, LiteEncoder, LiteTail
+from fashionnet.config import BACKBONES
 from fashionnet.heatmaps import heatmap_argmax
 from fashionnet.layers import (
     DEFAULT_ORIENTATIONS,
@@ -53,6 +57,9 @@ UNET_BASE = 32
 HEAD_HIDDEN = 1024
 MIN_HEAD_HIDDEN = 16
 LINEAR_INIT_STD = 0.01
+#: EfficientNet-Lite0 backbone: the neck's input ([s8, up2(s16)]) and F's channels at width 1.
+LITE_LATERAL_CHANNELS = STRIDE8_CHANNELS + STRIDE16_CHANNELS
+LITE_NECK_CHANNELS = 128
 
 
 def scaled_channels(channels: int, width: float, minimum: int = MIN_CHANNELS) -> int:
@@ -116,6 +123,12 @@ class FashionNet(nn.Module):
         batch_norm: BatchNorm after every backbone conv (orientation-shared for A-ORConv);
             False is the paper's plain VGG-16.
         dropout: dropout probability in the heads.
+        backbone: "vgg16" (the paper) or "efficientnet-lite0": EfficientNet-Lite0 to stride
+            16 under a neck that makes F (A-ORConv + S-ORAlign, or plain convs), the same
+            branches on F, and Lite0's blocks 11-15 + head as conv5, global average pooling
+            (1280 features) into the heads (docs/design.md). ``width`` then scales the neck,
+            branches and heads only; the Lite0 layers are fixed. The weights start random:
+            ``fashionnet.backbones.load_pretrained_backbone`` fills the Lite0 layers.
 
     ``forward(x)`` takes (B, 3, S, S) and returns {"heatmaps": (B, K, S, S) in [0, 1],
     "category": (B, C) logits, "attributes": (B, A) logits}.
@@ -132,6 +145,7 @@ class FashionNet(nn.Module):
         *,
         batch_norm: bool = False,
         dropout: float = 0.5,
+        backbone: str = "vgg16",
     ) -> None:
         super().__init__()
         _positive_int("num_categories", num_categories)
@@ -150,6 +164,8 @@ class FashionNet(nn.Module):
             raise TypeError(f"dropout must be a number, got {type(dropout).__name__}")
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
+        if backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {list(BACKBONES)}, got {backbone!r}")
         self._config: dict[str, Any] = {
             "num_categories": num_categories,
             "num_attributes": num_attributes,
@@ -159,10 +175,48 @@ class FashionNet(nn.Module):
             "input_size": input_size,
             "batch_norm": bool(batch_norm),
             "dropout": float(dropout),
+            "backbone": backbone,
         }
         self.input_size = input_size
         self.rotation_invariant = bool(rotation_invariant)
+        self.backbone = backbone
 
+        if backbone == "vgg16":
+            self.encoder, channels = self._vgg_encoder(width, batch_norm)
+        else:
+            self.encoder, channels = self._lite_encoder(width, batch_norm)
+        self.feature_channels = channels
+
+        self.landmark_branch = LandmarkBranch(
+            channels,
+            num_landmarks,
+            scaled_channels(LANDMARK_REDUCED, width),
+            tuple(scaled_channels(c, width) for c in LANDMARK_BLOCKS),
+        )
+        self.attention = AttentionBranch(channels, scaled_channels(UNET_BASE, width), SE_REDUCTION)
+
+        if backbone == "vgg16":
+            conv5: list[nn.Module] = [nn.MaxPool2d(2)]
+            for out in VGG_CONV5:
+                out = scaled_channels(out, width)
+                conv5.append(
+                    _conv_unit(channels, out, oriented=False, first=False, batch_norm=batch_norm)
+                )
+                channels = out
+            conv5.append(nn.MaxPool2d(2))
+            self.conv5 = nn.Sequential(*conv5)
+            flat = channels * (input_size // INPUT_MULTIPLE) ** 2
+        else:
+            self.conv5 = LiteTail(channels)
+            flat = self.conv5.out_channels
+
+        hidden = max(MIN_HEAD_HIDDEN, round(HEAD_HIDDEN * width))
+        self.flat_features = flat
+        self.category_head = _head(flat, hidden, num_categories, dropout)
+        self.attribute_head = _head(flat, hidden, num_attributes, dropout)
+
+    def _vgg_encoder(self, width: float, batch_norm: bool) -> tuple[nn.Sequential, int]:
+        """conv1-conv4 of VGG-16 (A-ORConv or plain) + S-ORAlign; (encoder, F channels)."""
         encoder: list[nn.Module] = []
         channels = INPUT_CHANNELS
         for stage_index, stage in enumerate(VGG_STAGES):
@@ -182,32 +236,31 @@ class FashionNet(nn.Module):
                 channels = out
         if self.rotation_invariant:
             encoder.append(SORAlign(DEFAULT_ORIENTATIONS))
-        self.encoder = nn.Sequential(*encoder)
-        self.feature_channels = channels
+        return nn.Sequential(*encoder), channels
 
-        self.landmark_branch = LandmarkBranch(
-            channels,
-            num_landmarks,
-            scaled_channels(LANDMARK_REDUCED, width),
-            tuple(scaled_channels(c, width) for c in LANDMARK_BLOCKS),
-        )
-        self.attention = AttentionBranch(channels, scaled_channels(UNET_BASE, width), SE_REDUCTION)
-
-        conv5: list[nn.Module] = [nn.MaxPool2d(2)]
-        for out in VGG_CONV5:
-            out = scaled_channels(out, width)
-            conv5.append(
-                _conv_unit(channels, out, oriented=False, first=False, batch_norm=batch_norm)
-            )
-            channels = out
-        conv5.append(nn.MaxPool2d(2))
-        self.conv5 = nn.Sequential(*conv5)
-
-        flat = channels * (input_size // INPUT_MULTIPLE) ** 2
-        hidden = max(MIN_HEAD_HIDDEN, round(HEAD_HIDDEN * width))
-        self.flat_features = flat
-        self.category_head = _head(flat, hidden, num_categories, dropout)
-        self.attribute_head = _head(flat, hidden, num_attributes, dropout)
+    def _lite_encoder(self, width: float, batch_norm: bool) -> tuple[LiteEncoder, int]:
+        """EfficientNet-Lite0 to stride 16 + the neck (two 3x3 A-ORConvs, or plain convs, on
+        [s8, up2(s16)], then S-ORAlign); (encoder, F channels)."""
+        channels = scaled_channels(LITE_NECK_CHANNELS, width)
+        neck: list[nn.Module] = [
+            _conv_unit(
+                LITE_LATERAL_CHANNELS,
+                channels,
+                oriented=self.rotation_invariant,
+                first=True,
+                batch_norm=batch_norm,
+            ),
+            _conv_unit(
+                channels,
+                channels,
+                oriented=self.rotation_invariant,
+                first=False,
+                batch_norm=batch_norm,
+            ),
+        ]
+        if self.rotation_invariant:
+            neck.append(SORAlign(DEFAULT_ORIENTATIONS))
+        return LiteEncoder(nn.Sequential(*neck)), channels
 
     @property
     def config(self) -> dict[str, Any]:

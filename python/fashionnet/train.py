@@ -95,15 +95,22 @@ def default_cache_dir() -> Path:
 def build_model(model_config: cfg.ModelConfig, heatmap_sigma: float) -> FashionNet:
     """A fresh FashionNet (kind "paper") or Liu & Lu baseline (kind "baseline") with its
     landmark branch initialised for targets of ``heatmap_sigma`` px
-    (:meth:`LandmarkBranch.init_for_targets`)."""
+    (:meth:`LandmarkBranch.init_for_targets`); an EfficientNet-Lite0 backbone starts from its
+    ImageNet weights unless ``model_config.backbone_weights`` is "none"."""
     model = FashionNet(
         rotation_invariant=model_config.kind == "paper",
         width=model_config.width,
         input_size=model_config.input_size,
         batch_norm=model_config.batch_norm,
         dropout=model_config.dropout,
+        backbone=model_config.backbone,
     )
     model.landmark_branch.init_for_targets(heatmap_sigma, model.input_size)
+    weights = model_config.backbone_weights
+    if model_config.backbone == "efficientnet-lite0" and weights != cfg.NO_WEIGHTS:
+        from fashionnet.backbones import load_pretrained_backbone
+
+        load_pretrained_backbone(model, Path(weights).expanduser() if weights else None)
     return model
 
 

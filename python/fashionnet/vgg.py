@@ -45,6 +45,10 @@ def load_vgg16_state_dict(model: FashionNet, path: str | Path) -> list[str]:
         raise TypeError(f"model must be a FashionNet, got {type(model).__name__}")
     path = Path(path)
     config = model.config
+    if config["backbone"] != "vgg16":
+        raise ValueError(
+            f"VGG-16 weights need backbone='vgg16', the model has {config['backbone']!r}"
+        )
     if config["rotation_invariant"]:
         raise ValueError(
             "VGG-16 weights only fit the baseline (rotation_invariant=False): an A-ORConv "
