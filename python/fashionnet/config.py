@@ -235,8 +235,7 @@ def _check_model(model: ModelConfig, where: str) -> None:
     """Settings that only make sense together."""
     if model.vgg16_weights and model.backbone != "vgg16":
         raise ValueError(
-            f"{where}: model.vgg16_weights needs model.backbone = 'vgg16', got "
-            f"{model.backbone!r}"
+            f"{where}: model.vgg16_weights needs model.backbone = 'vgg16', got {model.backbone!r}"
         )
     if model.backbone_weights and model.backbone == "vgg16":
         raise ValueError(

@@ -1,0 +1,325 @@
+"""The EfficientNet-Lite0 backbone: the architecture against the reference package, the
+ImageNet weights file and its key map, FashionNet on it (shapes, config and checkpoint
+round trips, stage freezing, export, the neck's rotation equivariance) and its errors."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+import torch
+
+from fashionnet import FashionNet
+from fashionnet import backbones as bb
+from fashionnet import checkpoint as ckpt
+from fashionnet import config as cfg
+from fashionnet.export import OUTPUT_NAMES, export_onnx, export_program
+from fashionnet.layers import ORConv2d, SORAlign
+from fashionnet.train import build_model, freeze_for_stage, model_from_checkpoint, set_train_mode
+from fashionnet.vgg import load_vgg16_state_dict
+
+LITE = "efficientnet-lite0"
+SMALL = {"width": 0.25, "input_size": 64, "num_attributes": 20, "backbone": LITE}
+HAS_REFERENCE = importlib.util.find_spec("efficientnet_lite_pytorch") is not None
+
+
+@pytest.fixture(autouse=True)
+def _two_threads():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def weights_path():
+    try:
+        return bb.default_weights_path()
+    except ImportError as error:
+        pytest.skip(f"the ImageNet weights wheel is not installed (extra [pretrained]): {error}")
+
+
+def small_model(**kwargs) -> FashionNet:
+    torch.manual_seed(0)
+    return FashionNet(**{**SMALL, **kwargs}).eval()
+
+
+# -- the architecture and its weights ----------------------------------------------------------
+
+
+@pytest.mark.skipif(not HAS_REFERENCE, reason="efficientnet-lite-pytorch (test extra) absent")
+def test_imagenet_logits_equal_the_reference_package(weights_path):
+    from efficientnet_lite_pytorch import EfficientNet
+
+    reference = EfficientNet.from_pretrained(LITE, weights_path=str(weights_path)).eval()
+    ours = bb.load_lite0_weights(bb.EfficientNetLite0()).eval()
+    generator = torch.Generator().manual_seed(0)
+    # the reference pads as for 224 px at every size; TF "SAME" agrees on even sides
+    for size in (224, 160, 256):
+        x = torch.randn(2, 3, size, size, generator=generator)
+        with torch.no_grad():
+            expected, got = reference(x), ours(x)
+        assert got.shape == (2, 1000)
+        assert (got - expected).abs().max().item() <= 1e-5, size
+
+
+def test_stride_two_convolutions_pad_as_tensorflow_same():
+    conv = bb.ConvBN(1, 1, 3, stride=2, activation=False).eval()
+    with torch.no_grad():
+        conv.conv.weight.fill_(1.0)
+    x = torch.ones(1, 1, 4, 4)
+    with torch.no_grad():
+        y = conv(x) * (1 + bb.BN_EPS) ** 0.5  # undo the eval-mode BatchNorm scaling
+    # even side: no padding at the top/left, one row/column at the bottom/right
+    torch.testing.assert_close(y[0, 0], torch.tensor([[9.0, 6.0], [6.0, 4.0]]))
+    assert conv(torch.ones(1, 1, 5, 5)).shape[-2:] == (3, 3)
+
+
+def test_key_map_names_every_parameter_once():
+    keys = list(bb.EfficientNetLite0().state_dict())
+    mapped = [bb.wheel_key(k) for k in keys]
+    assert len(set(mapped)) == len(keys) == 296
+    assert bb.wheel_key("stem.conv.weight") == "_conv_stem.weight"
+    assert bb.wheel_key("blocks.3.depthwise.bn.running_var") == "_blocks.3._bn1.running_var"
+    assert bb.wheel_key("head.bn.weight") == "_bn1.weight"
+    assert bb.wheel_key("classifier.bias") == "_fc.bias"
+    with pytest.raises(ValueError, match="blocks.0.squeeze"):
+        bb.wheel_key("blocks.0.squeeze.conv.weight")
+
+
+def test_the_file_maps_exactly_onto_the_module(weights_path):
+    raw = torch.load(weights_path, map_location="cpu", weights_only=True)
+    state = bb.read_lite0_state_dict(weights_path)
+    assert len(state) == len(raw)
+    for key, value in state.items():
+        assert torch.equal(value, raw[bb.wheel_key(key)]), key
+
+
+def test_fashionnet_parts_compose_to_the_pretrained_classifier(weights_path):
+    model = FashionNet(backbone=LITE, input_size=224).eval()
+    loaded = bb.load_pretrained_backbone(model, weights_path)
+    lite = bb.load_lite0_weights(bb.EfficientNetLite0(), weights_path).eval()
+    assert len(loaded) == 296 - 2  # everything but the ImageNet classifier
+    enc, tail = model.encoder, model.conv5
+    x = torch.randn(2, 3, 224, 224)
+    with torch.no_grad():
+        features = tail.head(tail.blocks(enc.stride16(enc.stride8(enc.stem(x)))))
+        torch.testing.assert_close(features, lite.features(x), rtol=0, atol=0)
+
+
+def test_build_model_initialises_from_the_wheel_and_none_starts_untrained(weights_path):
+    config = cfg.from_dict({"model": {"backbone": LITE, "input_size": 64, "width": 0.25}})
+    pretrained = build_model(config.model, heatmap_sigma=3.0)
+    lite = bb.load_lite0_weights(bb.EfficientNetLite0(), weights_path)
+    stem = pretrained.encoder.stem.conv.weight
+    assert torch.equal(stem, lite.stem.conv.weight)
+    scratch_config = cfg.with_overrides(config, {"model.backbone_weights": "none"})
+    scratch = build_model(scratch_config.model, heatmap_sigma=3.0)
+    assert not torch.equal(scratch.encoder.stem.conv.weight, stem)
+    local = cfg.with_overrides(config, {"model.backbone_weights": str(weights_path)})
+    assert torch.equal(build_model(local.model, heatmap_sigma=3.0).encoder.stem.conv.weight, stem)
+
+
+# -- FashionNet on EfficientNet-Lite0 -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("rotation_invariant", [True, False])
+@pytest.mark.parametrize("size", [32, 96, 224])
+def test_outputs_keep_their_shapes(size, rotation_invariant):
+    model = small_model(input_size=size, rotation_invariant=rotation_invariant, num_landmarks=5)
+    outputs = model(torch.randn(1, 3, size, size))
+    assert outputs["heatmaps"].shape == (1, 5, size, size)
+    assert outputs["category"].shape == (1, 50)
+    assert outputs["attributes"].shape == (1, 20)
+    assert 0 <= outputs["heatmaps"].min() and outputs["heatmaps"].max() <= 1
+    assert model.encoder(torch.randn(1, 3, size, size)).shape[-2:] == (size // 8, size // 8)
+    assert model.flat_features == 1280
+    has_oriented = any(isinstance(m, ORConv2d | SORAlign) for m in model.modules())
+    assert has_oriented == rotation_invariant
+
+
+def test_width_scales_the_new_parts_not_the_backbone():
+    narrow, wide = small_model(width=0.25), small_model(width=1.0)
+    assert narrow.feature_channels == 32 and wide.feature_channels == 128
+    for name in ("stem", "stride8", "stride16"):
+        a, b = getattr(narrow.encoder, name), getattr(wide.encoder, name)
+        assert [p.shape for p in a.parameters()] == [p.shape for p in b.parameters()]
+    assert narrow.conv5.adapter.conv.in_channels == 32
+
+
+def test_config_rebuilds_the_model_and_old_configs_mean_vgg16():
+    model = small_model(batch_norm=True)
+    assert model.config["backbone"] == LITE
+    twin = FashionNet(**model.config).eval()
+    twin.load_state_dict(model.state_dict())
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        for name, value in model(x).items():
+            torch.testing.assert_close(twin(x)[name], value, rtol=0, atol=0)
+    legacy = {k: v for k, v in FashionNet(width=0.125, input_size=32).config.items()}
+    legacy.pop("backbone")
+    assert FashionNet(**legacy).backbone == "vgg16"
+
+
+def test_checkpoint_round_trip(tmp_path):
+    model = small_model()
+    path = ckpt.save(
+        {
+            "model_hparams": model.config,
+            "model": model.state_dict(),
+            "config": cfg.Config().to_dict(),
+            "stage": 1,
+            "epoch": 1,
+        },
+        tmp_path / "best.pt",
+    )
+    rebuilt = model_from_checkpoint(ckpt.load(path), path).eval()
+    assert isinstance(rebuilt.encoder, bb.LiteEncoder)
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        expected, got = model(x), rebuilt(x)
+    for name in OUTPUT_NAMES:
+        torch.testing.assert_close(got[name], expected[name], rtol=0, atol=0)
+
+
+def test_stage_one_trains_the_backbone_and_stage_two_freezes_it():
+    model = small_model(batch_norm=True).train()
+    params = freeze_for_stage(model, 1, attributes=True)
+    expected = [*model.encoder.parameters(), *model.landmark_branch.parameters()]
+    assert {id(p) for p in params} == {id(p) for p in expected}
+    assert any(p is model.encoder.stem.conv.weight for p in params)  # pretrained layers too
+
+    frozen = {
+        k: v.clone()
+        for k, v in model.state_dict().items()
+        if k.startswith(("encoder.", "landmark_branch."))
+    }
+    head_before = model.conv5.head.conv.weight.detach().clone()
+    params = freeze_for_stage(model, 2, attributes=True)
+    set_train_mode(model, 2, attributes=True)
+    optimizer = torch.optim.Adam(params, lr=1e-2)
+    out = model(torch.randn(4, 3, 64, 64))
+    (out["category"].sum() + out["attributes"].sum()).backward()
+    optimizer.step()
+    after = model.state_dict()
+    for key, value in frozen.items():
+        assert torch.equal(after[key], value), key  # weights and BatchNorm running statistics
+    assert not model.encoder.training and model.conv5.training
+    assert not torch.equal(model.conv5.head.conv.weight, head_before)
+
+
+def test_exported_program_and_onnx_match_eager(tmp_path):
+    model = small_model(input_size=64, num_categories=5, num_attributes=7)
+    x = torch.randn(3, 3, 64, 64)
+    with torch.no_grad():
+        expected = [model(x)[name] for name in OUTPUT_NAMES]
+    program = export_program(model)
+    for value, reference in zip(program.module()(x), expected, strict=True):
+        torch.testing.assert_close(value, reference, rtol=1e-5, atol=1e-6)
+    onnx = pytest.importorskip("onnx")
+    from onnx.reference import ReferenceEvaluator
+
+    path = export_onnx(model, tmp_path / "lite.onnx")
+    got = ReferenceEvaluator(onnx.load(str(path))).run(None, {"image": x.numpy()})
+    for value, reference in zip(got, expected, strict=True):
+        np.testing.assert_allclose(value, reference.numpy(), rtol=1e-4, atol=1e-5)
+
+
+# -- what is rotation invariant ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("batch_norm", [False, True])
+def test_the_neck_is_exactly_equivariant_on_its_input(batch_norm):
+    """neck(rot90 z) == rot90(neck(z)) for the [s8, up2(s16)] features z: the A-ORConvs rotate
+    with their input and roll the orientations, S-ORAlign undoes the roll. The pretrained
+    layers below are ordinary CNN layers: rotating the IMAGE does not rotate z."""
+    model = small_model(batch_norm=batch_norm).double()
+    neck = model.encoder.neck
+    z = torch.randn(2, bb.STRIDE8_CHANNELS + bb.STRIDE16_CHANNELS, 16, 16, dtype=torch.float64)
+    with torch.no_grad():
+        f = neck(z)
+        for turns in (1, 2, 3):
+            rotated = neck(torch.rot90(z, turns, (-2, -1)))
+            expected = torch.rot90(f, turns, (-2, -1))
+            assert (rotated - expected).abs().max().item() <= 1e-10, turns
+            pooled_gap = (rotated.mean((2, 3)) - f.mean((2, 3))).abs().max().item()
+            assert pooled_gap <= 1e-10
+
+
+def test_the_neck_without_s_oralign_only_rolls_orientations():
+    """Control: without S-ORAlign the rotated response differs (its groups are rolled), so
+    the alignment is what makes the pooled features invariant."""
+    model = small_model().double()
+    stack = model.encoder.neck[:-1]
+    z = torch.randn(1, bb.STRIDE8_CHANNELS + bb.STRIDE16_CHANNELS, 16, 16, dtype=torch.float64)
+    with torch.no_grad():
+        f = stack(z).mean((2, 3))
+        g = stack(torch.rot90(z, 1, (-2, -1))).mean((2, 3))
+    rolled = torch.roll(f.reshape(1, -1, 4), 1, dims=2).reshape(f.shape)
+    assert (g - f).abs().max().item() > 1e-3
+    assert (g - rolled).abs().max().item() <= 1e-10
+
+
+# -- errors ------------------------------------------------------------------------------------
+
+
+def test_missing_extra_names_it(monkeypatch):
+    monkeypatch.setattr(bb, "WEIGHTS_PACKAGE", "no_such_efficientnet_weights_package")
+    with pytest.raises(ImportError, match=r"elasticwarp\[pretrained\]"):
+        bb.default_weights_path()
+    config = cfg.from_dict({"model": {"backbone": LITE, "input_size": 32, "width": 0.25}})
+    with pytest.raises(ImportError, match="model.backbone_weights"):
+        build_model(config.model, heatmap_sigma=3.0)
+
+
+def test_wrong_weights_files_are_clear_errors(tmp_path):
+    model = small_model()
+    with pytest.raises(ValueError, match="not found"):
+        bb.load_pretrained_backbone(model, tmp_path / "missing.pth")
+    garbage = tmp_path / "garbage.pth"
+    garbage.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="not a loadable torch state dict"):
+        bb.load_pretrained_backbone(model, garbage)
+    listed = tmp_path / "list.pth"
+    torch.save([1, 2], listed)
+    with pytest.raises(ValueError, match="holds a list"):
+        bb.load_pretrained_backbone(model, listed)
+    vgg = tmp_path / "vgg.pth"
+    torch.save({"features.0.weight": torch.zeros(64, 3, 3, 3)}, vgg)
+    with pytest.raises(ValueError, match="no key '_conv_stem.weight'"):
+        bb.load_pretrained_backbone(model, vgg)
+    state = {bb.wheel_key(k): v for k, v in bb.EfficientNetLite0().state_dict().items()}
+    state["_fc.weight"] = torch.zeros(10, 1280)
+    wrong_shape = tmp_path / "classes10.pth"
+    torch.save(state, wrong_shape)
+    with pytest.raises(ValueError, match=r"'_fc.weight' has shape \(10, 1280\)"):
+        bb.load_pretrained_backbone(model, wrong_shape)
+    state["_fc.weight"] = torch.zeros(1000, 1280)
+    state["_blocks.0._se_reduce.weight"] = torch.zeros(8, 32, 1, 1)  # EfficientNet-B0
+    extra = tmp_path / "b0.pth"
+    torch.save(state, extra)
+    with pytest.raises(ValueError, match="unexpected key '_blocks.0._se_reduce.weight'"):
+        bb.load_pretrained_backbone(model, extra)
+
+
+def test_backbone_arguments_and_settings_are_checked():
+    with pytest.raises(ValueError, match="backbone must be one of"):
+        FashionNet(backbone="resnet50")
+    with pytest.raises(TypeError, match="backbone='efficientnet-lite0'"):
+        bb.load_pretrained_backbone(FashionNet(width=0.125, input_size=32))
+    with pytest.raises(ValueError, match="backbone='vgg16'"):
+        load_vgg16_state_dict(small_model(rotation_invariant=False), "unused.pth")
+    with pytest.raises(ValueError, match="model.backbone must be one of"):
+        cfg.from_dict({"model": {"backbone": "vgg19"}})
+    with pytest.raises(ValueError, match="model.vgg16_weights needs model.backbone"):
+        cfg.from_dict({"model": {"backbone": LITE, "vgg16_weights": "vgg.pth"}})
+    with pytest.raises(ValueError, match="model.backbone_weights is for"):
+        cfg.from_dict({"model": {"backbone_weights": "lite0.pth"}})
+
+
+def test_backbone_settings_round_trip_through_toml():
+    config = cfg.from_dict({"model": {"backbone": LITE, "backbone_weights": "none"}})
+    assert cfg.loads(cfg.dumps(config)) == config
+    assert cfg.load("paper").model.backbone == "vgg16"
+    assert cfg.Config().model.backbone_weights == ""
