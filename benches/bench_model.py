@@ -1,10 +1,14 @@
-"""Throughput of FashionNet (paper) vs the Liu & Lu baseline at input 224.
+"""Throughput of FashionNet (paper) vs the Liu & Lu baseline at input 224, on each backbone.
 
 Prints a Markdown table of forward and forward+backward images/s (median over repeats) for
-widths 1 and 0.25 on the CPU and, when a GPU is present, on CUDA with AMP (bf16 where
-supported, else fp16) and channels_last. Usage:
+the VGG-16 and EfficientNet-Lite0 backbones at widths 1 and 0.25 (on Lite0 the width scales
+the neck, branches and heads only), plus the bare EfficientNet-Lite0 ImageNet classifier, on
+the CPU and, when a GPU is present, on CUDA with AMP (bf16 where supported, else fp16) and
+channels_last; then the paper / baseline and Lite0 / VGG-16 ratios. Untrained weights (speed
+does not depend on them). Usage:
 
     python benches/bench_model.py [--quick] [--device cpu|cuda|all] [--threads N]
+                                  [--backbone vgg16|efficientnet-lite0|all]
 """
 
 from __future__ import annotations
@@ -19,11 +23,15 @@ from collections.abc import Callable
 import torch
 
 from fashionnet import FashionNet
+from fashionnet.backbones import EfficientNetLite0
+from fashionnet.config import BACKBONES
 from fashionnet.losses import FashionNetLoss
 
 INPUT_SIZE = 224
 WIDTHS = (1.0, 0.25)
 MODELS = {"paper": True, "baseline": False}
+#: The bare ImageNet network, for comparison with FashionNet on it.
+CLASSIFIER = "ImageNet classifier"
 
 
 def _synchronize(device: torch.device) -> None:
@@ -50,17 +58,26 @@ def _amp_dtype(device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
 
 
+def _build(backbone: str, model_name: str, width: float) -> torch.nn.Module:
+    torch.manual_seed(0)
+    if model_name == CLASSIFIER:
+        return EfficientNetLite0()
+    return FashionNet(
+        rotation_invariant=MODELS[model_name],
+        width=width,
+        input_size=INPUT_SIZE,
+        backbone=backbone,
+    )
+
+
 def bench_one(
-    rotation_invariant: bool,
-    width: float,
+    model: torch.nn.Module,
     batch: int,
     device: torch.device,
     warmup: int,
     repeats: int,
 ) -> tuple[float, float]:
     """Return (forward img/s, forward+backward img/s)."""
-    torch.manual_seed(0)
-    model = FashionNet(rotation_invariant=rotation_invariant, width=width, input_size=INPUT_SIZE)
     model = model.to(device)
     amp = _amp_dtype(device)
     memory_format = torch.channels_last if device.type == "cuda" else torch.contiguous_format
@@ -85,7 +102,11 @@ def bench_one(
     def forward_backward() -> None:
         model.zero_grad(set_to_none=True)
         with autocast():
-            loss = criterion(model(images), targets)["total"]
+            outputs = model(images)
+            if isinstance(outputs, dict):
+                loss = criterion(outputs, targets)["total"]
+            else:  # the ImageNet classifier's logits
+                loss = torch.nn.functional.cross_entropy(outputs.float(), targets["category"])
         loss.backward()
 
     model.eval()
@@ -108,7 +129,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--cpu-batch", type=int, default=None)
     parser.add_argument("--cuda-batch", type=int, default=32)
+    parser.add_argument("--backbone", choices=(*BACKBONES, "all"), default="all")
     args = parser.parse_args(argv)
+    backbones = BACKBONES if args.backbone == "all" else (args.backbone,)
     if args.threads is not None:
         if args.threads < 1:
             parser.error(f"--threads must be >= 1, got {args.threads}")
@@ -127,36 +150,50 @@ def main(argv: list[str] | None = None) -> None:
 
     print(f"torch {torch.__version__}, input {INPUT_SIZE}x{INPUT_SIZE}, median of {repeats}")
     print()
-    print("| device | machine | threads | precision | model | width | batch | forward img/s "
-          "| fwd+bwd img/s |")  # fmt: skip
-    print("| --- | --- | ---: | --- | --- | ---: | ---: | ---: | ---: |")
-    ratios = []
+    print("| device | machine | threads | precision | backbone | model | width | batch "
+          "| forward img/s | fwd+bwd img/s |")  # fmt: skip
+    print("| --- | --- | ---: | --- | --- | --- | ---: | ---: | ---: | ---: |")
+    speeds: dict[tuple[str, str, str, float], tuple[float, float]] = {}
     for device, batch in devices:
         amp = _amp_dtype(device)
         precision = "fp32" if amp is None else f"AMP {str(amp).removeprefix('torch.')} + NHWC"
-        for width in WIDTHS:
-            speeds = {}
-            for name, rotation_invariant in MODELS.items():
-                fwd, fwd_bwd = bench_one(rotation_invariant, width, batch, device, warmup, repeats)
-                speeds[name] = (fwd, fwd_bwd)
-                print(
-                    f"| {device.type} | {_machine(device)} | {torch.get_num_threads()} "
-                    f"| {precision} | {name} | {width:g} | {batch} | {fwd:.2f} | {fwd_bwd:.2f} |",
-                    flush=True,
-                )
-            ratios.append(
-                (
-                    device.type,
-                    width,
-                    speeds["paper"][0] / speeds["baseline"][0],
-                    speeds["paper"][1] / speeds["baseline"][1],
-                )
+        cases = [(b, m, w) for b in backbones for w in WIDTHS for m in MODELS]
+        if "efficientnet-lite0" in backbones:
+            cases.append(("efficientnet-lite0", CLASSIFIER, 1.0))
+        for backbone, name, width in cases:
+            model = _build(backbone, name, width)
+            fwd, fwd_bwd = bench_one(model, batch, device, warmup, repeats)
+            speeds[(device.type, backbone, name, width)] = (fwd, fwd_bwd)
+            shown = "-" if name == CLASSIFIER else f"{width:g}"
+            print(
+                f"| {device.type} | {_machine(device)} | {torch.get_num_threads()} "
+                f"| {precision} | {backbone} | {name} | {shown} | {batch} | {fwd:.2f} "
+                f"| {fwd_bwd:.2f} |",
+                flush=True,
             )
     print()
-    print("| device | width | paper / baseline forward | paper / baseline fwd+bwd |")
-    print("| --- | ---: | ---: | ---: |")
-    for device_type, width, fwd_ratio, fwd_bwd_ratio in ratios:
-        print(f"| {device_type} | {width:g} | {fwd_ratio:.2f} | {fwd_bwd_ratio:.2f} |")
+    print("| device | backbone | width | paper / baseline forward | paper / baseline fwd+bwd |")
+    print("| --- | --- | ---: | ---: | ---: |")
+    for (device_type, backbone, name, width), (fwd, fwd_bwd) in speeds.items():
+        if name != "paper":
+            continue
+        base = speeds[(device_type, backbone, "baseline", width)]
+        print(
+            f"| {device_type} | {backbone} | {width:g} | {fwd / base[0]:.2f} "
+            f"| {fwd_bwd / base[1]:.2f} |"
+        )
+    if len(backbones) == len(BACKBONES):
+        print()
+        print("| device | model | width | lite0 / vgg16 forward | lite0 / vgg16 fwd+bwd |")
+        print("| --- | --- | ---: | ---: | ---: |")
+        for (device_type, backbone, name, width), (fwd, fwd_bwd) in speeds.items():
+            if backbone != "vgg16":
+                continue
+            lite = speeds[(device_type, "efficientnet-lite0", name, width)]
+            print(
+                f"| {device_type} | {name} | {width:g} | {lite[0] / fwd:.2f} "
+                f"| {lite[1] / fwd_bwd:.2f} |"
+            )
 
 
 if __name__ == "__main__":

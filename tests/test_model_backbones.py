@@ -229,36 +229,69 @@ def test_exported_program_and_onnx_match_eager(tmp_path):
 # -- what is rotation invariant ----------------------------------------------------------------
 
 
+LATERAL = bb.STRIDE8_CHANNELS + bb.STRIDE16_CHANNELS
+
+
+def _rot(t: torch.Tensor, turns: int = 1) -> torch.Tensor:
+    return torch.rot90(t, turns, (-2, -1))
+
+
+@pytest.mark.parametrize("training", [False, True])
 @pytest.mark.parametrize("batch_norm", [False, True])
-def test_the_neck_is_exactly_equivariant_on_its_input(batch_norm):
-    """neck(rot90 z) == rot90(neck(z)) for the [s8, up2(s16)] features z: the A-ORConvs rotate
-    with their input and roll the orientations, S-ORAlign undoes the roll. The pretrained
-    layers below are ordinary CNN layers: rotating the IMAGE does not rotate z."""
-    model = small_model(batch_norm=batch_norm).double()
-    neck = model.encoder.neck
-    z = torch.randn(2, bb.STRIDE8_CHANNELS + bb.STRIDE16_CHANNELS, 16, 16, dtype=torch.float64)
+def test_paper_features_turn_with_the_image_exactly(batch_norm, training):
+    """F(rot x) == rot F(x), so GAP(F) is invariant: the pretrained layers run on the four
+    turns (lifted), A-ORConvs + S-ORAlign on top. Also in training mode (BatchNorm on batch
+    statistics), as stage 1 runs it."""
+    model = small_model(batch_norm=batch_norm).double().train(training)
+    x = torch.randn(2, 3, 64, 64, dtype=torch.float64)
     with torch.no_grad():
-        f = neck(z)
+        f = model.encoder(x)
         for turns in (1, 2, 3):
-            rotated = neck(torch.rot90(z, turns, (-2, -1)))
-            expected = torch.rot90(f, turns, (-2, -1))
-            assert (rotated - expected).abs().max().item() <= 1e-10, turns
+            rotated = model.encoder(_rot(x, turns))
+            assert (rotated - _rot(f, turns)).abs().max().item() <= 1e-9 * f.abs().max().item()
             pooled_gap = (rotated.mean((2, 3)) - f.mean((2, 3))).abs().max().item()
-            assert pooled_gap <= 1e-10
+            assert pooled_gap <= 1e-9 * f.abs().max().item()
 
 
-def test_the_neck_without_s_oralign_only_rolls_orientations():
-    """Control: without S-ORAlign the rotated response differs (its groups are rolled), so
-    the alignment is what makes the pooled features invariant."""
-    model = small_model().double()
-    stack = model.encoder.neck[:-1]
-    z = torch.randn(1, bb.STRIDE8_CHANNELS + bb.STRIDE16_CHANNELS, 16, 16, dtype=torch.float64)
+def test_lifted_features_roll_their_orientations():
+    """z(rot x) == rot(roll(z(x), +1, orientation)): the convention A-ORConv layers expect."""
+    encoder = small_model().double().encoder
+    x = torch.randn(1, 3, 64, 64, dtype=torch.float64)
     with torch.no_grad():
-        f = stack(z).mean((2, 3))
-        g = stack(torch.rot90(z, 1, (-2, -1))).mean((2, 3))
+        z, turned = encoder.lifted(x), encoder.lifted(_rot(x))
+    assert z.shape == (1, LATERAL * 4, 8, 8)
+    grouped = z.reshape(1, LATERAL, 4, 8, 8)
+    expected = _rot(torch.roll(grouped, 1, dims=2)).reshape(z.shape)
+    torch.testing.assert_close(turned, expected, rtol=0, atol=1e-12)
+    # one pass of the pretrained layers is NOT equivariant: that is what lifting is for
+    single, single_turned = encoder.lateral(x), encoder.lateral(_rot(x))
+    assert (single_turned - _rot(single)).norm() > 0.05 * single.norm()
+
+
+def test_the_baseline_is_not_rotation_invariant():
+    """Control: plain convs on one backbone pass (the Liu & Lu variant) give features that
+    do not turn with the image, so the invariance test above can fail."""
+    model = small_model(rotation_invariant=False).double()
+    x = torch.randn(1, 3, 64, 64, dtype=torch.float64)
+    with torch.no_grad():
+        f, rotated = model.encoder(x), model.encoder(_rot(x))
+    assert (rotated - _rot(f)).norm() > 0.05 * f.norm()
+
+
+def test_without_s_oralign_the_pooled_features_only_roll():
+    """Control: before S-ORAlign a turn rolls each group's orientations, so the alignment is
+    what makes the pooled features invariant."""
+    model = small_model().double()
+    encoder = model.encoder
+    stack = encoder.neck[:-1]
+    assert isinstance(encoder.neck[-1], SORAlign)
+    x = torch.randn(1, 3, 64, 64, dtype=torch.float64)
+    with torch.no_grad():
+        f = stack(encoder.lifted(x)).mean((2, 3))
+        g = stack(encoder.lifted(_rot(x))).mean((2, 3))
     rolled = torch.roll(f.reshape(1, -1, 4), 1, dims=2).reshape(f.shape)
-    assert (g - f).abs().max().item() > 1e-3
-    assert (g - rolled).abs().max().item() <= 1e-10
+    assert (g - f).norm() > 0.05 * f.norm()
+    assert (g - rolled).abs().max().item() <= 1e-10 * f.abs().max().item()
 
 
 # -- errors ------------------------------------------------------------------------------------
@@ -323,3 +356,25 @@ def test_backbone_settings_round_trip_through_toml():
     assert cfg.loads(cfg.dumps(config)) == config
     assert cfg.load("paper").model.backbone == "vgg16"
     assert cfg.Config().model.backbone_weights == ""
+
+
+def test_a_tiny_two_stage_run_trains_and_reloads(tmp_path):
+    """build_model -> both stages -> best.pt -> model_from_checkpoint, with the wheel's
+    weights when it is installed (else from scratch)."""
+    from fashionnet.train import train
+
+    weights = "" if importlib.util.find_spec(bb.WEIGHTS_PACKAGE) else cfg.NO_WEIGHTS
+    config = cfg.from_dict(
+        {
+            "data": {"synthetic_n": 20, "synthetic_size": 64, "cache_dir": str(tmp_path / "c")},
+            "model": {"backbone": LITE, "backbone_weights": weights, "width": 0.125},
+            "train": {"epochs1": 1, "epochs2": 1, "batch_size": 8, "workers": 0},
+        }
+    )
+    config = cfg.with_overrides(config, {"model.input_size": 32, "train.device": "cpu"})
+    result = train(config, tmp_path / "run", progress=False, log=lambda line: None, figures=False)
+    assert result.test_metrics is not None and result.test_metrics["n_images"] == 2
+    best = ckpt.load(tmp_path / "run" / "best.pt")
+    assert best["model_hparams"]["backbone"] == LITE
+    model = model_from_checkpoint(best, tmp_path / "run" / "best.pt")
+    assert isinstance(model.conv5, bb.LiteTail)

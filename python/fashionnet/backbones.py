@@ -302,29 +302,60 @@ def load_lite0_weights(
 
 
 class LiteEncoder(nn.Module):
-    """FashionNet's encoder on EfficientNet-Lite0: F = neck([s8, up2(s16)]).
+    """FashionNet's encoder on EfficientNet-Lite0: F = neck(z) with z the lateral features
+    [s8, up2(s16)] of the pretrained ``stem``, ``stride8`` (blocks 0-4, 40 channels at
+    input/8) and ``stride16`` (blocks 5-10, 112 channels at input/16, upsampled bilinearly to
+    s8's size): 152 channels at input/8.
 
-    ``stem``, ``stride8`` (blocks 0-4) and ``stride16`` (blocks 5-10) are the pretrained
-    network; s8 (40 channels, input/8) is concatenated with s16 (112 channels, input/16)
-    upsampled bilinearly to s8's size, and ``neck`` (built by fashionnet.model: A-ORConvs +
-    S-ORAlign, or plain convs for the baseline) maps these 152 channels to F at input/8.
+    With ``turns`` = 4 (the paper model) the pretrained layers are lifted to the rotation
+    group: they run on the four quarter turns of the image, each result is turned back and
+    the four become the orientation axis, z_r = rot^r(lateral(rot^-r x)), channel
+    ``c * 4 + r`` (group-major, orientation-minor). Then z(rot x) = rot(roll(z(x), +1,
+    orientation)) exactly, whatever the pretrained layers compute (also in training mode:
+    the BatchNorm statistics of a batch of all four turns do not change when the image
+    turns), so the neck's A-ORConvs and S-ORAlign make F(rot x) = rot F(x). It costs four
+    backbone passes. With ``turns`` = 1 (the baseline) z is one pass, not equivariant.
+
+    ``neck`` (built by fashionnet.model) maps z to F (B, C_F, S/8, S/8).
     """
 
-    def __init__(self, neck: nn.Module) -> None:
+    def __init__(self, neck: nn.Module, turns: int = 1) -> None:
         super().__init__()
+        if turns not in (1, 4):
+            raise ValueError(f"turns must be 1 or 4, got {turns!r}")
         blocks = lite0_blocks()
         self.stem = ConvBN(3, STEM_CHANNELS, 3, stride=2)
         self.stride8 = nn.Sequential(*blocks[slice(*STRIDE8_BLOCKS)])
         self.stride16 = nn.Sequential(*blocks[slice(*STRIDE16_BLOCKS)])
         _init_weights(self)
         self.neck = neck
+        self.turns = turns
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 3, S, S) -> F (B, C_F, S/8, S/8)."""
+    def lateral(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> [s8, up2(s16)] (B, 152, S/8, S/8), one pass of the pretrained
+        layers."""
         s8 = self.stride8(self.stem(x))
         s16 = self.stride16(s8)
         up = F.interpolate(s16, size=s8.shape[-2:], mode="bilinear", align_corners=False)
-        return self.neck(torch.cat([s8, up], dim=1))
+        return torch.cat([s8, up], dim=1)
+
+    def lifted(self, x: torch.Tensor) -> torch.Tensor:
+        """z: (B, 3, S, S) -> (B, 152 * turns, S/8, S/8), orientation-minor (see above)."""
+        if self.turns == 1:
+            return self.lateral(x)
+        copies = torch.cat([torch.rot90(x, -r, (-2, -1)) for r in range(self.turns)])
+        z = self.lateral(copies).unflatten(0, (self.turns, -1))  # (turns, B, 152, h, w)
+        oriented = torch.stack(
+            [torch.rot90(z[r], r, (-2, -1)) for r in range(self.turns)], dim=2
+        )  # (B, 152, turns, h, w)
+        return oriented.flatten(1, 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> F (B, C_F, S/8, S/8)."""
+        return self.neck(self.lifted(x))
+
+    def extra_repr(self) -> str:
+        return f"turns={self.turns}"
 
 
 class LiteTail(nn.Module):

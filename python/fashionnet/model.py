@@ -69,20 +69,27 @@ def scaled_channels(channels: int, width: float, minimum: int = MIN_CHANNELS) ->
 
 
 def _conv_unit(
-    in_channels: int, out_channels: int, *, oriented: bool, first: bool, batch_norm: bool
+    in_channels: int,
+    out_channels: int,
+    *,
+    oriented: bool,
+    first: bool,
+    batch_norm: bool,
+    kernel_size: int = 3,
 ) -> nn.Sequential:
-    """3x3 "same" convolution (+ BatchNorm) + ReLU."""
+    """k x k (default 3x3) "same" convolution (+ BatchNorm) + ReLU."""
     layers: list[nn.Module] = []
+    k, pad = kernel_size, kernel_size // 2
     if oriented:
         layers.append(
             ORConv2d(
-                in_channels, out_channels, 3, padding=1, bias=not batch_norm, first_layer=first
+                in_channels, out_channels, k, padding=pad, bias=not batch_norm, first_layer=first
             )
         )
         if batch_norm:
             layers.append(ORBatchNorm2d(out_channels, DEFAULT_ORIENTATIONS))
     else:
-        conv = nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=not batch_norm)
+        conv = nn.Conv2d(in_channels, out_channels, k, padding=pad, bias=not batch_norm)
         nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu")
         if conv.bias is not None:
             nn.init.zeros_(conv.bias)
@@ -239,28 +246,31 @@ class FashionNet(nn.Module):
         return nn.Sequential(*encoder), channels
 
     def _lite_encoder(self, width: float, batch_norm: bool) -> tuple[LiteEncoder, int]:
-        """EfficientNet-Lite0 to stride 16 + the neck (two 3x3 A-ORConvs, or plain convs, on
-        [s8, up2(s16)], then S-ORAlign); (encoder, F channels)."""
+        """EfficientNet-Lite0 to stride 16 + the neck, a 1x1 and a 3x3 conv on the lateral
+        features [s8, up2(s16)]; (encoder, F channels).
+
+        Paper model: Lite0 runs on the 4 quarter turns of the image (lifted, see LiteEncoder),
+        the neck is two A-ORConvs on the 4 x 152 oriented channels, then S-ORAlign.
+        Baseline: Lite0 once, plain convs, no S-ORAlign.
+        """
+        oriented = self.rotation_invariant
+        lateral = LITE_LATERAL_CHANNELS * (DEFAULT_ORIENTATIONS if oriented else 1)
         channels = scaled_channels(LITE_NECK_CHANNELS, width)
         neck: list[nn.Module] = [
             _conv_unit(
-                LITE_LATERAL_CHANNELS,
+                lateral,
                 channels,
-                oriented=self.rotation_invariant,
-                first=True,
-                batch_norm=batch_norm,
-            ),
-            _conv_unit(
-                channels,
-                channels,
-                oriented=self.rotation_invariant,
+                oriented=oriented,
                 first=False,
                 batch_norm=batch_norm,
+                kernel_size=1,
             ),
+            _conv_unit(channels, channels, oriented=oriented, first=False, batch_norm=batch_norm),
         ]
-        if self.rotation_invariant:
+        if oriented:
             neck.append(SORAlign(DEFAULT_ORIENTATIONS))
-        return LiteEncoder(nn.Sequential(*neck)), channels
+        turns = DEFAULT_ORIENTATIONS if oriented else 1
+        return LiteEncoder(nn.Sequential(*neck), turns), channels
 
     @property
     def config(self) -> dict[str, Any]:
