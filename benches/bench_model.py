@@ -8,7 +8,7 @@ channels_last; then the paper / baseline and Lite0 / VGG-16 ratios. Untrained we
 does not depend on them). Usage:
 
     python benches/bench_model.py [--quick] [--device cpu|cuda|all] [--threads N]
-                                  [--backbone vgg16|efficientnet-lite0|all]
+                                  [--backbone vgg16|efficientnet-lite0|all] [--widths 1,0.25]
 """
 
 from __future__ import annotations
@@ -39,19 +39,6 @@ def _synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _median_seconds(step: Callable[[], None], device: torch.device, warmup: int, repeats: int):
-    for _ in range(warmup):
-        step()
-    _synchronize(device)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        step()
-        _synchronize(device)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def _amp_dtype(device: torch.device) -> torch.dtype | None:
     if device.type != "cuda":
         return None
@@ -70,14 +57,10 @@ def _build(backbone: str, model_name: str, width: float) -> torch.nn.Module:
     )
 
 
-def bench_one(
-    model: torch.nn.Module,
-    batch: int,
-    device: torch.device,
-    warmup: int,
-    repeats: int,
-) -> tuple[float, float]:
-    """Return (forward img/s, forward+backward img/s)."""
+def _steps(
+    model: torch.nn.Module, batch: int, device: torch.device
+) -> tuple[Callable[[], None], Callable[[], None]]:
+    """(forward, forward+backward) closures of ``model`` on a random batch."""
     model = model.to(device)
     amp = _amp_dtype(device)
     memory_format = torch.channels_last if device.type == "cuda" else torch.contiguous_format
@@ -96,10 +79,12 @@ def bench_one(
         return torch.autocast(device.type, dtype=amp, enabled=amp is not None)
 
     def forward() -> None:
+        model.eval()
         with torch.no_grad(), autocast():
             model(images)
 
     def forward_backward() -> None:
+        model.train()
         model.zero_grad(set_to_none=True)
         with autocast():
             outputs = model(images)
@@ -109,11 +94,26 @@ def bench_one(
                 loss = torch.nn.functional.cross_entropy(outputs.float(), targets["category"])
         loss.backward()
 
-    model.eval()
-    fwd = _median_seconds(forward, device, warmup, repeats)
-    model.train()
-    fwd_bwd = _median_seconds(forward_backward, device, warmup, repeats)
-    return batch / fwd, batch / fwd_bwd
+    return forward, forward_backward
+
+
+def interleaved_medians(
+    steps: dict[str, Callable[[], None]], device: torch.device, warmup: int, repeats: int
+) -> dict[str, float]:
+    """Median seconds per step of each entry, timed in interleaved rounds (one step of each
+    per round) so that a change of machine load hits all of them alike."""
+    for step in steps.values():
+        for _ in range(warmup):
+            step()
+    _synchronize(device)
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            start = time.perf_counter()
+            step()
+            _synchronize(device)
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def _machine(device: torch.device) -> str:
@@ -130,7 +130,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cpu-batch", type=int, default=None)
     parser.add_argument("--cuda-batch", type=int, default=32)
     parser.add_argument("--backbone", choices=(*BACKBONES, "all"), default="all")
+    parser.add_argument("--widths", default=",".join(f"{w:g}" for w in WIDTHS))
     args = parser.parse_args(argv)
+    widths = tuple(float(w) for w in args.widths.split(","))
     backbones = BACKBONES if args.backbone == "all" else (args.backbone,)
     if args.threads is not None:
         if args.threads < 1:
@@ -148,7 +150,10 @@ def main(argv: list[str] | None = None) -> None:
         elif args.device == "cuda":
             parser.error("--device cuda: no GPU is available")
 
-    print(f"torch {torch.__version__}, input {INPUT_SIZE}x{INPUT_SIZE}, median of {repeats}")
+    print(
+        f"torch {torch.__version__}, input {INPUT_SIZE}x{INPUT_SIZE}, median of {repeats} "
+        "interleaved rounds (one step of every model per round)"
+    )
     print()
     print("| device | machine | threads | precision | backbone | model | width | batch "
           "| forward img/s | fwd+bwd img/s |")  # fmt: skip
@@ -157,18 +162,21 @@ def main(argv: list[str] | None = None) -> None:
     for device, batch in devices:
         amp = _amp_dtype(device)
         precision = "fp32" if amp is None else f"AMP {str(amp).removeprefix('torch.')} + NHWC"
-        cases = [(b, m, w) for b in backbones for w in WIDTHS for m in MODELS]
+        cases = [(b, m, w) for b in backbones for w in widths for m in MODELS]
         if "efficientnet-lite0" in backbones:
             cases.append(("efficientnet-lite0", CLASSIFIER, 1.0))
+        steps = {case: _steps(_build(*case), batch, device) for case in cases}
+        fwd = interleaved_medians({c: f for c, (f, _) in steps.items()}, device, warmup, repeats)
+        both = interleaved_medians({c: b for c, (_, b) in steps.items()}, device, warmup, repeats)
         for backbone, name, width in cases:
-            model = _build(backbone, name, width)
-            fwd, fwd_bwd = bench_one(model, batch, device, warmup, repeats)
-            speeds[(device.type, backbone, name, width)] = (fwd, fwd_bwd)
+            case = (backbone, name, width)
+            speed = (batch / fwd[case], batch / both[case])
+            speeds[(device.type, backbone, name, width)] = speed
             shown = "-" if name == CLASSIFIER else f"{width:g}"
             print(
                 f"| {device.type} | {_machine(device)} | {torch.get_num_threads()} "
-                f"| {precision} | {backbone} | {name} | {shown} | {batch} | {fwd:.2f} "
-                f"| {fwd_bwd:.2f} |",
+                f"| {precision} | {backbone} | {name} | {shown} | {batch} | {speed[0]:.2f} "
+                f"| {speed[1]:.2f} |",
                 flush=True,
             )
     print()

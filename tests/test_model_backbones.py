@@ -226,6 +226,23 @@ def test_exported_program_and_onnx_match_eager(tmp_path):
         np.testing.assert_allclose(value, reference.numpy(), rtol=1e-4, atol=1e-5)
 
 
+def test_channels_last_and_bf16_autocast_match_the_reference_run():
+    """What training on a GPU uses (AMP, channels_last), checked on the CPU."""
+    model = small_model()
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        reference = model(x)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            mixed = model(x)
+        model_cl = model.to(memory_format=torch.channels_last)
+        nhwc = model_cl(x.to(memory_format=torch.channels_last))
+    for name, value in reference.items():
+        torch.testing.assert_close(nhwc[name], value, rtol=1e-4, atol=1e-5)
+        got = mixed[name].float()
+        assert torch.isfinite(got).all()
+        assert (got - value).abs().max().item() <= 0.05 * value.abs().max().item() + 0.02
+
+
 # -- what is rotation invariant ----------------------------------------------------------------
 
 

@@ -131,9 +131,10 @@ class FashionNet(nn.Module):
             False is the paper's plain VGG-16.
         dropout: dropout probability in the heads.
         backbone: "vgg16" (the paper) or "efficientnet-lite0": EfficientNet-Lite0 to stride
-            16 under a neck that makes F (A-ORConv + S-ORAlign, or plain convs), the same
-            branches on F, and Lite0's blocks 11-15 + head as conv5, global average pooling
-            (1280 features) into the heads (docs/design.md). ``width`` then scales the neck,
+            16 under a neck that makes F (paper model: Lite0 run on the four quarter turns of
+            the image, A-ORConvs + S-ORAlign, so that F turns with the image; baseline: one
+            pass, plain convs), the same branches on F, and Lite0's blocks 11-15 + head as
+            conv5, global average pooling (1280 features) into the heads (docs/design.md). ``width`` then scales the neck,
             branches and heads only; the Lite0 layers are fixed. The weights start random:
             ``fashionnet.backbones.load_pretrained_backbone`` fills the Lite0 layers.
 
