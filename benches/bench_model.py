@@ -4,8 +4,10 @@ Prints a Markdown table of forward and forward+backward images/s (median over re
 the VGG-16 and EfficientNet-Lite0 backbones at widths 1 and 0.25 (on Lite0 the width scales
 the neck, branches and heads only), plus the bare EfficientNet-Lite0 ImageNet classifier, on
 the CPU and, when a GPU is present, on CUDA with AMP (bf16 where supported, else fp16) and
-channels_last; then the paper / baseline and Lite0 / VGG-16 ratios. Untrained weights (speed
-does not depend on them). Usage:
+channels_last; then the paper / baseline and Lite0 / VGG-16 ratios (of the wall-clock
+speeds). On the CPU it also gives images per CPU-second of this process (all threads), which
+a shared, busy machine disturbs less than the wall clock (run it with --threads 1 for that).
+Untrained weights (speed does not depend on them). Usage:
 
     python benches/bench_model.py [--quick] [--device cpu|cuda|all] [--threads N]
                                   [--backbone vgg16|efficientnet-lite0|all] [--widths 1,0.25]
@@ -32,6 +34,8 @@ WIDTHS = (1.0, 0.25)
 MODELS = {"paper": True, "baseline": False}
 #: The bare ImageNet network, for comparison with FashionNet on it.
 CLASSIFIER = "ImageNet classifier"
+#: The paper model on Lite0 with its pretrained layers frozen (no backward through them).
+FROZEN = "paper, frozen backbone"
 
 
 def _synchronize(device: torch.device) -> None:
@@ -49,6 +53,10 @@ def _build(backbone: str, model_name: str, width: float) -> torch.nn.Module:
     torch.manual_seed(0)
     if model_name == CLASSIFIER:
         return EfficientNetLite0()
+    if model_name == FROZEN:
+        return FashionNet(
+            width=width, input_size=INPUT_SIZE, backbone=backbone, freeze_backbone=True
+        )
     return FashionNet(
         rotation_invariant=MODELS[model_name],
         width=width,
@@ -99,21 +107,26 @@ def _steps(
 
 def interleaved_medians(
     steps: dict[str, Callable[[], None]], device: torch.device, warmup: int, repeats: int
-) -> dict[str, float]:
-    """Median seconds per step of each entry, timed in interleaved rounds (one step of each
-    per round) so that a change of machine load hits all of them alike."""
+) -> dict[str, tuple[float, float]]:
+    """Median (wall seconds, process CPU seconds) per step of each entry, timed in
+    interleaved rounds (one step of each per round) so that a change of machine load hits
+    all of them alike. CPU seconds count every thread of this process: on a shared, busy
+    machine they estimate the work a step needs better than the wall clock does."""
     for step in steps.values():
         for _ in range(warmup):
             step()
     _synchronize(device)
-    times: dict[str, list[float]] = {name: [] for name in steps}
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in steps}
     for _ in range(repeats):
         for name, step in steps.items():
-            start = time.perf_counter()
+            wall, cpu = time.perf_counter(), time.process_time()
             step()
             _synchronize(device)
-            times[name].append(time.perf_counter() - start)
-    return {name: statistics.median(values) for name, values in times.items()}
+            times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+    return {
+        name: (statistics.median(w for w, _ in values), statistics.median(c for _, c in values))
+        for name, values in times.items()
+    }
 
 
 def _machine(device: torch.device) -> str:
@@ -156,27 +169,33 @@ def main(argv: list[str] | None = None) -> None:
     )
     print()
     print("| device | machine | threads | precision | backbone | model | width | batch "
-          "| forward img/s | fwd+bwd img/s |")  # fmt: skip
-    print("| --- | --- | ---: | --- | --- | --- | ---: | ---: | ---: | ---: |")
+          "| forward img/s | fwd+bwd img/s | forward img/CPU-s | fwd+bwd img/CPU-s |")  # fmt: skip
+    print("| --- | --- | ---: | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     speeds: dict[tuple[str, str, str, float], tuple[float, float]] = {}
     for device, batch in devices:
         amp = _amp_dtype(device)
         precision = "fp32" if amp is None else f"AMP {str(amp).removeprefix('torch.')} + NHWC"
         cases = [(b, m, w) for b in backbones for w in widths for m in MODELS]
         if "efficientnet-lite0" in backbones:
+            cases += [("efficientnet-lite0", FROZEN, w) for w in widths]
             cases.append(("efficientnet-lite0", CLASSIFIER, 1.0))
         steps = {case: _steps(_build(*case), batch, device) for case in cases}
         fwd = interleaved_medians({c: f for c, (f, _) in steps.items()}, device, warmup, repeats)
         both = interleaved_medians({c: b for c, (_, b) in steps.items()}, device, warmup, repeats)
         for backbone, name, width in cases:
             case = (backbone, name, width)
-            speed = (batch / fwd[case], batch / both[case])
+            speed = (batch / fwd[case][0], batch / both[case][0])
             speeds[(device.type, backbone, name, width)] = speed
             shown = "-" if name == CLASSIFIER else f"{width:g}"
+            per_cpu = (
+                f"{batch / fwd[case][1]:.2f} | {batch / both[case][1]:.2f}"
+                if device.type == "cpu"
+                else "- | -"
+            )
             print(
                 f"| {device.type} | {_machine(device)} | {torch.get_num_threads()} "
                 f"| {precision} | {backbone} | {name} | {shown} | {batch} | {speed[0]:.2f} "
-                f"| {speed[1]:.2f} |",
+                f"| {speed[1]:.2f} | {per_cpu} |",
                 flush=True,
             )
     print()
@@ -195,7 +214,7 @@ def main(argv: list[str] | None = None) -> None:
         print("| device | model | width | lite0 / vgg16 forward | lite0 / vgg16 fwd+bwd |")
         print("| --- | --- | ---: | ---: | ---: |")
         for (device_type, backbone, name, width), (fwd, fwd_bwd) in speeds.items():
-            if backbone != "vgg16":
+            if backbone != "vgg16" or name not in MODELS:
                 continue
             lite = speeds[(device_type, "efficientnet-lite0", name, width)]
             print(

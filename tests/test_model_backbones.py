@@ -209,6 +209,29 @@ def test_stage_one_trains_the_backbone_and_stage_two_freezes_it():
     assert not torch.equal(model.conv5.head.conv.weight, head_before)
 
 
+def test_a_frozen_backbone_keeps_its_weights_and_statistics_in_stage_one():
+    model = small_model(batch_norm=True, freeze_backbone=True)
+    assert FashionNet(**model.config).encoder.frozen
+    params = freeze_for_stage(model, 1, attributes=True)
+    set_train_mode(model, 1, attributes=True)
+    expected = [*model.encoder.neck.parameters(), *model.landmark_branch.parameters()]
+    assert {id(p) for p in params} == {id(p) for p in expected}
+    assert model.encoder.neck.training and not model.encoder.stride8.training
+    pretrained = {
+        k: v.clone()
+        for k, v in model.encoder.state_dict().items()
+        if k.startswith(("stem.", "stride8.", "stride16."))
+    }
+    neck_before = model.encoder.neck[0][0].weight.detach().clone()
+    optimizer = torch.optim.Adam(params, lr=1e-2)
+    model.landmark_branch(model.encoder(torch.randn(4, 3, 64, 64))).mean().backward()
+    optimizer.step()
+    after = model.encoder.state_dict()
+    for key, value in pretrained.items():
+        assert torch.equal(after[key], value), key  # weights and BatchNorm running statistics
+    assert not torch.equal(model.encoder.neck[0][0].weight, neck_before)
+
+
 def test_exported_program_and_onnx_match_eager(tmp_path):
     model = small_model(input_size=64, num_categories=5, num_attributes=7)
     x = torch.randn(3, 3, 64, 64)
@@ -366,6 +389,10 @@ def test_backbone_arguments_and_settings_are_checked():
         cfg.from_dict({"model": {"backbone": LITE, "vgg16_weights": "vgg.pth"}})
     with pytest.raises(ValueError, match="model.backbone_weights is for"):
         cfg.from_dict({"model": {"backbone_weights": "lite0.pth"}})
+    with pytest.raises(ValueError, match="model.freeze_backbone is for"):
+        cfg.from_dict({"model": {"freeze_backbone": True}})
+    with pytest.raises(ValueError, match="freeze_backbone needs"):
+        FashionNet(freeze_backbone=True)
 
 
 def test_backbone_settings_round_trip_through_toml():

@@ -317,9 +317,14 @@ class LiteEncoder(nn.Module):
     backbone passes. With ``turns`` = 1 (the baseline) z is one pass, not equivariant.
 
     ``neck`` (built by fashionnet.model) maps z to F (B, C_F, S/8, S/8).
+
+    ``frozen``: the pretrained layers keep their weights and BatchNorm statistics whatever
+    the training code asks: ``requires_grad_`` and ``train`` reach the neck only (they stay
+    frozen in eval mode), so stage 1 trains the neck and the landmark branch on fixed
+    ImageNet features and needs no backward pass through the backbone.
     """
 
-    def __init__(self, neck: nn.Module, turns: int = 1) -> None:
+    def __init__(self, neck: nn.Module, turns: int = 1, frozen: bool = False) -> None:
         super().__init__()
         if turns not in (1, 4):
             raise ValueError(f"turns must be 1 or 4, got {turns!r}")
@@ -330,6 +335,27 @@ class LiteEncoder(nn.Module):
         _init_weights(self)
         self.neck = neck
         self.turns = turns
+        self.frozen = bool(frozen)
+        if self.frozen:
+            self.requires_grad_(True)
+            self.train(self.training)
+
+    def pretrained(self) -> tuple[nn.Module, ...]:
+        """The EfficientNet-Lite0 layers (stem, blocks 0-10)."""
+        return (self.stem, self.stride8, self.stride16)
+
+    def requires_grad_(self, requires_grad: bool = True) -> LiteEncoder:
+        self.neck.requires_grad_(requires_grad)
+        for module in self.pretrained():
+            module.requires_grad_(requires_grad and not self.frozen)
+        return self
+
+    def train(self, mode: bool = True) -> LiteEncoder:
+        super().train(mode)
+        if self.frozen:
+            for module in self.pretrained():
+                module.eval()
+        return self
 
     def lateral(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 3, S, S) -> [s8, up2(s16)] (B, 152, S/8, S/8), one pass of the pretrained
@@ -355,7 +381,7 @@ class LiteEncoder(nn.Module):
         return self.neck(self.lifted(x))
 
     def extra_repr(self) -> str:
-        return f"turns={self.turns}"
+        return f"turns={self.turns}, frozen={self.frozen}"
 
 
 class LiteTail(nn.Module):

@@ -134,9 +134,12 @@ class FashionNet(nn.Module):
             16 under a neck that makes F (paper model: Lite0 run on the four quarter turns of
             the image, A-ORConvs + S-ORAlign, so that F turns with the image; baseline: one
             pass, plain convs), the same branches on F, and Lite0's blocks 11-15 + head as
-            conv5, global average pooling (1280 features) into the heads (docs/design.md). ``width`` then scales the neck,
-            branches and heads only; the Lite0 layers are fixed. The weights start random:
+            conv5, global average pooling (1280 features) into the heads (docs/design.md).
+            ``width`` then scales the neck, branches and heads only; the Lite0 layers are
+            fixed. The weights start random:
             ``fashionnet.backbones.load_pretrained_backbone`` fills the Lite0 layers.
+        freeze_backbone: (efficientnet-lite0 only) the Lite0 layers under F keep their
+            weights and BatchNorm statistics in both training stages (LiteEncoder.frozen).
 
     ``forward(x)`` takes (B, 3, S, S) and returns {"heatmaps": (B, K, S, S) in [0, 1],
     "category": (B, C) logits, "attributes": (B, A) logits}.
@@ -154,6 +157,7 @@ class FashionNet(nn.Module):
         batch_norm: bool = False,
         dropout: float = 0.5,
         backbone: str = "vgg16",
+        freeze_backbone: bool = False,
     ) -> None:
         super().__init__()
         _positive_int("num_categories", num_categories)
@@ -174,6 +178,8 @@ class FashionNet(nn.Module):
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
         if backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {list(BACKBONES)}, got {backbone!r}")
+        if freeze_backbone and backbone == "vgg16":
+            raise ValueError("freeze_backbone needs backbone='efficientnet-lite0'")
         self._config: dict[str, Any] = {
             "num_categories": num_categories,
             "num_attributes": num_attributes,
@@ -184,6 +190,7 @@ class FashionNet(nn.Module):
             "batch_norm": bool(batch_norm),
             "dropout": float(dropout),
             "backbone": backbone,
+            "freeze_backbone": bool(freeze_backbone),
         }
         self.input_size = input_size
         self.rotation_invariant = bool(rotation_invariant)
@@ -192,7 +199,7 @@ class FashionNet(nn.Module):
         if backbone == "vgg16":
             self.encoder, channels = self._vgg_encoder(width, batch_norm)
         else:
-            self.encoder, channels = self._lite_encoder(width, batch_norm)
+            self.encoder, channels = self._lite_encoder(width, batch_norm, freeze_backbone)
         self.feature_channels = channels
 
         self.landmark_branch = LandmarkBranch(
@@ -246,7 +253,9 @@ class FashionNet(nn.Module):
             encoder.append(SORAlign(DEFAULT_ORIENTATIONS))
         return nn.Sequential(*encoder), channels
 
-    def _lite_encoder(self, width: float, batch_norm: bool) -> tuple[LiteEncoder, int]:
+    def _lite_encoder(
+        self, width: float, batch_norm: bool, frozen: bool
+    ) -> tuple[LiteEncoder, int]:
         """EfficientNet-Lite0 to stride 16 + the neck, a 1x1 and a 3x3 conv on the lateral
         features [s8, up2(s16)]; (encoder, F channels).
 
@@ -271,7 +280,7 @@ class FashionNet(nn.Module):
         if oriented:
             neck.append(SORAlign(DEFAULT_ORIENTATIONS))
         turns = DEFAULT_ORIENTATIONS if oriented else 1
-        return LiteEncoder(nn.Sequential(*neck), turns), channels
+        return LiteEncoder(nn.Sequential(*neck), turns, frozen), channels
 
     @property
     def config(self) -> dict[str, Any]:

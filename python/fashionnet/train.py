@@ -104,6 +104,7 @@ def build_model(model_config: cfg.ModelConfig, heatmap_sigma: float) -> FashionN
         batch_norm=model_config.batch_norm,
         dropout=model_config.dropout,
         backbone=model_config.backbone,
+        freeze_backbone=model_config.freeze_backbone,
     )
     model.landmark_branch.init_for_targets(heatmap_sigma, model.input_size)
     weights = model_config.backbone_weights
