@@ -27,7 +27,7 @@ DATA_FORMATS = ("deepfashion", "ctu", "inlab")
 MODEL_KINDS = ("paper", "baseline")
 AUG_PRESETS = ("none", "R", "EW", "R+EW")
 DEVICES = ("auto", "cpu", "cuda")
-SYNTHETIC_STYLES = ("upright", "robotic")
+SYNTHETIC_STYLES = ("upright", "robotic", "held")
 SYNTHETIC_SOURCE = "synthetic"
 #: Keys that only change how a run executes, not what it computes; they may differ on --resume.
 RUNTIME_KEYS = frozenset({"train.workers", "train.device", "data.cache_dir"})

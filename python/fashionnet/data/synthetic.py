@@ -6,10 +6,12 @@ sleeve-end, waistline and hem points, and writes Anno/, Eval/ and Img/img/ exact
 DeepFashion does, so ``read_deepfashion`` loads the result. Attributes (colour, pattern, sleeve
 length, hood, zipper, buttons, pocket, ribbed trim, length) follow from what was drawn.
 
-Styles: "upright" (catalogue-like: upright garment, plain background) and "robotic" (like the
+Styles: "upright" (catalogue-like: upright garment, plain background), "robotic" (like the
 paper's in-lab images: any orientation, crumpled by a smooth random displacement field of this
 module, cluttered background, grey robot arms with grippers holding the garment at shoulders
-or waist; landmarks covered by an arm get visibility code 1, landmarks outside the frame 2).
+or waist; landmarks covered by an arm get visibility code 1, landmarks outside the frame 2)
+and "held" (4:3 robot-lab scenes of garments draped by a cloth simulation and held by two
+white robot arms; see ``fashionnet.data.held``).
 Garment geometry lives in a canonical frame (garment height 1, centred at 0, +x = the
 wearer's left, i.e. the image right for a front view, as in DeepFashion and the in-lab set).
 Same seed => same files: image i is drawn from ``np.random.default_rng([seed, i])``.
@@ -38,7 +40,7 @@ from .labels import (
     category_type,
 )
 
-STYLES = ("upright", "robotic")
+STYLES = ("upright", "robotic", "held")
 CATEGORIES = ("Tee", "Tank", "Sweater", "Hoodie", "Jacket", "Jeans", "Skirt", "Dress")
 COLOURS: dict[str, tuple[int, int, int]] = {
     "red": (200, 30, 35), "orange": (240, 130, 30), "yellow": (240, 215, 50),
@@ -405,11 +407,16 @@ def _draw_arm(image, mask, grip, direction, size, rng) -> None:
 def draw_garment(rng: np.random.Generator, name: str, size: int = 256, style: str = "upright"):
     """One synthetic image: (image (S, S, 3) uint8 RGB, landmarks (8, 2), codes (8,), bbox (4,),
     attribute names). codes are DeepFashion visibility codes (0 visible, 1 occluded,
-    2 cut off); slots the clothes type lacks hold code 2 and are not written."""
+    2 cut off); slots the clothes type lacks hold code 2 and are not written. The "held"
+    style draws (S, round(4 S / 3), 3) scenes (``fashionnet.data.held.draw_held``)."""
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
     if size < 32:
         raise ValueError(f"size must be >= 32 px, got {size!r}")
+    if style == "held":
+        from .held import draw_held
+
+        return draw_held(rng, name, size)
     garment = make_garment(rng, name)
     matrix = _placement(rng, garment, size, style)
     colour_name = str(rng.choice(list(COLOURS)))
@@ -518,7 +525,8 @@ def generate(
 
     Categories cycle through CATEGORIES (image i has CATEGORIES[i % 8]); the train/val/test
     partition takes round(n * split[k]) images of a seeded permutation (test gets the rest).
-    Image i is drawn from ``np.random.default_rng([seed, i])``: same seed => same dataset.
+    Image i is drawn from ``np.random.default_rng([seed, i])``: same seed => same dataset
+    ("held": its cloth drapes are seeded from ``seed`` too and never shared between splits).
     """
     if not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
@@ -539,11 +547,20 @@ def generate(
     status[order[n_train + n_val :]] = "test"
     rows: dict[str, list[str]] = {k: [] for k in ("cat", "bbox", "lm", "attr", "part")}
     variation = 1 if style == "upright" else 3
+    names = [CATEGORIES[i % len(CATEGORIES)] for i in range(n)]
+    held = None
+    if style == "held":
+        from .held import HeldSeries
+
+        held = HeldSeries(seed, size, names, list(status))
     for i in range(n):
-        name = CATEGORIES[i % len(CATEGORIES)]
-        image, landmarks, codes, bbox, attributes = draw_garment(
-            np.random.default_rng([seed, i]), name, size, style
-        )
+        name = names[i]
+        if held is not None:
+            image, landmarks, codes, bbox, attributes = held.draw(i)
+        else:
+            image, landmarks, codes, bbox, attributes = draw_garment(
+                np.random.default_rng([seed, i]), name, size, style
+            )
         image_name = f"img/Synthetic_{name}/img_{i:08d}.jpg"
         path = out / df.IMG / image_name
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -580,7 +597,12 @@ def ensure_synthetic(
 ) -> Path:
     """Root of a synthetic dataset in ``cache_dir``, generated once (temp dir, then rename)."""
     cache_dir = Path(cache_dir)
-    root = cache_dir / f"synthetic-v{CACHE_VERSION}-{style}-n{n}-seed{seed}-{size}px"
+    version = f"{CACHE_VERSION}"
+    if style == "held":
+        from .held import VERSION as HELD_VERSION
+
+        version += f".{HELD_VERSION}"
+    root = cache_dir / f"synthetic-v{version}-{style}-n{n}-seed{seed}-{size}px"
     if (root / df.PARTITION).is_file():
         return root
     cache_dir.mkdir(parents=True, exist_ok=True)
