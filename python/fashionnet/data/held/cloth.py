@@ -28,6 +28,7 @@ BOUNDARY_KEEP = 0.35  # outline vertices closer than this many spacings to a kep
 LATTICE_CLEARANCE = 0.55  # interior lattice points keep this many spacings from the outline
 REST_NEIGHBOUR = 2.5  # self-collision ignores pairs this close on the pattern (radii)
 BRACE_REACH = (2.0, 3.0)  # braces join vertices this many spacings apart on the pattern
+ATTACHMENT_PASSES = 2  # alternating projections onto the attachment bounds of all grasps
 MIDPOINT_NUDGE = 0.05  # triangle kept when its nudged edge midpoints are inside
 MAX_SPEED = 20.0  # units/s; a velocity clamp (never reached by a settling drape)
 
@@ -182,15 +183,20 @@ def mesh_pattern(
         raise ValueError("an anchor was lost in the triangulation; this is a bug")
     pairs = cKDTree(points).query_pairs(BRACE_REACH[1] * spacing, output_type="ndarray")
     gap = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
-    braces = pairs[gap > BRACE_REACH[0] * spacing].astype(np.int64)
+    pairs = pairs[gap > BRACE_REACH[0] * spacing]
+    thirds = [(1 - t) * points[pairs[:, 0]] + t * points[pairs[:, 1]] for t in (1 / 3, 2 / 3)]
+    braces = pairs[inside_any(thirds[0], polygons) & inside_any(thirds[1], polygons)]
+    braces = braces.astype(np.int64)  # only pairs joined through the cloth
     mesh = PatternMesh(points, triangles, edges, bends, braces, float(spacing))
     return mesh, index
 
 
 def pattern_distances(mesh: PatternMesh, sources) -> np.ndarray:
-    """(S, V) shortest distances along the mesh edges from each source vertex (>= the
+    """(S, V) shortest distances from each source vertex through the cloth, along the mesh's
+    edges, bending pairs and braces (many directions, so within a few per cent of the
     straight distance inside the pattern; used as long-range attachment bounds)."""
-    i, j = mesh.edges[:, 0], mesh.edges[:, 1]
+    pairs = np.concatenate([mesh.edges, mesh.bends, mesh.braces]).reshape(-1, 2)
+    i, j = pairs[:, 0], pairs[:, 1]
     length = np.linalg.norm(mesh.rest[i] - mesh.rest[j], axis=1)
     n = mesh.n_vertices
     graph = coo_matrix((length, (i, j)), shape=(n, n)).tocsr()
@@ -331,12 +337,13 @@ def drape(
             counter += 1
             if radius > 0 and counter % params.collide_every == 0:
                 _repel(p, mesh.rest, radius, free)
-        for g, source in enumerate(sources):  # long-range attachments, once per step
-            d = p - p[source]
-            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-            over = (dist > reach[g]) & movable
-            if over.any():
-                p[over] = p[source] + d[over] * (reach[g][over] / dist[over])[:, None]
+        for _ in range(ATTACHMENT_PASSES):  # long-range attachments, once per step
+            for g, source in enumerate(sources):
+                d = p - p[source]
+                dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+                over = (dist > reach[g]) & movable
+                if over.any():
+                    p[over] = p[source] + d[over] * (reach[g][over] / dist[over])[:, None]
         p[pins] = held
         v = (p - x) / params.dt
         speed = np.sqrt((v * v).sum(axis=1))

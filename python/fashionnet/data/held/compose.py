@@ -5,7 +5,7 @@ picture by a homography (placement, scale, a small roll and perspective, optiona
 mirror), so its landmarks map exactly with it. Visibility codes follow what the picture
 shows: 2 outside the frame, 1 hidden by the cloth itself (the drape's z-buffer) or by a
 robot arm (its drawn coverage > 0.5 at the landmark), else 0. The bbox is the extent of the
-garment's coverage (> 0.5, including the parts behind the grippers), clipped to the frame.
+garment's coverage (> 0.25, including the parts behind the grippers), clipped to the frame.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ from .fabric import garment_texture
 ASPECT = 4.0 / 3.0
 BASE_SCENE_METRES = 1.25  # picture height at the garment, in metres, of a drape's sprite
 ARM_OCCLUDES = 0.5  # arm coverage above which a landmark counts as hidden
+BBOX_COVERAGE = 0.25  # garment coverage above which a pixel is in the bbox (thin edge-on
+# folds cover less than half a pixel; anti-aliased rims less than a quarter)
 
 
 def frame_shape(size: int) -> tuple[int, int]:
@@ -44,6 +46,7 @@ class HeldPicture:
     attributes: set[str]
     garment_alpha: np.ndarray  # (H, W) float32 garment coverage (before the arms)
     arm_alpha: np.ndarray  # (H, W) float32 arm coverage
+    mirrored: bool  # the drape was mirrored (its left/right slots swapped)
 
 
 def _homography(rng, drape: Drape, size: int, mirror: bool):
@@ -208,7 +211,8 @@ def compose(
             continue
         covered = arm_alpha[int(round(y)), int(round(x))] > ARM_OCCLUDES
         codes[slot] = VIS_VISIBLE if self_visible[slot] and not covered else VIS_OCCLUDED
-    mask = (garment_alpha > 0.5).astype(np.uint8)
+    mask = (garment_alpha > BBOX_COVERAGE).astype(np.uint8)
     bx, by, bw, bh = cv2.boundingRect(mask)
     bbox = np.array([bx, by, bx + max(bw, 1) - 1, by + max(bh, 1) - 1], dtype=np.float64)
-    return HeldPicture(picture, landmarks, codes, bbox, attributes, garment_alpha, arm_alpha)
+    return HeldPicture(picture, landmarks, codes, bbox, attributes, garment_alpha, arm_alpha,
+                       mirror)  # fmt: skip

@@ -21,6 +21,7 @@ from .raster import interpolate, rasterize
 
 MESH_SPACING = 1.0 / 30.0  # pattern units (garment height 1)
 SLEEVE_JOINT = 0.1  # pattern units around an armpit stiffened with the sleeve
+SEE_RADIUS = 2.0  # px: a landmark is visible when the cloth within this of it shows there
 SUPERSAMPLE = 2  # sprite coverage is the mean of SUPERSAMPLE^2 samples per pixel
 SPRITE_MARGIN = 3  # px around the draped cloth
 #: Garment height in metres (the pattern is 1 unit tall; sets its size in the picture).
@@ -303,7 +304,7 @@ def render_sprite(rng, x, mesh, garment, name, grasp, fabric, scale, landmark_ve
     self_visible = np.zeros(8, dtype=bool)
     for slot in slots:
         self_visible[slot] = _sees(landmarks[slot], mesh.rest[landmark_vertices[slot]], uv,
-                                   covered, scale, mesh.spacing)  # fmt: skip
+                                   covered, scale)  # fmt: skip
     grips = points[grasp_vertices]
     return Drape(name=name, grasp=grasp, fabric=fabric, garment=garment, scale=float(scale),
                  alpha=covered.astype(np.float32), uv=uv, normal=normal.astype(np.float32),
@@ -326,16 +327,19 @@ def _cavity(z: np.ndarray, scale: float) -> np.ndarray:
     return np.where(known, cavity, 1.0).astype(np.float32)
 
 
-def _sees(point, rest_point, uv, covered, scale, spacing) -> bool:
-    """True when a pixel within 1.5 px of the sprite ``point`` shows the cloth within
-    reach of the landmark's pattern position ``rest_point`` (not another layer)."""
+def _sees(point, rest_point, uv, covered, scale) -> bool:
+    """True when a pixel within SEE_RADIUS px of the sprite ``point`` shows the cloth that
+    lies within SEE_RADIUS px (at the sprite's scale) of the landmark's pattern position
+    ``rest_point`` on the flat garment, not another layer of cloth in front of it."""
     h, w = covered.shape
-    x0, y0 = int(np.floor(point[0] - 1.5)), int(np.floor(point[1] - 1.5))
-    ys, xs = np.mgrid[max(y0, 0) : min(y0 + 4, h), max(x0, 0) : min(x0 + 4, w)]
-    near = (xs - point[0]) ** 2 + (ys - point[1]) ** 2 <= 1.5**2
+    r = SEE_RADIUS
+    x0, y0 = int(np.floor(point[0] - r)), int(np.floor(point[1] - r))
+    span = int(np.ceil(2 * r)) + 2
+    ys, xs = np.mgrid[max(y0, 0) : min(y0 + span, h), max(x0, 0) : min(x0 + span, w)]
+    near = (xs - point[0]) ** 2 + (ys - point[1]) ** 2 <= r * r
     ys, xs = ys[near], xs[near]
     hit = covered[ys, xs] > 0
     if not hit.any():
         return False
     gap = np.linalg.norm(uv[ys[hit], xs[hit]] - rest_point, axis=1)
-    return bool((gap < 2.5 / scale + spacing).any())
+    return bool((gap * scale < r).any())

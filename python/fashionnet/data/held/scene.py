@@ -212,7 +212,7 @@ def robot_arm(image, mask, rng, base_x, table_y, grip, approach, size, light, ho
     box = link * 0.55
     capsule(image, mask, wrist + side * box * 0.5, palm + side * box * 0.5, box, white, light)
     capsule(image, mask, wrist - side * box * 0.5, palm - side * box * 0.5, box, white, light)
-    gap = size * (0.004 if holding else 0.02)
+    gap = size * (0.0 if holding else 0.02)  # closed on the cloth, or open
     tip = grip + approach * size * 0.004
     for s in (1, -1):
         capsule(image, mask, palm + s * side * gap, tip + s * side * gap, size * 0.017,
