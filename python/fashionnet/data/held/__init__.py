@@ -67,5 +67,14 @@ class HeldSeries:
         return p.image, p.landmarks, p.codes, p.bbox, p.attributes
 
 
-__all__ = ["HeldPicture", "HeldSeries", "VERSION", "compose", "draw_held", "frame_shape",
-           "make_drape", "sprite_scale"]  # fmt: skip
+__all__ = [
+    "IMAGES_PER_DRAPE",
+    "VERSION",
+    "HeldPicture",
+    "HeldSeries",
+    "compose",
+    "draw_held",
+    "frame_shape",
+    "make_drape",
+    "sprite_scale",
+]

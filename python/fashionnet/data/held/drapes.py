@@ -282,15 +282,15 @@ def render_sprite(rng, x, mesh, garment, name, grasp, fabric, scale, landmark_ve
     f = SUPERSAMPLE
     face, weights = rasterize(f * (points + 0.5) - 0.5, x[:, 2], mesh.triangles, f * height,
                               f * width)  # fmt: skip
-    values = np.column_stack([mesh.rest, normals, x[:, 2]])
-    fine = interpolate(face, weights, mesh.triangles, values)
-    depth = np.where(face >= 0, fine[..., 5], -np.inf)
+    depth = np.where(face >= 0, interpolate(face, weights, mesh.triangles, x[:, 2])[..., 0],
+                     -np.inf)  # fmt: skip
     # per pixel, the nearest of its f * f samples carries the attributes
     blocks = depth.reshape(height, f, width, f).transpose(0, 2, 1, 3).reshape(height, width, -1)
     pick = blocks.argmax(axis=2)
-    fine = fine.reshape(height, f, width, f, -1).transpose(0, 2, 1, 3, 4)
-    fine = fine.reshape(height, width, f * f, -1)
-    chosen = np.take_along_axis(fine, pick[..., None, None], axis=2)[:, :, 0]
+    row = np.arange(height)[:, None] * f + pick // f
+    col = np.arange(width)[None, :] * f + pick % f
+    values = np.column_stack([mesh.rest, normals, x[:, 2]])
+    chosen = interpolate(face[row, col], weights[row, col], mesh.triangles, values)
     covered = (face >= 0).reshape(height, f, width, f).mean(axis=(1, 3))
     uv = chosen[..., :2].astype(np.float32)
     normal = chosen[..., 2:5]
@@ -303,8 +303,9 @@ def render_sprite(rng, x, mesh, garment, name, grasp, fabric, scale, landmark_ve
     landmarks[slots] = points[landmark_vertices[slots]]
     self_visible = np.zeros(8, dtype=bool)
     for slot in slots:
-        self_visible[slot] = _sees(landmarks[slot], mesh.rest[landmark_vertices[slot]], uv,
-                                   covered, scale)  # fmt: skip
+        vertex = landmark_vertices[slot]
+        self_visible[slot] = _sees(landmarks[slot], mesh.rest[vertex], x[vertex, 2], uv, z,
+                                   covered, scale, mesh.spacing)  # fmt: skip
     grips = points[grasp_vertices]
     return Drape(name=name, grasp=grasp, fabric=fabric, garment=garment, scale=float(scale),
                  alpha=covered.astype(np.float32), uv=uv, normal=normal.astype(np.float32),
@@ -327,10 +328,12 @@ def _cavity(z: np.ndarray, scale: float) -> np.ndarray:
     return np.where(known, cavity, 1.0).astype(np.float32)
 
 
-def _sees(point, rest_point, uv, covered, scale) -> bool:
-    """True when a pixel within SEE_RADIUS px of the sprite ``point`` shows the cloth that
-    lies within SEE_RADIUS px (at the sprite's scale) of the landmark's pattern position
-    ``rest_point`` on the flat garment, not another layer of cloth in front of it."""
+def _sees(point, rest_point, depth, uv, z, covered, scale, spacing) -> bool:
+    """Whether the cloth at a landmark (sprite ``point``, pattern ``rest_point``, ``depth``)
+    shows: True unless every pixel within SEE_RADIUS px of it shows another layer of cloth
+    in front of it (nearer the camera by more than half a mesh spacing, and more than
+    SEE_RADIUS px away on the flat garment). A landmark on the silhouette with nothing in
+    front of it is visible."""
     h, w = covered.shape
     r = SEE_RADIUS
     x0, y0 = int(np.floor(point[0] - r)), int(np.floor(point[1] - r))
@@ -339,7 +342,8 @@ def _sees(point, rest_point, uv, covered, scale) -> bool:
     near = (xs - point[0]) ** 2 + (ys - point[1]) ** 2 <= r * r
     ys, xs = ys[near], xs[near]
     hit = covered[ys, xs] > 0
-    if not hit.any():
-        return False
-    gap = np.linalg.norm(uv[ys[hit], xs[hit]] - rest_point, axis=1)
-    return bool((gap * scale < r).any())
+    if not hit.all():
+        return True  # nothing in front somewhere near: the landmark is on the silhouette
+    own = np.linalg.norm(uv[ys, xs] - rest_point, axis=1) * scale < r
+    behind = z[ys, xs] <= depth + 0.5 * spacing
+    return bool((own | behind).any())

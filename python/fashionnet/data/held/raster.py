@@ -33,27 +33,40 @@ def rasterize(
     total = int(counts.sum())
     if total == 0:
         return face.reshape(height, width), weights.reshape(height, width, 3)
-    tri = np.repeat(np.arange(len(triangles)), counts)
-    local = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    px = x0[tri] + local % nx[tri]
-    py = y0[tri] + local // nx[tri]
-    ta, tb, tc, tarea = a[tri], b[tri], c[tri], area[tri]
-    # barycentric weights from the signed areas of the sub-triangles
-    wa = ((tc[:, 0] - tb[:, 0]) * (py - tb[:, 1]) - (tc[:, 1] - tb[:, 1]) * (px - tb[:, 0])) / tarea
-    wb = ((ta[:, 0] - tc[:, 0]) * (py - tc[:, 1]) - (ta[:, 1] - tc[:, 1]) * (px - tc[:, 0])) / tarea
+    # edge functions: weight of vertex k = (alpha_k x + beta_k y + gamma_k) / area
+    coef = []
+    for p, q in ((b, c), (c, a), (a, b)):
+        coef.append(
+            np.stack(
+                [
+                    (q[:, 1] - p[:, 1]),
+                    -(q[:, 0] - p[:, 0]),
+                    (q[:, 0] - p[:, 0]) * p[:, 1] - (q[:, 1] - p[:, 1]) * p[:, 0],
+                ]
+            )
+        )
+    coef = np.stack(coef) / np.where(area != 0, -area, 1.0)  # (3 vertices, 3, T)
+    tri = np.repeat(np.arange(len(triangles), dtype=np.int32), counts)
+    start = np.repeat(np.cumsum(counts) - counts, counts)
+    local = np.arange(total, dtype=np.int64) - start
+    width_t = nx[tri]
+    row = local // width_t
+    px = (x0[tri] + (local - row * width_t)).astype(np.float64)
+    py = (y0[tri] + row).astype(np.float64)
+    wa = coef[0, 0][tri] * px + coef[0, 1][tri] * py + coef[0, 2][tri]
+    wb = coef[1, 0][tri] * px + coef[1, 1][tri] * py + coef[1, 2][tri]
     wc = 1.0 - wa - wb
     eps = -1e-9
     inside = (wa >= eps) & (wb >= eps) & (wc >= eps)
-    tri, px, py = tri[inside], px[inside], py[inside]
+    tri, px, py = tri[inside], px[inside].astype(np.int64), py[inside].astype(np.int64)
     w = np.column_stack([wa[inside], wb[inside], wc[inside]])
     z = (w * depth[triangles[tri]]).sum(axis=1)
     pixel = py * width + px
-    order = np.lexsort((-z, pixel))
-    pixel, tri, w = pixel[order], tri[order], w[order]
-    first = np.ones(len(pixel), dtype=bool)
-    first[1:] = pixel[1:] != pixel[:-1]
-    face[pixel[first]] = tri[first]
-    weights[pixel[first]] = w[first]
+    nearest = np.full(height * width, -np.inf)
+    np.maximum.at(nearest, pixel, z)
+    win = z >= nearest[pixel]  # ties (shared edges): the last one written wins
+    face[pixel[win]] = tri[win]
+    weights[pixel[win]] = w[win]
     return face.reshape(height, width), weights.reshape(height, width, 3)
 
 
