@@ -82,7 +82,7 @@ def test_splits_never_share_a_drape():
 
 
 def _flat_texture(drape, mark, radius=2.5):
-    """A plain grey flat garment with one red dot of ``radius`` texture px at ``mark``."""
+    """A plain grey flat garment with one green dot of ``radius`` texture px at ``mark``."""
     px = drape.scale
     outline = np.concatenate([drape.garment.body, *drape.garment.behind])
     origin = outline.min(axis=0) - 4 / px
@@ -90,39 +90,41 @@ def _flat_texture(drape, mark, radius=2.5):
     texture = np.zeros((height, width, 4), np.float32)
     texture[...] = (0.5, 0.5, 0.5, 1.0)
     centre = np.round((np.asarray(mark) - origin) * px * 16).astype(int)
-    cv2.circle(texture, (int(centre[0]), int(centre[1])), int(radius * 16), (1.0, 0, 0, 1.0),
+    cv2.circle(texture, (int(centre[0]), int(centre[1])), int(radius * 16), (0, 1.0, 0, 1.0),
                -1, cv2.LINE_8, 4)  # fmt: skip
     return texture, origin, set()
 
 
 @pytest.fixture(scope="module")
 def dotted():
-    """For 24 drapes and each landmark slot: (code, landmark, red masks of a dot of radius
-    2.5 and 1.5 texture px at the landmark, arm alpha)."""
+    """For 24 drapes and each landmark slot: (code, landmark, masks of where a green dot of
+    radius 2.5 and 1.5 texture px at the landmark shows, arm alpha). Green against grey
+    cloth, light wall, white arms and wood: the ratio does not depend on the lighting."""
     size, out = 160, []
     for k in range(24):
         name = CATEGORIES[k % len(CATEGORIES)]
         drape = make_drape(np.random.default_rng([11, k]), name, sprite_scale(name, size))
         for slot in drape.slots:
-            reds = []
+            dots = []  # dot masks
             for radius in (2.5, 1.5):
                 texture = _flat_texture(drape, drape.garment.landmarks[slot], radius)
                 picture = compose(np.random.default_rng([12, k]), drape, size, texture,
                                   effects=False)  # fmt: skip
                 image = picture.image.astype(int)
-                reds.append(image[..., 0] - np.maximum(image[..., 1], image[..., 2]) > 30)
+                others = np.maximum(image[..., 0], image[..., 2])
+                dots.append((image[..., 1] > 1.25 * others) & (image[..., 1] - others > 8))
             shown = SWAP[slot] if picture.mirrored else slot
-            out.append((picture.codes[shown], picture.landmarks[shown], reds, picture.arm_alpha))
+            out.append((picture.codes[shown], picture.landmarks[shown], dots, picture.arm_alpha))
     return out
 
 
 def test_landmarks_follow_the_cloth(dotted):
     """A dot drawn at a landmark on the flat garment ends at the rendered landmark."""
     errors, gaps, missing = [], [], 0
-    for code, (x, y), (red, _), _ in dotted:
+    for code, (x, y), (dot, _), _ in dotted:
         if code != VIS_VISIBLE:
             continue
-        ys, xs = np.nonzero(red)
+        ys, xs = np.nonzero(dot)
         distance = np.hypot(xs - x, ys - y)
         near = distance < 3.5
         if not near.any():  # only a sliver of the dot shows at an edge
@@ -130,20 +132,23 @@ def test_landmarks_follow_the_cloth(dotted):
             continue
         gaps.append(distance.min())
         errors.append(np.hypot(xs[near].mean() - x, ys[near].mean() - y))
-    assert len(errors) >= 40
-    assert missing <= 0.15 * (len(errors) + missing)
-    # the landmark lies on its dot (at most 3 px off where the cloth at the silhouette is
+    # measured (24 drapes, 108 visible landmarks): 15 % show too little of their dot, the
+    # nearest dot pixel is 0.4 px (median) / 1.0 px (90 %) / 2.9 px (max) from the landmark,
+    # the dot's centroid 1.4 / 1.8 / 3.0 px
+    assert len(errors) >= 60
+    assert missing <= 0.2 * (len(errors) + missing)
+    # the landmark lies on its dot (a few px off only where the cloth at the silhouette is
     # seen edge-on, which squeezes the dot) ...
-    assert np.quantile(gaps, 0.9) <= 1.0 and max(gaps) <= 3.0
+    assert np.median(gaps) <= 0.75 and np.quantile(gaps, 0.9) <= 1.25 and max(gaps) <= 3.5
     # ... near its centre: the dot is cut by the garment's outline (landmarks lie on it), so
     # the centroid of its visible part sits up to ~0.4 radii (~1 px) inside
-    assert max(errors) < 3.2 and np.median(errors) < 1.5
+    assert np.median(errors) < 1.75 and max(errors) < 3.5
 
 
 def test_visibility_follows_occlusion(dotted):
     self_hidden, shows = 0, 0
-    for code, (x, y), (_, red), arm in dotted:
-        h, w = red.shape
+    for code, (x, y), (_, dot), arm in dotted:
+        h, w = dot.shape
         inside = 0 <= x <= w - 1 and 0 <= y <= h - 1
         assert (code == VIS_CUT_OFF) == (not inside)
         if not inside:
@@ -153,7 +158,7 @@ def test_visibility_follows_occlusion(dotted):
             assert code == VIS_OCCLUDED
         elif code == VIS_OCCLUDED:  # hidden by the cloth: its dot does not show there
             self_hidden += 1
-            ys, xs = np.nonzero(red)
+            ys, xs = np.nonzero(dot)
             shows += bool((np.hypot(xs - x, ys - y) <= 1.0).any())
     assert self_hidden >= 4
     assert shows <= 0.25 * self_hidden

@@ -44,7 +44,8 @@ def register(subparsers) -> None:
     synth.add_argument("--n", type=positive_int, required=True, help="number of images")
     synth.add_argument("--style", choices=STYLES, default="upright")
     synth.add_argument("--seed", type=non_negative_int, default=0)
-    synth.add_argument("--size", type=positive_int, default=DEFAULT_SYNTH_SIZE, help="image px")
+    synth.add_argument("--size", type=positive_int, default=DEFAULT_SYNTH_SIZE,
+                       help="image px (held: height of a 4:3 picture)")  # fmt: skip
     synth.set_defaults(func=_synth)
     check = subparsers.add_parser(
         "check-data", help="report every problem in a dataset (exit code 1 if any)"

@@ -234,6 +234,16 @@ def _details(rng, canvas: _Canvas, garment: Garment, name: str, fabric: str, bas
                 width = rng.uniform(0.02, 0.05) if "ribbed trim" in attributes else 0.015
                 canvas.line(cuff, _shade(base, 0.86), 2 * width)
             del sign
+    if name == "Hoodie" and garment.behind:
+        # the hood: its lining shows where it is not behind the body (neck opening, folds),
+        # and its double-layered front edge frames the neckline
+        lining = np.zeros(canvas.image.shape[:2], np.uint8)
+        cv2.fillPoly(lining, [canvas._pts(garment.behind[0])], 255, cv2.LINE_8, SUBPIXEL_SHIFT)
+        cv2.fillPoly(lining, [canvas._pts(body)], 0, cv2.LINE_8, SUBPIXEL_SHIFT)
+        canvas.image[lining > 0] = (_shade(base, 0.62) * 255).astype(np.uint8)
+        neck = body[outline_path(body, lm[0], lm[1])]
+        canvas.line(neck, _shade(base, 0.85), rng.uniform(0.05, 0.08))
+        canvas.line(neck, _shade(base, 0.6), 0.006)
     if name == "Hoodie":
         pocket = garment.trims[0] if garment.trims else None
         if pocket is not None:

@@ -117,8 +117,8 @@ class Light:
     @classmethod
     def sample(cls, rng) -> Light:
         d = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.8, -0.1), rng.uniform(0.7, 1.2)])
-        return cls(d / np.linalg.norm(d), float(rng.uniform(0.3, 0.5)), float(rng.uniform(0.55,
-                   0.75)))  # fmt: skip
+        ambient = float(rng.uniform(0.3, 0.45))  # ambient + key <= ~1: whites keep their folds
+        return cls(d / np.linalg.norm(d), ambient, float(rng.uniform(0.82, 0.98) - ambient))
 
 
 def capsule(image, mask, a, b, width, colour, light: Light) -> None:
@@ -202,9 +202,9 @@ def robot_arm(image, mask, rng, base_x, table_y, grip, approach, size, light, ho
             grey, light)  # fmt: skip
     capsule(image, mask, shoulder, elbow, link, white, light)
     capsule(image, mask, elbow, flange, link * 0.88, white, light)
-    for joint, r in ((shoulder, 0.62), (elbow, 0.58)):
+    for joint, r in ((shoulder, 0.6), (elbow, 0.56)):  # joint housings: a dark rim
         disc(image, mask, joint, link * r, grey, light)
-        disc(image, mask, joint, link * r * 0.7, white, light)
+        disc(image, mask, joint, link * r * 0.82, white, light)
     capsule(image, mask, flange, wrist, link * 0.72, white, light)
     disc(image, mask, flange, link * 0.42, grey, light)
     capsule(image, mask, wrist, wrist + approach * size * 0.012, link * 0.8, metal, light)
@@ -233,7 +233,9 @@ def camera(rng, image: np.ndarray, size: int) -> np.ndarray:
     sigma = rng.uniform(0.0, 0.9) * size / 256.0
     if sigma > 0.25:
         out = cv2.GaussianBlur(out, (0, 0), sigma)
-    gains = np.array([rng.uniform(0.9, 1.1), 1.0, rng.uniform(0.88, 1.1)]) * rng.uniform(0.9, 1.12)
+    gains = np.array([rng.uniform(0.93, 1.07), 1.0, rng.uniform(0.92, 1.07)]) * rng.uniform(
+        0.9, 1.12
+    )
     gamma = rng.uniform(0.88, 1.12)
     level = np.arange(256)[:, None] / 255.0
     curve = np.clip(255.0 * np.clip(level * gains, 0, 1) ** gamma + 0.5, 0, 255)
