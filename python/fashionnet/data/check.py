@@ -6,8 +6,9 @@ from pathlib import Path
 
 from .ctu import read_ctu
 from .deepfashion import read_deepfashion
+from .errors import DataFormatError, Problems
 from .inlab import read_inlab
-from .sample import DataFormatError, Problems, read_image
+from .sample import read_image
 
 CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .errors import DataFormatError, Problems, report
 from .inlab import parse_landmark_columns, read_csv_rows
 from .labels import (
     CTU_CATEGORY_SETS,
@@ -27,7 +28,7 @@ from .labels import (
     SPLITS,
     category_set_mask,
 )
-from .sample import DataFormatError, Problems, make_record, parse_number, report
+from .sample import make_record, parse_number
 
 CTU_BBOX_MARGIN = 0.05  # fraction of the polygon's width / height added on each side
 CTU_IMAGE_WIDTH, CTU_IMAGE_HEIGHT = 1280, 1024

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import DataFormatError, Problems, report
 from .labels import (
     CATEGORY_NAMES,
     NUM_ATTRIBUTES,
@@ -25,7 +26,7 @@ from .labels import (
     category_set_mask,
     category_type,
 )
-from .sample import DataFormatError, Problems, make_record, parse_int, parse_number, report
+from .sample import make_record, parse_int, parse_number
 
 ANNO, EVAL, IMG = "Anno", "Eval", "Img"
 CATEGORY_CLOTH = f"{ANNO}/list_category_cloth.txt"

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import DataFormatError, Problems, report
 from .labels import (
     CATEGORY_INDEX,
     CATEGORY_NAMES,
@@ -29,7 +30,7 @@ from .labels import (
     SPLITS,
     category_set_mask,
 )
-from .sample import DataFormatError, Problems, make_record, parse_int, parse_number, report
+from .sample import make_record, parse_int, parse_number
 
 INFO_CSV = "info.csv"
 IMAGES = "images"

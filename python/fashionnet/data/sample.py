@@ -1,4 +1,4 @@
-"""The common sample type, data-format errors and image decoding.
+"""The common sample type, image decoding and the Dataset of samples.
 
 A sample is a plain dict (docs/design.md): image (H, W, 3) uint8 RGB; landmarks (8, 2) float64
 (x, y) pixels with pixel centres at integer coordinates; visible / in_picture (8,) bool;
@@ -18,47 +18,10 @@ import cv2
 import numpy as np
 from torch.utils.data import Dataset
 
+from .errors import DataFormatError
 from .labels import CLOTHES_TYPES, NUM_ATTRIBUTES, NUM_CATEGORIES, NUM_LANDMARKS
 
 NO_ATTRIBUTES = -1.0
-
-
-class DataFormatError(ValueError):
-    """Malformed dataset input; the message names the file and (when known) the line."""
-
-    def __init__(self, path: str | Path, line: int | None, message: str):
-        self.path = str(path)
-        self.line = line
-        self.message = message
-        where = f"{self.path}:{line}" if line is not None else self.path
-        super().__init__(f"{where}: {message}")
-
-
-class Problems:
-    """Collects DataFormatErrors instead of raising them (for ``check-data``).
-
-    A reader given ``problems=None`` raises the first error; given a Problems it records every
-    error, skips the offending row and carries on.
-    """
-
-    def __init__(self) -> None:
-        self.errors: list[DataFormatError] = []
-
-    def add(self, error: DataFormatError) -> None:
-        self.errors.append(error)
-
-    def __len__(self) -> int:
-        return len(self.errors)
-
-    def __iter__(self):
-        return iter(self.errors)
-
-
-def report(error: DataFormatError, problems: Problems | None) -> None:
-    """Raise ``error`` when not collecting, else record it."""
-    if problems is None:
-        raise error
-    problems.add(error)
 
 
 def make_record(
