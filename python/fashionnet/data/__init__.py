@@ -11,8 +11,9 @@ from pathlib import Path
 from .ctu import read_ctu
 from .deepfashion import read_deepfashion
 from .errors import DataFormatError, Problems
+from .images import read_image
 from .inlab import read_inlab
-from .sample import SampleDataset, read_image
+from .sample import SampleDataset
 
 READERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
 FORMATS = tuple(READERS)

@@ -7,8 +7,8 @@ from pathlib import Path
 from .ctu import read_ctu
 from .deepfashion import read_deepfashion
 from .errors import DataFormatError, Problems
+from .images import image_size, read_image
 from .inlab import read_inlab
-from .sample import read_image
 
 CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
 
@@ -16,8 +16,10 @@ CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inla
 def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[int, Problems]:
     """(number of good records, problems) of the dataset at ``root`` in format ``fmt``.
 
-    Every malformed row, unknown category and missing image is recorded as a DataFormatError
-    (file:line: message); ``decode`` also decodes every image (slow on big datasets).
+    Every malformed row, unknown category, missing image and image over the pixel limit is
+    recorded as a DataFormatError (file:line: message); image sizes come from the headers.
+    ``decode`` also decodes every image and refuses truncated PNG / JPEG files (slow on big
+    datasets).
     """
     if fmt not in CHECKERS:
         raise ValueError(f"fmt must be one of {tuple(CHECKERS)}, got {fmt!r}")
@@ -25,12 +27,14 @@ def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[
     records = CHECKERS[fmt](root, None, problems=problems)
     good = 0
     for record in records:
-        if decode:
-            try:
-                read_image(record["path"])
-            except DataFormatError as error:
-                problems.add(error)
-                continue
+        try:
+            if decode:
+                read_image(record["path"], verify=True)
+            else:
+                image_size(record["path"])
+        except DataFormatError as error:
+            problems.add(error)
+            continue
         good += 1
     return good, problems
 

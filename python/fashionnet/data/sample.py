@@ -1,4 +1,4 @@
-"""The common sample type, image decoding and the Dataset of samples.
+"""The common sample type and the Dataset of samples.
 
 A sample is a plain dict (docs/design.md): image (H, W, 3) uint8 RGB; landmarks (8, 2) float64
 (x, y) pixels with pixel centres at integer coordinates; visible / in_picture (8,) bool;
@@ -14,11 +14,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from torch.utils.data import Dataset
 
 from .errors import DataFormatError
+from .images import read_image
 from .labels import CLOTHES_TYPES, NUM_ATTRIBUTES, NUM_CATEGORIES, NUM_LANDMARKS
 
 NO_ATTRIBUTES = -1.0
@@ -63,17 +63,6 @@ def make_record(
         "attributes": attributes,
         "path": str(path),
     }
-
-
-def read_image(path: str | Path) -> np.ndarray:
-    """Decode an image file to (H, W, 3) uint8 RGB; DataFormatError naming the path on failure."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(path, None, "image file missing")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DataFormatError(path, None, "image could not be decoded")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def parse_number(text: str, path: Path, line: int, column: str) -> float:
