@@ -9,6 +9,7 @@ from .deepfashion import read_deepfashion
 from .errors import DataFormatError, Problems
 from .images import image_size, read_image
 from .inlab import read_inlab
+from .sample import check_geometry
 
 CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
 
@@ -16,10 +17,10 @@ CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inla
 def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[int, Problems]:
     """(number of good records, problems) of the dataset at ``root`` in format ``fmt``.
 
-    Every malformed row, unknown category, missing image and image over the pixel limit is
-    recorded as a DataFormatError (file:line: message); image sizes come from the headers.
-    ``decode`` also decodes every image and refuses truncated PNG / JPEG files (slow on big
-    datasets).
+    Every malformed row, unknown category, missing image, image over the pixel limit and box
+    or landmark outside its image is recorded as a DataFormatError (file:line: message); image
+    sizes come from the headers. ``decode`` also decodes every image and refuses truncated
+    PNG / JPEG files (slow on big datasets).
     """
     if fmt not in CHECKERS:
         raise ValueError(f"fmt must be one of {tuple(CHECKERS)}, got {fmt!r}")
@@ -29,9 +30,10 @@ def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[
     for record in records:
         try:
             if decode:
-                read_image(record["path"], verify=True)
+                height, width = read_image(record["path"], verify=True).shape[:2]
             else:
-                image_size(record["path"])
+                width, height = image_size(record["path"])
+            check_geometry(record, width, height)
         except DataFormatError as error:
             problems.add(error)
             continue

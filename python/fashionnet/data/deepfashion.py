@@ -9,11 +9,14 @@ The attribute files are optional (attributes are then all -1).
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from .errors import DataFormatError, Problems, report
+from .errors import DataFormatError, Problems, duplicate, quoted, report
+from .files import RootGuard, lines_of, open_checked
 from .labels import (
     CATEGORY_NAMES,
     NUM_ATTRIBUTES,
@@ -26,6 +29,7 @@ from .labels import (
     category_set_mask,
     category_type,
 )
+from .limits import MAX_ANNOTATION_BYTES
 from .sample import make_record, parse_int, parse_number
 
 ANNO, EVAL, IMG = "Anno", "Eval", "Img"
@@ -39,44 +43,78 @@ PARTITION = f"{EVAL}/list_eval_partition.txt"
 HEADER_LINES = 2
 LANDMARK_FIXED_FIELDS = 3  # image_name clothes_type variation_type
 VISIBILITY_CODES = (VIS_VISIBLE, VIS_OCCLUDED, VIS_CUT_OFF)
+ATTRIBUTE_CODES = {"1": 1, "-1": 0, "0": 0}  # text -> stored value (1 = has the attribute)
+
+
+def iter_list_file(path: Path, problems: Problems | None) -> Iterator[tuple[int, list[str]]]:
+    """(line number, fields) of each data row of a DeepFashion list file (1-based lines).
+
+    Streams the file (bounded by MAX_ANNOTATION_BYTES / MAX_LINE_BYTES); the declared row
+    count (line 1) is checked once every row has been read.
+    """
+    try:
+        handle = open_checked(path, MAX_ANNOTATION_BYTES)
+    except DataFormatError as error:
+        report(error, problems)
+        return
+    declared, last, n_rows = None, 0, 0
+    with handle:
+        for number, text in lines_of(handle, path, problems):
+            last = number
+            if number == 1:
+                try:
+                    declared = int(text.strip())
+                except ValueError:
+                    msg = f"row count is not an integer: {quoted(text)}"
+                    report(DataFormatError(path, 1, msg), problems)
+            elif number > HEADER_LINES and text.split():
+                n_rows += 1
+                yield number, text.split()
+    if last < HEADER_LINES:
+        report(DataFormatError(path, None, "expected a count line and a header line"), problems)
+    elif declared is not None and declared != n_rows:
+        msg = f"line 1 declares {declared} rows, file has {n_rows}"
+        report(DataFormatError(path, 1, msg), problems)
 
 
 def read_list_file(path: Path, problems: Problems | None) -> list[tuple[int, list[str]]]:
-    """(line number, fields) of each data row of a DeepFashion list file (1-based lines)."""
-    if not path.is_file():
-        report(DataFormatError(path, None, "file missing"), problems)
-        return []
-    lines = path.read_text(encoding="utf-8").splitlines()
-    if len(lines) < HEADER_LINES:
-        report(DataFormatError(path, None, "expected a count line and a header line"), problems)
-        return []
-    rows = [(i + 1, line.split()) for i, line in enumerate(lines) if i >= HEADER_LINES]
-    rows = [(n, f) for n, f in rows if f]
-    try:
-        declared = int(lines[0].strip())
-    except ValueError:
-        report(DataFormatError(path, 1, f"row count is not an integer: {lines[0]!r}"), problems)
-    else:
-        if declared != len(rows):
-            msg = f"line 1 declares {declared} rows, file has {len(rows)}"
-            report(DataFormatError(path, 1, msg), problems)
-    return rows
+    """``iter_list_file`` as a list."""
+    return list(iter_list_file(path, problems))
 
 
 def _by_name(path, rows, n_fields, problems) -> dict[str, tuple[int, list[str]]]:
-    """image_name -> (line, fields) for rows with exactly n_fields fields (duplicates reported)."""
+    """image_name -> (line, fields) for rows with exactly n_fields fields (None: any number);
+    duplicates reported."""
     out: dict[str, tuple[int, list[str]]] = {}
     for line, fields in rows:
-        if len(fields) != n_fields:
+        if n_fields is not None and len(fields) != n_fields:
             msg = f"expected {n_fields} columns, got {len(fields)}"
             report(DataFormatError(path, line, msg), problems)
             continue
         if fields[0] in out:
-            msg = f"duplicate image_name {fields[0]!r} (first on line {out[fields[0]][0]})"
-            report(DataFormatError(path, line, msg), problems)
+            report(duplicate(path, line, fields[0], out[fields[0]][0]), problems)
             continue
         out[fields[0]] = (line, fields)
     return out
+
+
+def _attribute_table(path: Path, problems) -> dict[str, tuple[int, np.ndarray | None]]:
+    """image_name -> (line, (1000,) int8 attributes, None when the row was bad and reported).
+
+    Parsed while streaming: the real file is ~0.9 GB, its rows as strings would be ~15 GB."""
+    table: dict[str, tuple[int, np.ndarray | None]] = {}
+    for line, fields in iter_list_file(path, problems):
+        try:
+            if len(fields) != 1 + NUM_ATTRIBUTES:
+                msg = f"expected {1 + NUM_ATTRIBUTES} columns, got {len(fields)}"
+                raise DataFormatError(path, line, msg)
+            if fields[0] in table:
+                raise duplicate(path, line, fields[0], table[fields[0]][0])
+            table[fields[0]] = (line, _parse_attributes(path, line, fields))
+        except DataFormatError as error:
+            report(error, problems)
+            table.setdefault(fields[0], (line, None))
+    return table
 
 
 def _check_categories(root: Path, problems) -> None:
@@ -89,12 +127,12 @@ def _check_categories(root: Path, problems) -> None:
             continue
         name = " ".join(fields[:-1])
         if index >= len(CATEGORY_NAMES) or name != CATEGORY_NAMES[index]:
-            report(DataFormatError(path, line, f"unknown category {name!r}"), problems)
+            report(DataFormatError(path, line, f"unknown category {quoted(name)}"), problems)
             continue
         try:
             kind = parse_int(fields[-1], path, line, "category_type")
             if kind != category_type(index):
-                msg = f"category {name!r} has type {kind}, expected {category_type(index)}"
+                msg = f"category {quoted(name)} has type {kind}, expected {category_type(index)}"
                 raise DataFormatError(path, line, msg)
         except DataFormatError as error:
             report(error, problems)
@@ -104,7 +142,9 @@ def _parse_landmarks(path, line, fields):
     """(landmarks, visible, in_picture, clothes_type) of a list_landmarks.txt row."""
     kind = parse_int(fields[1], path, line, "clothes_type")
     if kind not in SLOTS_BY_TYPE:
-        raise DataFormatError(path, line, f"clothes_type must be 1, 2 or 3, got {fields[1]!r}")
+        raise DataFormatError(
+            path, line, f"clothes_type must be 1, 2 or 3, got {quoted(fields[1])}"
+        )
     slots = SLOTS_BY_TYPE[kind]
     n_fields = LANDMARK_FIXED_FIELDS + 3 * len(slots)
     if len(fields) != n_fields:
@@ -117,7 +157,7 @@ def _parse_landmarks(path, line, fields):
         base = LANDMARK_FIXED_FIELDS + 3 * j
         code = parse_int(fields[base], path, line, f"landmark_visibility_{j + 1}")
         if code not in VISIBILITY_CODES:
-            msg = f"landmark_visibility_{j + 1} must be 0, 1 or 2, got {fields[base]!r}"
+            msg = f"landmark_visibility_{j + 1} must be 0, 1 or 2, got {quoted(fields[base])}"
             raise DataFormatError(path, line, msg)
         landmarks[slot, 0] = parse_number(fields[base + 1], path, line, f"x_{j + 1}")
         landmarks[slot, 1] = parse_number(fields[base + 2], path, line, f"y_{j + 1}")
@@ -137,21 +177,23 @@ def _parse_bbox(path, line, fields) -> np.ndarray:
 
 
 def _parse_attributes(path, line, fields) -> np.ndarray:
+    """(1000,) int8 of an attribute row: 1 where the text is "1", 0 for "-1" and "0"."""
     try:
-        values = np.array(fields[1:], dtype=np.int64)
-    except ValueError:
-        bad = next(v for v in fields[1:] if not v.lstrip("-").isdigit())
-        raise DataFormatError(path, line, f"attribute value not an integer: {bad!r}") from None
-    if not np.isin(values, (-1, 0, 1)).all():
-        bad = values[~np.isin(values, (-1, 0, 1))][0]
-        raise DataFormatError(path, line, f"attribute values must be 1, -1 or 0, got {bad}")
-    return (values == 1).astype(np.int8)
+        return np.array([ATTRIBUTE_CODES[v] for v in fields[1:]], dtype=np.int8)
+    except KeyError as error:
+        column = fields.index(error.args[0])
+        msg = f"attribute {column}: value must be 1, -1 or 0, got {quoted(error.args[0])}"
+        raise DataFormatError(path, line, msg) from None
 
 
 def resolve_image(root: Path, image_name: str) -> Path:
     """ROOT/Img/<image_name> when it exists, else ROOT/<image_name>."""
     under_img = root / IMG / image_name
     return under_img if under_img.is_file() else root / image_name
+
+
+class _Reported(Exception):
+    """A record's row was bad and has been reported already: skip the record quietly."""
 
 
 def read_deepfashion(
@@ -168,68 +210,62 @@ def read_deepfashion(
     if not root.is_dir():
         raise ValueError(f"root must be a directory, got {str(root)!r}")
     _check_categories(root, problems)
-    partition = _by_name(root / PARTITION, read_list_file(root / PARTITION, problems), 2, problems)
-    categories = _by_name(
-        root / CATEGORY_IMG, read_list_file(root / CATEGORY_IMG, problems), 2, problems
-    )
-    boxes = _by_name(root / BBOX, read_list_file(root / BBOX, problems), 5, problems)
-    landmark_rows: dict[str, tuple[int, list[str]]] = {}
-    for line, fields in read_list_file(root / LANDMARKS, problems):
-        if fields and fields[0] in landmark_rows:
-            msg = f"duplicate image_name {fields[0]!r}"
-            report(DataFormatError(root / LANDMARKS, line, msg), problems)
-        elif fields:
-            landmark_rows[fields[0]] = (line, fields)
-    has_attributes = (root / ATTR_IMG).is_file()
-    attributes = {}
+    tables = {
+        relative: _by_name(root / relative, iter_list_file(root / relative, problems), n, problems)
+        for relative, n in ((PARTITION, 2), (CATEGORY_IMG, 2), (BBOX, 5), (LANDMARKS, None))
+    }
+    has_attributes = os.path.lexists(root / ATTR_IMG)
     if has_attributes:
-        n_attr = len(read_list_file(root / ATTR_CLOTH, problems))
+        n_attr = sum(1 for _ in iter_list_file(root / ATTR_CLOTH, problems))
         if n_attr != NUM_ATTRIBUTES:
             msg = f"expected {NUM_ATTRIBUTES} attributes, got {n_attr}"
             report(DataFormatError(root / ATTR_CLOTH, None, msg), problems)
-        rows = read_list_file(root / ATTR_IMG, problems)
-        attributes = _by_name(root / ATTR_IMG, rows, 1 + NUM_ATTRIBUTES, problems)
-
+        tables[ATTR_IMG] = _attribute_table(root / ATTR_IMG, problems)
+    guard = RootGuard(root)
     records = []
-    for name, (p_line, p_fields) in partition.items():
+    for name, (p_line, p_fields) in tables[PARTITION].items():
         status = p_fields[1]
         if status not in SPLITS:
-            msg = f"evaluation_status must be one of {SPLITS}, got {status!r}"
+            msg = f"evaluation_status must be one of {SPLITS}, got {quoted(status)}"
             report(DataFormatError(root / PARTITION, p_line, msg), problems)
             continue
         if split is not None and status != split:
             continue
         try:
-            records.append(
-                _record(root, name, categories, boxes, landmark_rows, attributes, has_attributes)
-            )
+            records.append(_record(root, name, tables, guard))
         except DataFormatError as error:
             report(error, problems)
+        except _Reported:
+            continue
     return records
 
 
-def _lookup(table, root, relative, name):
-    if name not in table:
-        raise DataFormatError(root / relative, None, f"no row for image {name!r}")
-    return table[name]
+def _lookup(tables, root, relative, name):
+    if name not in tables[relative]:
+        raise DataFormatError(root / relative, None, f"no row for image {quoted(name)}")
+    return tables[relative][name]
 
 
-def _record(root, name, categories, boxes, landmark_rows, attributes, has_attributes) -> dict:
-    c_line, c_fields = _lookup(categories, root, CATEGORY_IMG, name)
+def _record(root: Path, name: str, tables: dict, guard: RootGuard) -> dict:
+    c_line, c_fields = _lookup(tables, root, CATEGORY_IMG, name)
     label = parse_int(c_fields[1], root / CATEGORY_IMG, c_line, "category_label")
     if not 1 <= label <= len(CATEGORY_NAMES):
-        msg = f"unknown category_label {c_fields[1]!r} (expected 1..{len(CATEGORY_NAMES)})"
+        msg = f"unknown category_label {quoted(c_fields[1])} (expected 1..{len(CATEGORY_NAMES)})"
         raise DataFormatError(root / CATEGORY_IMG, c_line, msg)
     category = label - 1
-    b_line, b_fields = _lookup(boxes, root, BBOX, name)
+    b_line, b_fields = _lookup(tables, root, BBOX, name)
     bbox = _parse_bbox(root / BBOX, b_line, b_fields)
-    l_line, l_fields = _lookup(landmark_rows, root, LANDMARKS, name)
+    l_line, l_fields = _lookup(tables, root, LANDMARKS, name)
     landmarks, visible, in_picture, kind = _parse_landmarks(root / LANDMARKS, l_line, l_fields)
-    attr = None
-    if has_attributes:
-        a_line, a_fields = _lookup(attributes, root, ATTR_IMG, name)
-        attr = _parse_attributes(root / ATTR_IMG, a_line, a_fields)
+    attributes = None
+    if ATTR_IMG in tables:
+        _, attributes = _lookup(tables, root, ATTR_IMG, name)
+        if attributes is None:
+            raise _Reported
     path = resolve_image(root, name)
+    outside = guard.problem(path)
+    if outside is not None:
+        raise DataFormatError(root / CATEGORY_IMG, c_line, f"image {quoted(name)} {outside}")
     if not path.is_file():
         raise DataFormatError(root / CATEGORY_IMG, c_line, f"image missing: {path}")
     return make_record(
@@ -241,5 +277,6 @@ def _record(root, name, categories, boxes, landmark_rows, attributes, has_attrib
         clothes_type=kind,
         category=category,
         category_set=category_set_mask([category]),
-        attributes=attr,
+        attributes=attributes,
+        sources={"bbox": (str(root / BBOX), b_line), "landmarks": (str(root / LANDMARKS), l_line)},
     )

@@ -1,11 +1,12 @@
-"""The common sample type and the Dataset of samples.
+"""The common sample type, its validation against the image, and the Dataset of samples.
 
 A sample is a plain dict (docs/design.md): image (H, W, 3) uint8 RGB; landmarks (8, 2) float64
 (x, y) pixels with pixel centres at integer coordinates; visible / in_picture (8,) bool;
 bbox (4,) float64 x1, y1, x2, y2; clothes_type int (1 upper, 2 lower, 3 full); category int
 (0-based, -1 when unknown); category_set (50,) bool; attributes (1000,) float32 (1 / 0, all -1
 when the dataset has none); path str. Readers produce *records*: the same dict without "image"
-(attributes stored as int8).
+(attributes stored as int8) and "sources": {"bbox" / "landmarks": (annotation file, line)},
+which names the annotation behind each field in errors (samples do not carry it).
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import Dataset
 
-from .errors import DataFormatError
+from .errors import DataFormatError, quoted
 from .images import read_image
 from .labels import CLOTHES_TYPES, NUM_ATTRIBUTES, NUM_CATEGORIES, NUM_LANDMARKS
+from .limits import BBOX_MARGIN, LANDMARK_MARGIN
 
 NO_ATTRIBUTES = -1.0
 
@@ -35,6 +37,7 @@ def make_record(
     category: int,
     category_set,
     attributes=None,
+    sources: dict[str, tuple[str, int | None]] | None = None,
 ) -> dict:
     """Build a validated record (a sample without its image); arrays get their canonical dtypes."""
     landmarks = np.asarray(landmarks, dtype=np.float64).reshape(NUM_LANDMARKS, 2)
@@ -62,7 +65,33 @@ def make_record(
         "category_set": category_set,
         "attributes": attributes,
         "path": str(path),
+        "sources": dict(sources or {}),
     }
+
+
+def _outside(points: np.ndarray, width: int, height: int, margin: float) -> bool:
+    """Whether any (x, y) lies more than ``margin`` x the image size beyond its edges."""
+    low = -margin * np.array([width, height])
+    high = np.array([width - 1, height - 1]) + margin * np.array([width, height])
+    return bool(((points < low) | (points > high)).any())
+
+
+def check_geometry(record: dict, width: int, height: int) -> None:
+    """DataFormatError (naming the annotation's file and line) when the record's bbox lies
+    more than BBOX_MARGIN, or a landmark more than LANDMARK_MARGIN, of the ``width`` x
+    ``height`` image beyond its edges (crops of such boxes would allocate without bound)."""
+    sources = record.get("sources", {})
+    checks = (
+        ("bbox", record["bbox"].reshape(2, 2), BBOX_MARGIN),
+        ("landmarks", record["landmarks"], LANDMARK_MARGIN),
+    )
+    for key, points, margin in checks:
+        if _outside(points, width, height, margin):
+            path, line = sources.get(key, (record["path"], None))
+            values = np.round(points.reshape(-1), 1).tolist()
+            msg = (f"{key} {values} lies outside the {width} x {height} image {record['path']} "
+                   f"(more than {margin:.0%} of its size beyond an edge)")  # fmt: skip
+            raise DataFormatError(path, line, msg)
 
 
 def parse_number(text: str, path: Path, line: int, column: str) -> float:
@@ -70,9 +99,10 @@ def parse_number(text: str, path: Path, line: int, column: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise DataFormatError(path, line, f"column {column}: not a number: {text!r}") from None
+        msg = f"column {column}: not a number: {quoted(text)}"
+        raise DataFormatError(path, line, msg) from None
     if not np.isfinite(value):
-        raise DataFormatError(path, line, f"column {column}: not finite: {text!r}")
+        raise DataFormatError(path, line, f"column {column}: not finite: {quoted(text)}")
     return value
 
 
@@ -80,7 +110,7 @@ def parse_int(text: str, path: Path, line: int, column: str) -> int:
     """Integer of a text field (``"15.0"`` accepted), or DataFormatError."""
     value = parse_number(text, path, line, column)
     if value != int(value):
-        raise DataFormatError(path, line, f"column {column}: not an integer: {text!r}")
+        raise DataFormatError(path, line, f"column {column}: not an integer: {quoted(text)}")
     return int(value)
 
 
@@ -100,11 +130,20 @@ class SampleDataset(Dataset):
         return len(self.records)
 
     def load(self, index: int) -> dict:
-        """The untransformed sample ``index`` (record + decoded image; arrays copied)."""
+        """The untransformed sample ``index`` (record + decoded image; arrays copied).
+
+        DataFormatError when the image cannot be decoded or the record's geometry does not
+        fit it (``check_geometry``)."""
         record = self.records[index]
-        sample = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in record.items()}
+        image = read_image(record["path"])
+        check_geometry(record, image.shape[1], image.shape[0])
+        sample = {
+            k: (v.copy() if isinstance(v, np.ndarray) else v)
+            for k, v in record.items()
+            if k != "sources"
+        }
         sample["attributes"] = record["attributes"].astype(np.float32)
-        sample["image"] = read_image(record["path"])
+        sample["image"] = image
         return sample
 
     def __getitem__(self, index: int) -> dict:
