@@ -186,6 +186,12 @@ def test_ctu_non_utf8_byte(tmp_path):
     assert "UTF-8" in _problem(_checked(root, "ctu"), "a.yaml:4:")
 
 
+def test_ctu_character_yaml_does_not_allow(tmp_path):  # found by tests/test_fuzz_readers.py
+    root = write_ctu(tmp_path)
+    _replace_line(root / "a.yaml", 4, b"shape: fl\x00at")
+    assert "#x0000" in _problem(_checked(root, "ctu"), "a.yaml:4:")
+
+
 def test_ctu_bom_is_read(tmp_path):
     root = write_ctu(tmp_path)
     (root / "a.yaml").write_bytes(BOM + (root / "a.yaml").read_bytes())

@@ -83,9 +83,14 @@ class _Loader(yaml.SafeLoader):
 def load_yaml(path: Path) -> tuple[object, str]:
     """(data, text) of a CTU YAML file read within MAX_YAML_BYTES / MAX_YAML_DEPTH."""
     text = decode_text(read_bytes(path, MAX_YAML_BYTES, "YAML file"), path)
-    loader = _Loader(text, MAX_YAML_DEPTH.value())
+    loader = None
     try:
+        loader = _Loader(text, MAX_YAML_DEPTH.value())
         return loader.get_single_data(), text
+    except yaml.reader.ReaderError as error:  # a character YAML does not allow
+        line = text.count("\n", 0, error.position) + 1
+        msg = f"invalid YAML: character #x{error.character:04x} is not allowed"
+        raise DataFormatError(path, line, msg) from None
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None
@@ -94,7 +99,8 @@ def load_yaml(path: Path) -> tuple[object, str]:
     except (ValueError, OverflowError, RecursionError) as error:  # e.g. a 5000-digit integer
         raise DataFormatError(path, None, f"invalid YAML: {error}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _coordinate(value, path: Path, line: int | None, where: str) -> float:
