@@ -30,7 +30,8 @@ FORMATS = {
               [b",", b'"', b"1.0", b"-1.0", b"0.0", b"2.0", b"Tee", b"train", b"-50000.0"]),
     "ctu": (write_ctu, ["a.yaml", "b.yaml", "a.png"],
             [b": ", b"- ", b"[", b"]", b"{", b"}", b"&x ", b"*x", b"!!python/object ", b"? ",
-             b"'", b'"', b"#", b"---\n", b"!!binary ", b"towel", b"[[", b"]]", b"path_c: "]),
+             b"'", b'"', b"#", b"---\n", b"!!binary ", b"towel", b"[[", b"]]", b"path_c: ",
+             b'"sub\\0dir/a.png"']),
 }  # fmt: skip
 OPERATIONS = ("flip", "truncate", "insert", "delete", "duplicate_line")
 

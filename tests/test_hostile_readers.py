@@ -211,6 +211,12 @@ def test_ctu_image_outside_the_root(tmp_path, how):
     assert "outside" in _problem(_checked(root, "ctu"), "a.yaml")
 
 
+def test_ctu_image_path_with_a_nul_character(tmp_path):
+    root = write_ctu(tmp_path)
+    _replace_line(root / "a.yaml", 1, b'path_c: "sub\\0dir/a.png"')
+    assert "NUL" in _problem(_checked(root, "ctu"), "a.yaml:1:")
+
+
 def test_ctu_landmark_csv_duplicate_rows(tmp_path):
     root = write_ctu(tmp_path / "root")
     write_inlab(tmp_path / "lm", [inlab_row("a.png"), inlab_row("a.png")])
@@ -338,6 +344,11 @@ def test_header_size_is_the_decoded_size(tmp_path, name, options):
     height, width = read_image(tmp_path / name).shape[:2]
     assert image_size(tmp_path / name) == (width, height)
     assert (width, height) == ((20, 40) if "orientation" in options else (40, 20))
+
+
+def test_image_path_with_a_nul_character(tmp_path):
+    outcome = _strict_error(image_case, str(tmp_path / "a\0.png"))
+    assert "NUL" in outcome.message
 
 
 def test_pixel_limit_is_overridable(tmp_path):

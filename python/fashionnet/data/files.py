@@ -46,6 +46,8 @@ def open_checked(path: str | Path, limit: Limit, what: str = "file") -> BinaryIO
         raise DataFormatError(path, None, f"{what} missing") from None
     except OSError as error:
         raise DataFormatError(path, None, f"cannot open {what}: {error.strerror}") from None
+    except ValueError:  # a NUL character in the path
+        raise DataFormatError(path, None, f"cannot open {what}: a NUL in its path") from None
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
@@ -155,7 +157,8 @@ class RootGuard:
     """Checks that paths named by annotation files stay inside a dataset root.
 
     A path leaves the root when it is absolute elsewhere, climbs out with ``..``, or is (or
-    lies in) a symlink to somewhere outside. ``problem(path)`` is None or a reason.
+    lies in) a symlink to somewhere outside; a NUL character is refused too (the OS cannot
+    resolve it). ``problem(path)`` is None or a reason.
     """
 
     def __init__(self, root: str | Path):
@@ -174,6 +177,8 @@ class RootGuard:
 
     def problem(self, path: str | Path) -> str | None:
         path = os.fspath(path)
+        if "\0" in path:
+            return "contains a NUL character"
         real = self._real(path if os.path.isabs(path) else os.path.join(os.getcwd(), path))
         if real == self.root or real.startswith(self.root.rstrip(os.sep) + os.sep):
             return None
