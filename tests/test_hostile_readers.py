@@ -27,8 +27,9 @@ from reader_fixtures import (
 )
 
 from fashionnet.data import DataFormatError, open_dataset, read_image, read_records
-from fashionnet.data.check import check_dataset
+from fashionnet.data.check import check_dataset, format_report
 from fashionnet.data.images import image_size
+from fashionnet.data.limits import LIMITS, MAX_YAML_DEPTH
 from fashionnet.transforms import preset
 
 TEE = "img/Tee_A/img_00000001.jpg"
@@ -53,6 +54,12 @@ def load_case(root: str, fmt: str, size: int = 32) -> list:
     """Shapes of every sample through the evaluation transform (BBoxCrop + Resize)."""
     dataset = open_dataset(root, fmt, transform=preset("none", size, heatmap_sigma=None))
     return [tuple(dataset[i]["image"].shape) for i in range(len(dataset))]
+
+
+def report_case(root: str, fmt: str) -> tuple[int, int, str]:
+    """(problems counted, problems kept, check-data's report)."""
+    good, problems = check_dataset(root, fmt)
+    return len(problems), len(problems.errors), format_report(root, fmt, good, problems)
 
 
 def image_case(path: str) -> tuple:
@@ -432,6 +439,43 @@ def test_inlab_image_outside_the_root(tmp_path, how):
         (root / "images").mkdir(parents=True)
     write_inlab(root, [inlab_row(name)])
     assert "outside" in _problem(_checked(root, "inlab"), "info.csv:2:")
+
+
+# ------------------------------------------------------------------ check-data, limits
+
+
+def test_check_data_keeps_the_first_problems_and_counts_the_rest(tmp_path):
+    root = write_deepfashion(tmp_path)
+    path = root / "Anno/list_bbox.txt"
+    path.write_text(path.read_text() + "".join(f"junk{i}\n" for i in range(5000)))
+    outcome = run_isolated(report_case, str(root), "deepfashion",
+                           environ={"FASHIONNET_MAX_PROBLEMS": "100"})  # fmt: skip
+    assert outcome.status == "returned", outcome.describe()
+    counted, kept, text = outcome.value
+    assert counted == 5001 and kept == 100  # 5000 short rows + the row count of line 1
+    assert f"... and {counted - kept} more" in text and "5001 problem(s)" in text
+
+
+@pytest.mark.parametrize("text", ["abc", "0", "-5", "1e9"])
+def test_a_bad_limit_override_names_the_variable(monkeypatch, text):
+    monkeypatch.setenv("FASHIONNET_MAX_YAML_DEPTH", text)
+    with pytest.raises(ValueError, match="FASHIONNET_MAX_YAML_DEPTH must be a positive integer"):
+        MAX_YAML_DEPTH.value()
+
+
+def test_readme_documents_every_limit():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## Reliability", 1)[1].split("\n## ", 1)[0]
+    for limit in LIMITS:
+        row = next((r for r in section.splitlines() if f"`{limit.env}`" in r), None)
+        assert row is not None, f"README's Reliability table lacks {limit.env}"
+        power = (
+            f"2^{limit.default.bit_length() - 1}"
+            if limit.default & (limit.default - 1) == 0
+            else None
+        )
+        shown = {f"{limit.default:,}", str(limit.default), power} - {None}
+        assert any(f"| {s} " in row or f"| {s} (" in row for s in shown), (limit.env, row)
 
 
 # ------------------------------------------------------------------ the error type

@@ -9,6 +9,7 @@ from .deepfashion import read_deepfashion
 from .errors import DataFormatError, Problems
 from .images import image_size, read_image
 from .inlab import read_inlab
+from .limits import MAX_PROBLEMS
 from .sample import check_geometry
 
 CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
@@ -44,6 +45,8 @@ def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[
 def format_report(root: str | Path, fmt: str, good: int, problems: Problems) -> str:
     """Problem lines then a one-line summary."""
     lines = [str(error) for error in problems]
+    if problems.dropped:
+        lines.append(f"... and {problems.dropped} more (set {MAX_PROBLEMS.env} to see them)")
     verdict = "OK" if not len(problems) else f"{len(problems)} problem(s)"
     lines.append(f"{root} ({fmt}): {good} good sample(s), {verdict}")
     return "\n".join(lines)

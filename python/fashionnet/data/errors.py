@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .limits import MAX_PROBLEMS
+
 MAX_QUOTED_CHARS = 60  # longer field values are shortened in messages
 
 
@@ -53,17 +55,23 @@ class Problems:
     """Collects DataFormatErrors instead of raising them (for ``check-data``).
 
     A reader given ``problems=None`` raises the first error; given a Problems it records every
-    error, skips the offending row and carries on.
+    error, skips the offending row and carries on. Only the first MAX_PROBLEMS errors are kept
+    (a garbage file has one per line); ``len`` counts all of them, ``dropped`` the rest.
     """
 
     def __init__(self) -> None:
         self.errors: list[DataFormatError] = []
+        self.dropped = 0
+        self.kept = MAX_PROBLEMS.value()
 
     def add(self, error: DataFormatError) -> None:
-        self.errors.append(error)
+        if len(self.errors) < self.kept:
+            self.errors.append(error)
+        else:
+            self.dropped += 1
 
     def __len__(self) -> int:
-        return len(self.errors)
+        return len(self.errors) + self.dropped
 
     def __iter__(self):
         return iter(self.errors)

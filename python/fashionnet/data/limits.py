@@ -17,8 +17,7 @@ class Limit:
 
     env: str
     default: int
-    unit: str
-    doc: str
+    doc: str  # what is bounded, in what unit
 
     def value(self, override: int | None = None) -> int:
         """``override`` if given, else the environment's value, else the default."""
@@ -41,26 +40,29 @@ def _positive(name: str, value) -> int:
 
 
 MAX_IMAGE_PIXELS = Limit(
-    "FASHIONNET_MAX_IMAGE_PIXELS", 2**26, "pixels",
-    "width x height an image header may declare (checked before decoding; 8192 x 8192)",
+    "FASHIONNET_MAX_IMAGE_PIXELS", 2**26,
+    "pixels (width x height) an image header may declare; checked before decoding",
 )  # fmt: skip
 MAX_IMAGE_BYTES = Limit(
-    "FASHIONNET_MAX_IMAGE_BYTES", 2**30, "bytes", "size of an image file (checked before reading)"
+    "FASHIONNET_MAX_IMAGE_BYTES", 2**30, "bytes of an image file; checked before reading"
 )
 MAX_ANNOTATION_BYTES = Limit(
-    "FASHIONNET_MAX_ANNOTATION_BYTES", 2**32, "bytes",
-    "size of a DeepFashion list file or a CSV (DeepFashion's list_attr_img.txt is ~0.9 GB)",
+    "FASHIONNET_MAX_ANNOTATION_BYTES", 2**32,
+    "bytes of a DeepFashion list file or a CSV (DeepFashion's list_attr_img.txt has ~0.9 GB)",
 )  # fmt: skip
 MAX_LINE_BYTES = Limit(
-    "FASHIONNET_MAX_LINE_BYTES", 2**20, "bytes", "length of one line of an annotation file"
+    "FASHIONNET_MAX_LINE_BYTES", 2**20, "bytes of one line of an annotation file"
 )
-MAX_YAML_BYTES = Limit("FASHIONNET_MAX_YAML_BYTES", 2**20, "bytes", "size of one CTU YAML file")
+MAX_YAML_BYTES = Limit("FASHIONNET_MAX_YAML_BYTES", 2**20, "bytes of one CTU YAML file")
 MAX_YAML_DEPTH = Limit(
-    "FASHIONNET_MAX_YAML_DEPTH", 32, "levels", "nesting of lists and mappings in a CTU YAML file"
+    "FASHIONNET_MAX_YAML_DEPTH", 32, "levels of nested lists / mappings in a CTU YAML file"
+)
+MAX_PROBLEMS = Limit(
+    "FASHIONNET_MAX_PROBLEMS", 10_000, "problems check-data keeps and prints (it counts all)"
 )
 LIMITS = (
     MAX_IMAGE_PIXELS, MAX_IMAGE_BYTES, MAX_ANNOTATION_BYTES, MAX_LINE_BYTES, MAX_YAML_BYTES,
-    MAX_YAML_DEPTH,
+    MAX_YAML_DEPTH, MAX_PROBLEMS,
 )  # fmt: skip
 
 #: Boxes may extend this fraction of the image's width / height beyond its edges, landmarks
