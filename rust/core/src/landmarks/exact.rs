@@ -701,6 +701,39 @@ mod tests {
     }
 
     #[test]
+    fn fold_returns_the_exact_preimage_nearest_to_the_landmark() {
+        // A 1-D fold along x: P(x) = x + 25 sin(x / 6) is not monotone, so L = 30 has
+        // several preimages; the solver must return the one nearest to L.
+        let (h, w) = (3, 61);
+        let dx: Vec<f32> = (0..h * w)
+            .map(|i| (25.0 * ((i % w) as f64 / 6.0).sin()) as f32)
+            .collect();
+        let field = DisplacementField::from_arrays(h, w, dx.clone(), vec![0.0; h * w]).unwrap();
+        let target = [30.0, 1.0];
+        // Crossings of the piecewise-linear P(x) - 30 on row 1, in closed form per cell.
+        let p = |x: usize| x as f64 + dx[w + x] as f64 - target[0];
+        let crossings: Vec<f64> = (0..w - 1)
+            .filter(|&x| p(x) == 0.0 || (p(x) < 0.0) != (p(x + 1) < 0.0))
+            .map(|x| x as f64 + p(x) / (p(x) - p(x + 1)))
+            .collect();
+        assert!(crossings.len() >= 3, "{crossings:?}");
+        let nearest = crossings
+            .iter()
+            .copied()
+            .min_by(|a, b| (a - 30.0).abs().total_cmp(&(b - 30.0).abs()))
+            .unwrap();
+        assert!((nearest - crossings[0]).abs() > 1.0);
+        let sol = solve(&field, &TileBounds::new(&field), target, 2.0);
+        assert!(sol.residual < 1e-6, "residual {}", sol.residual);
+        assert!(
+            (sol.point[0] - nearest).abs() < 1e-3,
+            "{:?} vs {nearest}",
+            sol.point
+        );
+        assert!((sol.point[1] - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
     fn minimum_on_a_frame_edge_segment_is_found() {
         // No preimage; the closest source lies between pixels of the edge x = 2 with residual
         // ~0.941 (the reference oracle's value; found by hypothesis).
