@@ -75,7 +75,7 @@ def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p[:, :2] / p[:, 2:3]
 
 
-def _shade(drape: Drape, rgb: np.ndarray, weave: np.ndarray, light: scene.Light, rng):
+def _shade(drape: Drape, rgb: np.ndarray, weave: np.ndarray, light: scene.Light):
     """(h, w, 3) lit cloth colour."""
     lambert = np.clip(drape.normal @ light.direction.astype(np.float32), 0, 1)
     shade = (light.ambient + light.strength * lambert) * drape.cavity * weave
@@ -117,7 +117,7 @@ def compose(
                                       light.strength)  # fmt: skip
     else:
         light_for_cloth = light
-    lit = _shade(drape, sampled[..., :3], sampled[..., 3], light_for_cloth, rng)
+    lit = _shade(drape, sampled[..., :3], sampled[..., 3], light_for_cloth)
     alpha = drape.alpha
     sprite = np.dstack([lit * alpha[..., None], alpha]).astype(np.float32)
     # warp into the picture region the sprite covers

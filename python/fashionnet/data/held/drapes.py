@@ -143,7 +143,7 @@ def _choose(rng, options) -> str:
     return str(names[int(rng.choice(len(names), p=p / p.sum()))])
 
 
-def _grasp_points(rng, garment: Garment, kind: int, grasp: str, slots) -> np.ndarray:
+def _grasp_points(rng, garment: Garment, grasp: str) -> np.ndarray:
     """(G, 2) pattern points held by the grippers."""
     lm = garment.landmarks
     side = int(rng.integers(2))
@@ -233,7 +233,7 @@ def make_drape(
     if grasp == "sleeves" and "long sleeve" not in garment.attributes:
         grasp = "shoulders"
     fabric = _choose(rng, FABRICS[name])
-    held = _grasp_points(rng, garment, kind, grasp, slots)
+    held = _grasp_points(rng, garment, grasp)
     outline, back_neck = garment.body, None
     if kind != LOWER and not garment.behind:
         outline, back_neck = with_back_neckline(rng, garment)

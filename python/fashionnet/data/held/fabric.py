@@ -222,7 +222,6 @@ def _details(rng, canvas: _Canvas, garment: Garment, name: str, fabric: str, bas
         inset = hem + np.array([0.0, -max(hem_band, 0.015)])
         canvas.dashed(inset, thread, seam, 0.008)
         for side in (0, 1):
-            sign = 1 if side == 0 else -1
             collar = lm[side]
             shoulder = garment.grips[side]
             canvas.line([collar, shoulder], _shade(base, 0.75), seam)  # shoulder seam
@@ -233,7 +232,6 @@ def _details(rng, canvas: _Canvas, garment: Garment, name: str, fabric: str, bas
                 canvas.line([shoulder, armpit], _shade(base, 0.72), seam)  # armhole seam
                 width = rng.uniform(0.02, 0.05) if "ribbed trim" in attributes else 0.015
                 canvas.line(cuff, _shade(base, 0.86), 2 * width)
-            del sign
     if name == "Hoodie" and garment.behind:
         # the hood: its lining shows where it is not behind the body (neck opening, folds),
         # and its double-layered front edge frames the neckline
