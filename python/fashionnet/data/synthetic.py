@@ -553,7 +553,12 @@ def generate(
         from .held import HeldSeries
 
         held = HeldSeries(seed, size, names, list(status))
-    for i in range(n):
+    pictures = range(n)
+    if held is not None:  # minutes for a training set: show progress (on a terminal)
+        from tqdm import tqdm
+
+        pictures = tqdm(pictures, desc="held garments", unit="img", disable=None)
+    for i in pictures:
         name = names[i]
         if held is not None:
             image, landmarks, codes, bbox, attributes = held.draw(i)
