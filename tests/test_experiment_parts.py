@@ -10,10 +10,9 @@ import pytest
 import torch
 
 import elasticwarp
-from fashionnet import FashionNet, cli
+from fashionnet import FashionNet, cli, inputs, runtime
 from fashionnet import config as cfg
 from fashionnet import experiment as ex
-from fashionnet import train as train_module
 from fashionnet.layers import HEAD_INIT_STD, HEATMAP_PRIOR_MAX
 from fashionnet.transforms import ElasticWarp
 
@@ -22,12 +21,12 @@ PAPER_RELATIVE_PEAK = elasticwarp.peak_displacement(500.0, 40.0) / 224
 
 @pytest.mark.parametrize("size", [32, 64, 96, 224, 448])
 def test_warp_keeps_the_papers_displacement_relative_to_the_image(size):
-    alpha, sigma = train_module.warp_parameters(size)
+    alpha, sigma = inputs.warp_parameters(size)
     assert sigma == pytest.approx(40.0 * size / 224)
     assert elasticwarp.peak_displacement(alpha, sigma) / size == pytest.approx(PAPER_RELATIVE_PEAK)
     assert ex.warp_summary(size)["peak_relative"] == pytest.approx(PAPER_RELATIVE_PEAK)
     stages = [
-        t for t in train_module.make_transform("R+EW", size, 2.0).transforms
+        t for t in inputs.make_transform("R+EW", size, 2.0).transforms
         if isinstance(t, ElasticWarp)
     ]  # fmt: skip
     assert len(stages) == 1
@@ -35,11 +34,11 @@ def test_warp_keeps_the_papers_displacement_relative_to_the_image(size):
 
 
 def test_warp_at_224_is_the_papers():
-    assert train_module.warp_parameters(224) == pytest.approx((500.0, 40.0))
+    assert inputs.warp_parameters(224) == pytest.approx((500.0, 40.0))
 
 
 def test_built_models_start_at_the_target_background():
-    model = train_module.build_model(cfg.ModelConfig(width=0.125, input_size=32), 4.0)
+    model = runtime.build_model(cfg.ModelConfig(width=0.125, input_size=32), 4.0)
     prior = math.pi * 4.0**2 / 32**2
     start = torch.sigmoid(model.landmark_branch.head.bias.detach()).tolist()
     assert start == pytest.approx([prior] * 8)

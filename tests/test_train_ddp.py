@@ -146,7 +146,7 @@ def test_asking_for_cuda_without_a_gpu_is_a_clear_error():
 
 
 def test_cpu_precision_is_plain_float32():
-    from fashionnet.train import Precision
+    from fashionnet.runtime import Precision
 
     precision = Precision.for_device(torch.device("cpu"))
     assert precision.dtype is None and not precision.channels_last

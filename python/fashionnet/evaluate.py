@@ -23,7 +23,10 @@ from fashionnet import checkpoint as ckpt
 from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
+from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
+from fashionnet.loader import make_loader
 from fashionnet.metrics import EvaluationAccumulator, report
+from fashionnet.runtime import Precision, model_from_checkpoint, to_device
 
 MASKS = ("auto", "none", "dataset", "ctu")
 ALL_SPLITS = "all"
@@ -68,8 +71,6 @@ def run_evaluation(
     With ``gather`` the per-sample results of all processes are combined first, so every rank
     returns the metrics of the whole (sharded) set.
     """
-    from fashionnet.train import Precision, to_device
-
     precision = precision or Precision.for_device(device)
     size = model.input_size
     accumulator = EvaluationAccumulator(size, size, allowed=allowed, symmetric=symmetric)
@@ -137,16 +138,6 @@ def evaluate_checkpoint(
     defaults to ``<checkpoint folder>/eval-<data>-<split>``; an existing report there is only
     replaced with ``force``.
     """
-    from fashionnet.loader import make_loader
-    from fashionnet.train import (
-        Precision,
-        data_format,
-        make_transform,
-        model_from_checkpoint,
-        open_split,
-        resolve_data_root,
-    )
-
     checkpoint = Path(checkpoint)
     state = ckpt.load(checkpoint)
     saved = cfg.from_dict(state["config"], where=str(checkpoint))

@@ -237,7 +237,7 @@ def warp_summary(size: int) -> dict[str, float]:
     their peak displacement (px and relative), checked against the paper's setting with
     ``elasticwarp.peak_displacement``."""
     import elasticwarp
-    from fashionnet.train import PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE, warp_parameters
+    from fashionnet.inputs import PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE, warp_parameters
 
     alpha, sigma = warp_parameters(size)
     peak = elasticwarp.peak_displacement(alpha, sigma)
@@ -406,11 +406,13 @@ def run_cell(
     ``cell.json`` and, with ``overlays``, its overlay figures; returns the cell record."""
     from fashionnet import checkpoint as ckpt
     from fashionnet import distributed as dist
+    from fashionnet import rundir
     from fashionnet import train as train_module
+    from fashionnet.runtime import model_from_checkpoint
 
     run_dir = out_dir / RUNS_DIR / cell.name
     config = settings.training_config(cell, cache_dir, device, workers)
-    resume = (run_dir / train_module.LAST_NAME).is_file()
+    resume = (run_dir / rundir.LAST_NAME).is_file()
     if not resume and run_dir.exists():
         shutil.rmtree(run_dir)  # an attempt that stopped before its first checkpoint
     began = time.perf_counter()
@@ -423,10 +425,10 @@ def run_cell(
         figures=False,
     )
     trained = time.perf_counter()
-    best_path = run_dir / train_module.BEST_NAME
+    best_path = run_dir / rundir.BEST_NAME
     best = ckpt.load(best_path)
     torch_device = dist.resolve_device(device)
-    model = train_module.model_from_checkpoint(best, best_path).to(torch_device)
+    model = model_from_checkpoint(best, best_path).to(torch_device)
     record: dict[str, Any] = {
         "name": cell.name,
         "model": cell.model,
@@ -735,7 +737,7 @@ def estimate_seconds(
     import torch
 
     from fashionnet import distributed as dist
-    from fashionnet.train import build_model
+    from fashionnet.runtime import build_model
 
     if not cells:
         return 0.0
@@ -897,7 +899,7 @@ def run_ablation(
     """
     from tqdm import tqdm
 
-    from fashionnet.train import default_cache_dir
+    from fashionnet.inputs import default_cache_dir
 
     started = time.perf_counter()
     out_dir = Path(out_dir)

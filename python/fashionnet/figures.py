@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import torch
 
-from fashionnet.data.labels import LANDMARK_SHORT
+from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_SHORT
+from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
 
 HEATMAP_ALPHA = 0.75
 HIDDEN_ALPHA = 0.35  # crosses of landmarks predicted as not visible
@@ -100,8 +101,6 @@ def prediction_overlay(
 
 def denormalize(image: torch.Tensor) -> np.ndarray:
     """(3, S, S) ImageNet-normalised tensor -> (S, S, 3) uint8 RGB."""
-    from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
-
     mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
     std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
     pixels = (image.detach().cpu().float() * std + mean).clamp(0, 1) * 255
@@ -110,8 +109,6 @@ def denormalize(image: torch.Tensor) -> np.ndarray:
 
 def dataset_overlays(model, dataset, out_dir: str | Path, count: int, device) -> list[Path]:
     """Overlays of the model's predictions on the first ``count`` (transformed) samples."""
-    from fashionnet.data.labels import CATEGORY_NAMES
-
     paths = []
     for index in range(min(count, len(dataset))):
         sample = dataset[index]

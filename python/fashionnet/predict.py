@@ -23,6 +23,9 @@ from fashionnet import checkpoint as ckpt
 from fashionnet import distributed as dist
 from fashionnet.data import read_image
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
+from fashionnet.figures import prediction_overlay
+from fashionnet.runtime import model_from_checkpoint
+from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
 
 PREDICTIONS_JSON = "predictions.json"
 DEFAULT_TOPK = 3
@@ -31,8 +34,6 @@ VISIBLE_THRESHOLD = 0.5
 
 def preprocess(image: np.ndarray, size: int) -> torch.Tensor:
     """(H, W, 3) uint8 RGB -> (3, size, size) float32, ImageNet-normalised."""
-    from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
-
     height, width = image.shape[:2]
     shrink = size < min(height, width)
     interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
@@ -60,9 +61,6 @@ def predict_images(
     figures: bool = True,
 ) -> list[dict[str, Any]]:
     """Predict every image; write out_dir/predictions.json and overlays; return the records."""
-    from fashionnet.figures import prediction_overlay
-    from fashionnet.train import model_from_checkpoint
-
     if isinstance(topk, bool) or not isinstance(topk, int) or topk < 1:
         raise ValueError(f"topk must be a positive int, got {topk!r}")
     if not images:

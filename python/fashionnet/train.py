@@ -5,11 +5,9 @@ loss. Stage 2 freezes both (their BatchNorm statistics too), resets optimizer an
 and trains attention, conv5 and the heads on the category (+ attribute) loss, with early
 stopping on validation top-1. The best stage-2 checkpoint is finally scored on the test split.
 
-A run folder holds ``config.toml`` (the resolved config), ``metrics.jsonl`` and
-``metrics.csv`` (one row per epoch), ``last.pt`` (everything needed to resume: weights,
-optimizer, scheduler, stage, epoch, early-stopping state, RNG streams, history), ``best.pt``
-(weights of the best validation top-1), and after training ``metrics.json`` / ``metrics.md``
-(test split) and ``figures/``.
+The run folder's files are listed in :mod:`fashionnet.rundir`; ``last.pt`` holds everything
+needed to resume (weights, optimizer, scheduler, stage, epoch, early-stopping state, RNG
+streams, history).
 
 Multi-process runs (torchrun) use DDP with a DistributedSampler; ``train.batch_size`` is the
 global batch. Each loss term is rescaled by its global normaliser (visible landmarks,
@@ -20,13 +18,8 @@ writes files.
 
 from __future__ import annotations
 
-import contextlib
-import csv
-import io
 import json
 import math
-import os
-import random
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -34,26 +27,31 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import Subset
 
 from fashionnet import checkpoint as ckpt
 from fashionnet import config as cfg
 from fashionnet import distributed as dist
+from fashionnet import figures as figs
+from fashionnet import rundir
 from fashionnet.evaluate import run_evaluation, write_report
+from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
+from fashionnet.loader import AugmentedDataset, make_loader
 from fashionnet.losses import attribute_loss, category_loss, heatmap_loss
 from fashionnet.model import FashionNet
+from fashionnet.rundir import BEST_NAME, CONFIG_NAME, FIGURES_DIR, LAST_NAME, RunFolderError
+from fashionnet.runtime import (
+    Precision,
+    build_model,
+    determinism,
+    seed_everything,
+    shard,
+    to_device,
+)
+from fashionnet.vgg import load_vgg16_state_dict
 
-CONFIG_NAME = "config.toml"
-LOG_NAME = "metrics.jsonl"
-CSV_NAME = "metrics.csv"
-LAST_NAME = "last.pt"
-BEST_NAME = "best.pt"
-FIGURES_DIR = "figures"
-CACHE_ENV = "FASHIONNET_CACHE"
 STAGES = (1, 2)
 #: Submodules of FashionNet trained in each stage (all others are frozen, in eval mode).
 STAGE_MODULES: dict[int, tuple[str, ...]] = {
@@ -64,13 +62,6 @@ ATTRIBUTE_HEAD = "attribute_head"
 #: Loss terms in the order of the per-step reduction vector.
 TERMS = ("heatmap", "category", "attributes")
 OVERLAY_EXAMPLES = 4
-PAPER_INPUT_SIZE = 224
-PAPER_EW_ALPHA, PAPER_EW_SIGMA = 500.0, 40.0  # elastic warp at 224 px (paper Sec. III-B.2)
-EW_ALPHA_EXPONENT = 1.5  # see warp_parameters
-
-
-class RunFolderError(ValueError):
-    """The run folder cannot be used (not empty without --resume, nothing to resume, ...)."""
 
 
 @dataclass
@@ -81,110 +72,6 @@ class TrainResult:
     test_metrics: dict[str, Any] | None
     report: str
     figures: list[Path]
-
-
-def default_cache_dir() -> Path:
-    """Folder for generated synthetic datasets: $FASHIONNET_CACHE, else
-    $XDG_CACHE_HOME/fashionnet, else ~/.cache/fashionnet."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "fashionnet"
-
-
-def build_model(model_config: cfg.ModelConfig, heatmap_sigma: float) -> FashionNet:
-    """A fresh FashionNet (kind "paper") or Liu & Lu baseline (kind "baseline") with its
-    landmark branch initialised for targets of ``heatmap_sigma`` px
-    (:meth:`LandmarkBranch.init_for_targets`)."""
-    model = FashionNet(
-        rotation_invariant=model_config.kind == "paper",
-        width=model_config.width,
-        input_size=model_config.input_size,
-        batch_norm=model_config.batch_norm,
-        dropout=model_config.dropout,
-    )
-    model.landmark_branch.init_for_targets(heatmap_sigma, model.input_size)
-    return model
-
-
-def model_from_checkpoint(state: dict[str, Any], path: str | Path) -> FashionNet:
-    """Rebuild the network stored in a loaded checkpoint ``state`` read from ``path``."""
-    hparams = state["model_hparams"]
-    if not isinstance(hparams, dict):
-        raise ckpt.CheckpointError(f"{path}: model_hparams is not a dict")
-    try:
-        model = FashionNet(**hparams)
-    except (TypeError, ValueError) as error:
-        raise ckpt.CheckpointError(f"{path}: cannot rebuild the model: {error}") from error
-    ckpt.load_model_state(model, state, path)
-    return model
-
-
-def resolve_data_root(data: cfg.DataConfig, ctx: dist.Context) -> Path:
-    """The dataset root: generated synthetic garments (one writer per node, the others wait)
-    or the configured folder, which must exist."""
-    if data.source != cfg.SYNTHETIC_SOURCE:
-        root = Path(data.source).expanduser()
-        if not root.is_dir():
-            raise FileNotFoundError(f"dataset folder {str(root)!r} does not exist")
-        return root
-    from fashionnet.data.synthetic import ensure_synthetic
-
-    cache = Path(data.cache_dir).expanduser() if data.cache_dir else default_cache_dir()
-    root = None
-    if ctx.local_rank == 0:
-        root = ensure_synthetic(
-            cache, data.synthetic_n, data.synthetic_style, data.synthetic_seed, data.synthetic_size
-        )
-    dist.barrier()
-    if root is None:
-        root = ensure_synthetic(
-            cache, data.synthetic_n, data.synthetic_style, data.synthetic_seed, data.synthetic_size
-        )
-    return root
-
-
-def data_format(data: cfg.DataConfig) -> str:
-    """Reader format: synthetic garments are written in the DeepFashion layout."""
-    return "deepfashion" if data.source == cfg.SYNTHETIC_SOURCE else data.format
-
-
-def open_split(root: Path, fmt: str, split: str | None, transform: Callable | None):
-    """The samples of one split (None: all images); an empty one is an error naming root
-    and split."""
-    from fashionnet.data import open_dataset
-
-    dataset = open_dataset(root, fmt, split, transform=transform)
-    if len(dataset) == 0:
-        raise ValueError(f"split {split!r} of {fmt} dataset {str(root)!r} has no images")
-    return dataset
-
-
-def warp_parameters(size: int) -> tuple[float, float]:
-    """(alpha, sigma) of the elastic warp at ``size`` px: the paper's (500, 40) at 224 px,
-    rescaled to warp the same relative to the image. Lengths scale by s = size / 224, so
-    sigma -> s * sigma; the displacement (alpha^2 / (2 pi sigma^2) at its peak, SPEC §1.1)
-    must scale by s too, which needs alpha -> s^1.5 * alpha (alpha -> s * alpha would keep
-    the displacement constant in pixels: 1/s times too strong)."""
-    scale = size / PAPER_INPUT_SIZE
-    return PAPER_EW_ALPHA * scale**EW_ALPHA_EXPONENT, PAPER_EW_SIGMA * scale
-
-
-def make_transform(aug: str, size: int, heatmap_sigma: float | None = None):
-    """The ``aug`` preset at input ``size`` px (elastic warp by :func:`warp_parameters`),
-    with heatmap targets of ``heatmap_sigma`` px (None: no targets, as evaluation needs
-    none)."""
-    from fashionnet import transforms
-
-    alpha, sigma = warp_parameters(size)
-    return transforms.preset(aug, size, alpha=alpha, sigma=sigma, heatmap_sigma=heatmap_sigma)
-
-
-def shard(dataset, ctx: dist.Context):
-    """This rank's share of an evaluation set: every world_size-th sample, no padding."""
-    if not ctx.distributed:
-        return dataset
-    return Subset(dataset, range(ctx.rank, len(dataset), ctx.world_size))
 
 
 class LandmarkStage(nn.Module):
@@ -221,44 +108,6 @@ def set_train_mode(model: FashionNet, stage: int, attributes: bool) -> None:
     names = trained_modules(stage, attributes)
     for name, module in model.named_children():
         module.train(name in names)
-
-
-@dataclass(frozen=True)
-class Precision:
-    """Mixed precision on CUDA: bf16 autocast where supported, else fp16 with a GradScaler;
-    channels_last memory format. On CPU everything stays float32 (autocast disabled)."""
-
-    dtype: torch.dtype | None
-    channels_last: bool
-
-    @classmethod
-    def for_device(cls, device: torch.device) -> Precision:
-        if device.type != "cuda":
-            return cls(None, False)
-        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
-        return cls(dtype, True)
-
-    def autocast(self, device: torch.device):
-        return torch.autocast(
-            device.type, dtype=self.dtype or torch.bfloat16, enabled=self.dtype is not None
-        )
-
-    @property
-    def memory_format(self) -> torch.memory_format:
-        return torch.channels_last if self.channels_last else torch.contiguous_format
-
-
-def to_device(batch: dict[str, Any], device: torch.device, precision: Precision) -> dict[str, Any]:
-    """Tensors of ``batch`` on ``device`` (non-blocking; images in the precision's layout)."""
-    moved = {}
-    for key, value in batch.items():
-        if not isinstance(value, torch.Tensor):
-            moved[key] = value
-        elif key == "image":
-            moved[key] = value.to(device, non_blocking=True, memory_format=precision.memory_format)
-        else:
-            moved[key] = value.to(device, non_blocking=True)
-    return moved
 
 
 def _term_sums(
@@ -321,48 +170,6 @@ class EarlyStopping:
         self.stopped = bool(state["stopped"])
 
 
-def seed_everything(seed: int) -> None:
-    """Seed Python, numpy and torch (all devices)."""
-    random.seed(seed)
-    np.random.seed(seed)  # noqa: NPY002 (user transforms may draw from it)
-    torch.manual_seed(seed)
-
-
-def prepare_run_folder(run_dir: Path, resume: bool) -> str | None:
-    """Check the run folder; returns an error message or None. A fresh run needs a missing or
-    empty folder; a resume needs ``last.pt`` in it. Never deletes or overwrites anything."""
-    if resume:
-        if not (run_dir / LAST_NAME).is_file():
-            return f"nothing to resume: {str(run_dir / LAST_NAME)!r} does not exist"
-        return None
-    if run_dir.exists() and not run_dir.is_dir():
-        return f"run folder {str(run_dir)!r} is a file"
-    if run_dir.is_dir() and any(run_dir.iterdir()):
-        names = sorted(p.name for p in run_dir.iterdir())[:5]
-        return (
-            f"run folder {str(run_dir)!r} is not empty (holds {', '.join(names)}); pass "
-            "--resume to continue the run saved there, or choose another --out"
-        )
-    return None
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    temp = path.with_name(f".{path.name}.tmp")
-    temp.write_text(text, encoding="utf-8")
-    os.replace(temp, path)
-
-
-def write_logs(run_dir: Path, history: list[dict[str, Any]]) -> None:
-    """(Re)write metrics.jsonl and metrics.csv from the epoch history."""
-    _write_text_atomic(run_dir / LOG_NAME, "".join(json.dumps(row) + "\n" for row in history))
-    columns = list(dict.fromkeys(key for row in history for key in row))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns)
-    writer.writeheader()
-    writer.writerows(history)
-    _write_text_atomic(run_dir / CSV_NAME, buffer.getvalue())
-
-
 def _progress(iterable, total: int, description: str, enabled: bool) -> Iterator:
     if not enabled:
         return iter(iterable)
@@ -383,8 +190,6 @@ class Trainer:
         progress: bool,
         log: Callable[[str], None],
     ) -> None:
-        from fashionnet.loader import AugmentedDataset, make_loader
-
         self.config = config
         self.run_dir = run_dir
         self.ctx = ctx
@@ -430,8 +235,6 @@ class Trainer:
         )
         model = build_model(config.model, train_cfg.heatmap_sigma)
         if config.model.vgg16_weights and resume_state is None:
-            from fashionnet.vgg import load_vgg16_state_dict
-
             load_vgg16_state_dict(model, Path(config.model.vgg16_weights).expanduser())
         self.model = model.to(self.device, memory_format=self.precision.memory_format)
         self.history: list[dict[str, Any]] = []
@@ -566,7 +369,7 @@ class Trainer:
                 if improved:
                     ckpt.save(_best_state(state, val), self.run_dir / BEST_NAME)
                 ckpt.save(state, self.run_dir / LAST_NAME)
-                write_logs(self.run_dir, self.history)
+                rundir.write_logs(self.run_dir, self.history)
                 self.log(_epoch_line(row))
             dist.barrier()
             if stage == 2 and self.early.stopped:
@@ -643,26 +446,6 @@ def _resume_config(
     return requested
 
 
-@contextlib.contextmanager
-def determinism(deterministic: bool) -> Iterator[None]:
-    """Deterministic kernels (warnings, not errors, where an op has none) and no cuDNN
-    autotuning when asked for, else autotuning on; the previous settings come back after."""
-    previous = (
-        torch.are_deterministic_algorithms_enabled(),
-        torch.is_deterministic_algorithms_warn_only_enabled(),
-        torch.backends.cudnn.benchmark,
-    )
-    if deterministic:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    torch.use_deterministic_algorithms(deterministic, warn_only=True)
-    torch.backends.cudnn.benchmark = not deterministic
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous[0], warn_only=previous[1])
-        torch.backends.cudnn.benchmark = previous[2]
-
-
 def train(
     config: cfg.Config | None,
     run_dir: str | Path,
@@ -711,7 +494,7 @@ def _train(config, run_dir, ctx, resume, progress, log, figures) -> TrainResult:
 
     if progress is None:
         progress = sys.stderr.isatty()
-    problem = prepare_run_folder(run_dir, resume) if ctx.is_main else None
+    problem = rundir.prepare_run_folder(run_dir, resume) if ctx.is_main else None
     problem = dist.broadcast_object(problem)
     if problem:
         raise RunFolderError(problem)
@@ -730,7 +513,7 @@ def _run(config, run_dir, ctx, state, resume, progress, log, figures) -> TrainRe
     trainer = Trainer(config, run_dir, ctx, state, progress, log)
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_text_atomic(run_dir / CONFIG_NAME, cfg.dumps(config))
+        rundir.write_text_atomic(run_dir / CONFIG_NAME, cfg.dumps(config))
         if not resume:
             log(
                 f"run folder {run_dir}  data {trainer.data_root} ({trainer.data_fmt})  "
@@ -743,8 +526,6 @@ def _run(config, run_dir, ctx, state, resume, progress, log, figures) -> TrainRe
 
 def _finish(trainer: Trainer, figures: bool) -> TrainResult:
     """Score best.pt on the test split; rank 0 writes metrics.json/md and figures."""
-    from fashionnet.loader import make_loader
-
     ctx, run_dir, config = trainer.ctx, trainer.run_dir, trainer.config
     best = ckpt.load(run_dir / BEST_NAME) if ctx.is_main else None
     best = dist.broadcast_object(best)
@@ -772,8 +553,6 @@ def _finish(trainer: Trainer, figures: bool) -> TrainResult:
             label += f" {config.augment.preset}"
         report = write_report(metrics, run_dir, label=label, source=f"{trainer.data_root} test")
         if figures:
-            from fashionnet import figures as figs
-
             written.append(
                 figs.training_curves(trainer.history, run_dir / FIGURES_DIR / "training.png")
             )
