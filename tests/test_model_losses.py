@@ -7,6 +7,8 @@ import torch
 
 from fashionnet.heatmaps import gaussian_heatmaps_torch
 from fashionnet.losses import (
+    IGNORE_CATEGORY,
+    TERMS,
     FashionNetLoss,
     attribute_loss,
     attribute_pos_weight,
@@ -107,6 +109,33 @@ def test_targets_are_rendered_when_the_batch_has_no_heatmaps():
     del batch["heatmaps"]
     rendered = FashionNetLoss(heatmap_sigma=2.0)(outputs, batch)
     torch.testing.assert_close(rendered["heatmap"], with_maps["heatmap"])
+
+
+def test_terms_are_the_parts_with_their_counts_and_combine_across_shards():
+    torch.manual_seed(0)
+    visible = torch.rand(6, 8) > 0.4
+    batch = batch_of(6, visible)
+    batch["category"][1] = IGNORE_CATEGORY
+    batch["attributes"][2] = -1.0
+    outputs = model_outputs(6)
+    criterion = FashionNetLoss()
+    losses, counts = criterion.terms(outputs, batch)
+    parts = criterion(outputs, batch)
+    torch.testing.assert_close(losses, torch.stack([parts[name] for name in TERMS]))
+    assert counts.tolist() == [visible.sum().item(), 5, 5 * 1000]
+    # what the trainer does over processes: sum of (loss x count) / global count
+    halves = [slice(0, 2), slice(2, 6)]
+    shard_terms = [
+        criterion.terms({k: v[h] for k, v in outputs.items()}, {k: v[h] for k, v in batch.items()})
+        for h in halves
+    ]
+    total_counts = sum(c for _, c in shard_terms)
+    combined = sum(loss * c for loss, c in shard_terms) / total_counts
+    torch.testing.assert_close(combined, losses)
+    only_heatmap, heatmap_counts = criterion.terms(outputs, batch, ("heatmap",))
+    assert only_heatmap[1:].tolist() == [0.0, 0.0] and heatmap_counts[1:].tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="names"):
+        criterion.terms(outputs, batch, ("landmarks",))
 
 
 def test_bad_arguments():

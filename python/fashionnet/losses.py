@@ -1,13 +1,17 @@
 """Losses of FashionNet: masked heatmap MSE, category cross-entropy, weighted attribute BCE.
 
-Every loss is a scalar that is exactly 0 (with a finite, zero gradient) when nothing in the
-batch is labelled, so that batches without landmarks, categories or attributes are safe.
+Each loss is a mean over its normaliser (visible landmarks, labelled samples, labelled
+attribute entries); ``*_term`` gives the mean with that count, which is what a multi-process
+trainer needs to rescale the mean to the global batch. Every loss is a scalar that is exactly
+0 (with a finite, zero gradient) when nothing in the batch is labelled, so that batches without
+landmarks, categories or attributes are safe.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -18,6 +22,15 @@ from fashionnet.heatmaps import gaussian_heatmaps_torch
 IGNORE_CATEGORY = -1
 DEFAULT_POS_WEIGHT = 10.0
 DEFAULT_HEATMAP_SIGMA = 5.0
+#: The loss terms, in the order of :meth:`FashionNetLoss.terms`'s vectors.
+TERMS = ("heatmap", "category", "attributes")
+
+
+class Term(NamedTuple):
+    """One loss term: ``loss``, the mean over ``count`` items (0 when count is 0)."""
+
+    loss: torch.Tensor
+    count: torch.Tensor
 
 
 def _check_tensor(name: str, value: object, ndim: int) -> torch.Tensor:
@@ -28,17 +41,8 @@ def _check_tensor(name: str, value: object, ndim: int) -> torch.Tensor:
     return value
 
 
-def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the pixels of the visible landmarks' maps.
-
-    Args:
-        pred, target: (B, K, H, W) heatmaps.
-        visible: (B, K) bool; maps of invisible landmarks do not contribute.
-
-    Returns:
-        sum over visible (b, k) and pixels of (pred - target)^2 / (n_visible * H * W);
-        0 when no landmark is visible.
-    """
+def heatmap_term(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor) -> Term:
+    """:func:`heatmap_loss` and its count, the number of visible landmarks."""
     _check_tensor("pred", pred, 4)
     _check_tensor("target", target, 4)
     _check_tensor("visible", visible, 2)
@@ -52,14 +56,26 @@ def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor
     # where() before squaring rather than a multiplication afterwards: a NaN target of an
     # invisible map reaches neither the value nor the gradient.
     diff = torch.where(mask[:, :, None, None], pred.float() - target.float(), 0.0)
-    return diff.square().mean(dim=(2, 3)).sum() / mask.sum().clamp(min=1)
+    count = mask.sum()
+    return Term(diff.square().mean(dim=(2, 3)).sum() / count.clamp(min=1), count)
 
 
-def category_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of (B, C) logits against (B,) 0-based classes; -1 entries are ignored.
+def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the pixels of the visible landmarks' maps.
 
-    Returns the mean over labelled samples, 0 when none is labelled.
+    Args:
+        pred, target: (B, K, H, W) heatmaps.
+        visible: (B, K) bool; maps of invisible landmarks do not contribute.
+
+    Returns:
+        sum over visible (b, k) and pixels of (pred - target)^2 / (n_visible * H * W);
+        0 when no landmark is visible.
     """
+    return heatmap_term(pred, target, visible).loss
+
+
+def category_term(logits: torch.Tensor, target: torch.Tensor) -> Term:
+    """:func:`category_loss` and its count, the number of labelled samples."""
     _check_tensor("logits", logits, 2)
     _check_tensor("target", target, 1)
     if target.shape[0] != logits.shape[0]:
@@ -67,7 +83,16 @@ def category_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     target = target.long()
     labelled = target != IGNORE_CATEGORY
     total = F.cross_entropy(logits.float(), target, ignore_index=IGNORE_CATEGORY, reduction="sum")
-    return total / labelled.sum().clamp(min=1)
+    count = labelled.sum()
+    return Term(total / count.clamp(min=1), count)
+
+
+def category_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of (B, C) logits against (B,) 0-based classes; -1 entries are ignored.
+
+    Returns the mean over labelled samples, 0 when none is labelled.
+    """
+    return category_term(logits, target).loss
 
 
 def attribute_pos_weight(attributes: torch.Tensor, max_weight: float = 100.0) -> torch.Tensor:
@@ -84,17 +109,12 @@ def attribute_pos_weight(attributes: torch.Tensor, max_weight: float = 100.0) ->
     return weight.clamp(1.0, max_weight)
 
 
-def attribute_loss(
+def attribute_term(
     logits: torch.Tensor,
     target: torch.Tensor,
     pos_weight: float | torch.Tensor = DEFAULT_POS_WEIGHT,
-) -> torch.Tensor:
-    """Positive-weighted binary cross-entropy of (B, A) logits against 1/0 labels.
-
-    Entries labelled -1 (a dataset without attributes writes whole rows of -1) are ignored.
-    ``pos_weight`` is a scalar or an (A,) tensor multiplying the positive term. Returns the
-    mean over labelled entries, 0 when none is labelled.
-    """
+) -> Term:
+    """:func:`attribute_loss` and its count, the number of labelled entries."""
     _check_tensor("logits", logits, 2)
     _check_tensor("target", target, 2)
     if logits.shape != target.shape:
@@ -108,7 +128,22 @@ def attribute_loss(
         logits.float(), safe_target, pos_weight=weight, reduction="none"
     )
     per_entry = torch.where(labelled, per_entry, torch.zeros_like(per_entry))
-    return per_entry.sum() / labelled.sum().clamp(min=1)
+    count = labelled.sum()
+    return Term(per_entry.sum() / count.clamp(min=1), count)
+
+
+def attribute_loss(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    pos_weight: float | torch.Tensor = DEFAULT_POS_WEIGHT,
+) -> torch.Tensor:
+    """Positive-weighted binary cross-entropy of (B, A) logits against 1/0 labels.
+
+    Entries labelled -1 (a dataset without attributes writes whole rows of -1) are ignored.
+    ``pos_weight`` is a scalar or an (A,) tensor multiplying the positive term. Returns the
+    mean over labelled entries, 0 when none is labelled.
+    """
+    return attribute_term(logits, target, pos_weight).loss
 
 
 class FashionNetLoss(nn.Module):
@@ -122,7 +157,8 @@ class FashionNetLoss(nn.Module):
 
     ``forward(outputs, batch)`` takes the model's dict and a batch dict (docs/design.md:
     "heatmaps" or "landmarks", "visible", "category", "attributes") and returns
-    {"total", "heatmap", "category", "attributes"} scalars (parts unweighted).
+    {"total", "heatmap", "category", "attributes"} scalars (parts unweighted);
+    :meth:`terms` gives the parts with their counts (what the trainer reduces over processes).
     """
 
     def __init__(
@@ -154,31 +190,57 @@ class FashionNetLoss(nn.Module):
             "attribute_pos_weight", torch.as_tensor(attribute_pos_weight, dtype=torch.float32)
         )
 
-    def forward(
-        self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]
-    ) -> dict[str, torch.Tensor]:
-        """Total loss and its parts."""
+    def terms(
+        self,
+        outputs: Mapping[str, torch.Tensor],
+        batch: Mapping[str, torch.Tensor],
+        names: Sequence[str] = TERMS,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(losses, counts): (3,) float32 vectors in :data:`TERMS` order, each unweighted
+        term's mean and its count; terms not in ``names`` are 0 with count 0 (their outputs
+        and labels are not read)."""
+        unknown = [n for n in names if n not in TERMS]
+        if unknown:
+            raise ValueError(f"names must be a subset of {TERMS}, got {list(names)}")
+        some_output = next(iter(outputs.values()))
+        zero = torch.zeros((), device=some_output.device)
+        losses, counts = [zero] * len(TERMS), [zero] * len(TERMS)
+        for i, name in enumerate(TERMS):
+            if name in names:
+                term = self._term(name, outputs, batch)
+                losses[i], counts[i] = term.loss, term.count.float()
+        return torch.stack(losses), torch.stack(counts)
+
+    def _term(
+        self, name: str, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]
+    ) -> Term:
+        if name == "category":
+            pred = outputs["category"]
+            return category_term(pred, batch["category"].to(pred.device))
+        if name == "attributes":
+            pred = outputs["attributes"]
+            target = batch["attributes"].to(pred.device)
+            return attribute_term(pred, target, self.attribute_pos_weight)
         pred = outputs["heatmaps"]
+        visible = batch["visible"].to(pred.device)
         if "heatmaps" in batch:
             target = batch["heatmaps"].to(pred.device)
         else:
             height, width = pred.shape[-2:]
             target = gaussian_heatmaps_torch(
                 batch["landmarks"].to(pred.device, torch.float32),
-                batch["visible"].to(pred.device),
+                visible,
                 height,
                 width,
                 self.heatmap_sigma,
             )
-        parts = {
-            "heatmap": heatmap_loss(pred, target, batch["visible"].to(pred.device)),
-            "category": category_loss(outputs["category"], batch["category"].to(pred.device)),
-            "attributes": attribute_loss(
-                outputs["attributes"],
-                batch["attributes"].to(pred.device),
-                self.attribute_pos_weight,
-            ),
-        }
+        return heatmap_term(pred, target, visible)
+
+    def forward(
+        self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """Total loss and its parts."""
+        parts = {name: self._term(name, outputs, batch).loss for name in TERMS}
         total = (
             self.heatmap_weight * parts["heatmap"]
             + self.category_weight * parts["category"]

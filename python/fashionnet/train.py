@@ -10,8 +10,10 @@ needed to resume (weights, optimizer, scheduler, stage, epoch, early-stopping st
 streams, history).
 
 Multi-process runs (torchrun) use DDP with a DistributedSampler; ``train.batch_size`` is the
-global batch. Each loss term is rescaled by its global normaliser (visible landmarks,
-labelled categories / attribute entries of the whole global batch), so the averaged DDP
+global batch. The loss terms and their normalisers come from
+:meth:`fashionnet.losses.FashionNetLoss.terms`; each term's local sum is rescaled by its global
+normaliser (visible landmarks, labelled categories / attribute entries of the whole global
+batch, all-reduced with the sums), so the averaged DDP
 gradient equals the gradient of the single-process loss on the same global batch. Only rank 0
 writes files.
 """
@@ -39,7 +41,7 @@ from fashionnet import rundir
 from fashionnet.evaluate import run_evaluation, write_report
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import AugmentedDataset, make_loader
-from fashionnet.losses import attribute_loss, category_loss, heatmap_loss
+from fashionnet.losses import TERMS, FashionNetLoss
 from fashionnet.model import FashionNet
 from fashionnet.rundir import BEST_NAME, CONFIG_NAME, FIGURES_DIR, LAST_NAME, RunFolderError
 from fashionnet.runtime import (
@@ -59,8 +61,6 @@ STAGE_MODULES: dict[int, tuple[str, ...]] = {
     2: ("attention", "conv5", "category_head", "attribute_head"),
 }
 ATTRIBUTE_HEAD = "attribute_head"
-#: Loss terms in the order of the per-step reduction vector.
-TERMS = ("heatmap", "category", "attributes")
 OVERLAY_EXAMPLES = 4
 
 
@@ -108,32 +108,6 @@ def set_train_mode(model: FashionNet, stage: int, attributes: bool) -> None:
     names = trained_modules(stage, attributes)
     for name, module in model.named_children():
         module.train(name in names)
-
-
-def _term_sums(
-    stage: int, outputs: dict[str, torch.Tensor], batch: dict[str, Any], attributes: bool
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per loss term (TERMS order): the local sum (the loss times its normaliser) and the
-    local normaliser (visible landmarks, labelled categories, labelled attribute entries, as
-    in fashionnet.losses)."""
-    some_output = next(iter(outputs.values()))
-    zero = torch.zeros((), device=some_output.device)
-    sums = [zero, zero, zero]
-    counts = torch.zeros(len(TERMS), device=some_output.device)
-    if stage == 1:
-        visible = batch["visible"]
-        counts[0] = visible.sum()
-        loss = heatmap_loss(outputs["heatmaps"], batch["heatmaps"], visible)
-        sums[0] = loss * counts[0].clamp(min=1)
-    else:
-        labels = batch["category"]
-        counts[1] = (labels >= 0).sum()
-        sums[1] = category_loss(outputs["category"], labels) * counts[1].clamp(min=1)
-        if attributes:
-            targets = batch["attributes"]
-            counts[2] = (targets >= 0).sum()
-            sums[2] = attribute_loss(outputs["attributes"], targets) * counts[2].clamp(min=1)
-    return torch.stack(sums), counts
 
 
 @dataclass
@@ -237,6 +211,7 @@ class Trainer:
         if config.model.vgg16_weights and resume_state is None:
             load_vgg16_state_dict(model, Path(config.model.vgg16_weights).expanduser())
         self.model = model.to(self.device, memory_format=self.precision.memory_format)
+        self.criterion = FashionNetLoss(heatmap_sigma=train_cfg.heatmap_sigma).to(self.device)
         self.history: list[dict[str, Any]] = []
         self.stage = 1
         self.early = EarlyStopping(train_cfg.patience)
@@ -277,6 +252,7 @@ class Trainer:
         set_train_mode(self.model, stage, train_cfg.attributes)
         self.train_loader.set_epoch(self._epoch_seed_index(stage, epoch))
         totals = torch.zeros(2 * len(TERMS), dtype=torch.float64)
+        used = trained_terms(stage, train_cfg.attributes)
         batches = _progress(
             self.train_loader,
             len(self.train_loader),
@@ -287,7 +263,8 @@ class Trainer:
             batch = to_device(batch, self.device, self.precision)
             with self.precision.autocast(self.device):
                 outputs = net(batch["image"])
-            sums, counts = _term_sums(stage, outputs, batch, train_cfg.attributes)
+            losses, counts = self.criterion.terms(outputs, batch, used)
+            sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
             reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
             global_sums, global_counts = reduced[: len(TERMS)], reduced[len(TERMS) :]
             scale = self.ctx.world_size / global_counts.clamp(min=1)
@@ -298,7 +275,6 @@ class Trainer:
             scaler.update()
             totals += torch.cat([global_sums, global_counts]).double().cpu()
         sums, counts = totals[: len(TERMS)], totals[len(TERMS) :]
-        used = trained_terms(stage, train_cfg.attributes)
         result = {
             f"loss_{t}": float(sums[i] / counts[i]) if counts[i] else None
             for i, t in enumerate(TERMS)
