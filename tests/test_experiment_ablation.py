@@ -1,4 +1,5 @@
-"""The ablation grid end to end on tiny settings: outputs, their schema, and resuming."""
+"""The ablation grid end to end on tiny settings (fashionnet.experiment.ablation): outputs,
+their schema, resuming, the settings guard of the output folder, the warp summary."""
 
 from __future__ import annotations
 
@@ -10,14 +11,18 @@ import cv2
 import pytest
 import torch
 
-from fashionnet import experiment as ex
+import elasticwarp
 from fashionnet.data.labels import LANDMARK_NAMES
+from fashionnet.experiment import ablation as ex
+from fashionnet.experiment.cells import CELL_JSON, OVERLAYS_DIR
+from fashionnet.experiment.grid import INLAB_CLASSES
+from fashionnet.experiment.settings import QUICK
 from fashionnet.metrics import LANDMARK_TITLES
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 INLAB = SHARED_DATA / "inlab-sample"
 TINY = dataclasses.replace(
-    ex.QUICK,
+    QUICK,
     synthetic_n=16,
     robotic_n=8,
     synthetic_size=64,
@@ -57,9 +62,7 @@ def ablation(tmp_path_factory):
         echo=lambda line: None,
     )
     first = ex.run_ablation(root / "out", TINY, jobs=2, **kwargs)
-    stamps = {
-        name: (root / "out" / "runs" / name / ex.CELL_JSON).stat().st_mtime_ns for name in CELLS
-    }
+    stamps = {name: (root / "out" / "runs" / name / CELL_JSON).stat().st_mtime_ns for name in CELLS}
     second = ex.run_ablation(root / "out", TINY, jobs=1, **kwargs)
     return first, second, stamps, inlab
 
@@ -69,7 +72,7 @@ def test_grid_trains_every_cell_then_rerun_skips_them(ablation):
     assert sorted(first.trained) == CELLS and first.skipped == []
     assert second.trained == [] and second.skipped == CELLS
     for name, stamp in stamps.items():
-        assert (first.out_dir / "runs" / name / ex.CELL_JSON).stat().st_mtime_ns == stamp
+        assert (first.out_dir / "runs" / name / CELL_JSON).stat().st_mtime_ns == stamp
     assert second.report["cells"] == first.report["cells"]
 
 
@@ -93,7 +96,7 @@ def test_json_schema(ablation):
             assert cell["inlab"] is None
         else:
             assert cell["inlab"]["n_images"] == 10
-            assert set(cell["inlab"]["masked_classes"]) >= set(ex.INLAB_CLASSES)
+            assert set(cell["inlab"]["masked_classes"]) >= set(INLAB_CLASSES)
     assert list(report["summary"]) == ["baseline-R+EW", "paper-R+EW"]
     for entry, cell in zip(report["summary"].values(), report["cells"], strict=True):
         stat = entry["robotic"]["ne"]["mean"]
@@ -130,7 +133,7 @@ def test_markdown_tables_in_the_papers_layout(ablation):
     else:
         section = text.split("## In-lab images")[1]
         per_class = _table_rows(section, "| Method | Hoodie top-1 | Jacket top-1 |")
-        assert per_class[0] == ["Method", *(f"{c} top-1" for c in ex.INLAB_CLASSES),
+        assert per_class[0] == ["Method", *(f"{c} top-1" for c in INLAB_CLASSES),
                                 "Overall top-1"]  # fmt: skip
         assert per_class[2][1] == "n/a"  # the sample has no hoodie
         assert len(per_class) == 4
@@ -142,7 +145,7 @@ def test_figures_are_written(ablation):
     assert chart.read_bytes()[:8] == PNG_SIGNATURE
     height, width = cv2.imread(str(chart)).shape[:2]
     assert width > 500 and height > 200
-    overlays = sorted(p.name for p in (first.out_dir / ex.OVERLAYS_DIR).glob("*.png"))
+    overlays = sorted(p.name for p in (first.out_dir / OVERLAYS_DIR).glob("*.png"))
     sets = ["inlab", "robotic"] if inlab is not None else ["robotic"]
     assert overlays == sorted(f"{cell}-{s}-0.png" for cell in CELLS for s in sets)
 
@@ -152,3 +155,18 @@ def test_other_settings_in_the_same_folder_are_refused(ablation):
     other = dataclasses.replace(TINY, epochs1=2)
     with pytest.raises(ValueError, match="epochs1: 1 != 2"):
         ex.run_ablation(first.out_dir, other, models=["paper"], augs=["none"], seeds=[0])
+
+
+def test_settings_file_guards_the_output_folder(tmp_path):
+    ex.check_settings(tmp_path, QUICK)
+    ex.check_settings(tmp_path, QUICK)  # same settings: accepted
+    with pytest.raises(ValueError, match="lr: 0.003 != 0.01"):
+        ex.check_settings(tmp_path, dataclasses.replace(QUICK, lr=0.01))
+
+
+@pytest.mark.parametrize("size", [32, 64, 224])
+def test_warp_summary_keeps_the_papers_relative_displacement(size):
+    paper = elasticwarp.peak_displacement(500.0, 40.0) / 224
+    summary = ex.warp_summary(size)
+    assert summary["peak_relative"] == pytest.approx(paper)
+    assert summary["peak_px"] == pytest.approx(paper * size)

@@ -1,11 +1,16 @@
 """A-ORConv equivariance and averaged gradients, ORBatchNorm, S-ORAlign, attention units."""
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fashionnet import FashionNet
 from fashionnet.layers import (
+    HEAD_INIT_STD,
+    HEATMAP_PRIOR_MAX,
     AttentionBranch,
     CategoryAttention,
     ChannelAttention,
@@ -223,3 +228,27 @@ def test_orconv_and_align_reject_bad_inputs():
         ORConv2d(8, 8)(torch.zeros(1, 4, 5, 5))
     with pytest.raises(ValueError, match="SORAlign"):
         SORAlign()(torch.zeros(1, 6, 5, 5))
+
+
+def test_landmark_branch_init_for_targets():
+    torch.manual_seed(0)
+    model = FashionNet(width=0.125, input_size=64, batch_norm=True)
+    x = torch.randn(4, 3, 64, 64)
+    with torch.no_grad():
+        before = model(x)["heatmaps"].mean().item()
+        model.landmark_branch.init_for_targets(8.0, 64)
+        after = model(x)["heatmaps"].mean().item()
+    assert before == pytest.approx(0.5, abs=0.1)
+    assert after == pytest.approx(math.pi * 64 / 64**2, rel=0.1)
+    branch = model.landmark_branch
+    assert branch.head.weight.std().item() == pytest.approx(HEAD_INIT_STD, rel=0.3)
+    conv = branch.blocks[0][0]
+    fan_in = conv.weight[0].numel()
+    assert conv.weight.std().item() == pytest.approx(math.sqrt(2 / fan_in), rel=0.2)
+    assert not conv.bias.any()
+    # a huge sigma saturates at the cap instead of logit(>= 1)
+    branch.init_for_targets(1e3, 64)
+    assert torch.sigmoid(branch.head.bias).tolist() == pytest.approx([HEATMAP_PRIOR_MAX] * 8)
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="heatmap_sigma"):
+            branch.init_for_targets(bad, 64)

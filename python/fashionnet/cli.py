@@ -46,7 +46,7 @@ TRAIN_OVERRIDES = {
     "deterministic": "train.deterministic",
 }
 #: Optional modules that add subcommands with a ``register(subparsers)`` function.
-PLUGINS = ("fashionnet.experiment",)
+PLUGINS = ("fashionnet.experiment.commands",)
 
 
 def _absolute_path(text: str) -> str:

@@ -157,8 +157,10 @@ def _field_types(section: str) -> dict[str, type]:
     return {f.name: type(f.default) for f in dataclasses.fields(_SECTIONS[section])}
 
 
-def _coerce(key: str, value: Any, expected: type, where: str) -> Any:
-    """Check one value's type (ints are accepted where floats are expected)."""
+def coerce(key: str, value: Any, expected: type, where: str) -> Any:
+    """``value`` of setting ``key`` checked to be of type ``expected`` (ints are accepted, as
+    floats, where floats are expected; bools are not ints); ValueError naming ``where``, the
+    key and the value otherwise."""
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     ok = isinstance(value, expected) and not (expected is int and isinstance(value, bool))
@@ -211,16 +213,29 @@ def from_dict(raw: dict[str, Any], where: str = "config") -> Config:
                 raise ValueError(
                     f"{where}: unknown key {section}.{key} (known: {', '.join(types)})"
                 )
-            value = _coerce(f"{section}.{key}", value, types[key], where)
+            value = coerce(f"{section}.{key}", value, types[key], where)
             _check_value(f"{section}.{key}", value, where)
             setattr(target, key, value)
     return config
 
 
+def bundled_path(name: str) -> Path:
+    """The path of ``configs/<name>.toml`` shipped inside the package."""
+    return Path(str(resources.files("fashionnet") / "configs" / f"{name}.toml"))
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The table of a TOML file; ValueError naming the file when it is not valid TOML."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not valid TOML: {error}") from error
+
+
 def resolve_path(name_or_path: str | Path) -> Path:
     """The bundled config's path for "paper"/"small", else the given path."""
     if str(name_or_path) in BUNDLED_CONFIGS:
-        return Path(str(resources.files("fashionnet") / "configs" / f"{name_or_path}.toml"))
+        return bundled_path(str(name_or_path))
     return Path(name_or_path)
 
 
@@ -231,11 +246,7 @@ def load(name_or_path: str | Path) -> Config:
         raise FileNotFoundError(
             f"config {str(name_or_path)!r} is neither a file nor one of {list(BUNDLED_CONFIGS)}"
         )
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from error
-    return from_dict(raw, where=str(path))
+    return from_dict(read_toml(path), where=str(path))
 
 
 def with_overrides(config: Config, overrides: dict[str, Any]) -> Config:

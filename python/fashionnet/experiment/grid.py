@@ -1,0 +1,63 @@
+"""The cells of the ablation grid, its test sets, and their order in the paper's tables."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+MODELS = ("baseline", "paper")
+AUGS = ("none", "R", "EW", "R+EW")
+#: Row order of the paper's tables: augmentation blocks none, EW, R, R & EW; Liu & Lu first.
+PAPER_AUG_ORDER = ("none", "EW", "R", "R+EW")
+MODEL_LABELS = {"baseline": "Liu & Lu", "paper": "Ours"}
+AUG_LABELS = {"none": "", "R": "R", "EW": "EW", "R+EW": "R & EW"}
+#: The test sets of a cell, in report order.
+TEST_SETS = ("upright_test", "robotic", "inlab")
+SET_TITLES = {
+    "upright_test": "Synthetic upright test split (in-domain reference)",
+    "robotic": "Synthetic robotic test set",
+    "inlab": "In-lab images",
+}
+#: The paper's in-lab classes, in the column order of its Table inlab_cat.
+INLAB_CLASSES = ("Hoodie", "Jacket", "Sweater", "Tank", "Tee", "Jeans")
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    """One training run of the grid."""
+
+    model: str
+    aug: str
+    seed: int
+
+    @property
+    def setting(self) -> str:
+        return f"{self.model}-{self.aug}"
+
+    @property
+    def name(self) -> str:
+        return f"{self.setting}-s{self.seed}"
+
+
+def setting_label(model: str, aug: str) -> str:
+    """The paper's row label, e.g. "Liu & Lu R & EW", "Ours"."""
+    return f"{MODEL_LABELS[model]} {AUG_LABELS[aug]}".strip()
+
+
+def grid(models: Sequence[str], augs: Sequence[str], seeds: Sequence[int]) -> list[Cell]:
+    """The cells in the paper's table order (augmentation block, model, seed)."""
+    for name, values, known in (("models", models, MODELS), ("augs", augs, AUGS)):
+        unknown = [v for v in values if v not in known]
+        if not values or unknown:
+            raise ValueError(f"{name} must be a non-empty subset of {known}, got {list(values)}")
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if not seeds or bad:
+        raise ValueError(f"seeds must be a non-empty list of ints >= 0, got {list(seeds)}")
+    return [
+        Cell(model, aug, seed)
+        for aug in PAPER_AUG_ORDER
+        if aug in augs
+        for model in MODELS
+        if model in models
+        for seed in sorted(set(seeds))
+    ]
