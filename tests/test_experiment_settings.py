@@ -11,7 +11,7 @@ from fashionnet.experiment.grid import Cell
 
 
 def test_bundled_presets():
-    assert set(st.PRESETS) == {"default", "quick"}
+    assert set(st.GRIDS) == {"default", "quick"}
     assert st.DEFAULT_SEEDS == (0, 1) and st.QUICK_SEEDS == (0,) and st.DEFAULT_JOBS == 2
     assert st.QUICK.synthetic_n < st.DEFAULT.synthetic_n
     assert isinstance(st.DEFAULT.lr, float) and isinstance(st.DEFAULT.input_size, int)

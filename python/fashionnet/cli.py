@@ -18,6 +18,14 @@ from typing import Any
 
 from fashionnet import config as cfg
 from fashionnet.argtypes import non_negative_int, positive_int
+from fashionnet.vocab import (
+    DATA_FORMATS,
+    DEVICES,
+    MODEL_KINDS,
+    PRESETS,
+    SYNTHETIC_SOURCE,
+    SYNTHETIC_STYLES,
+)
 
 EXIT_ERROR = 1
 EXIT_INTERRUPTED = 130
@@ -54,7 +62,7 @@ def _absolute_path(text: str) -> str:
 
 
 def _data_source(text: str) -> str:
-    return text if text == cfg.SYNTHETIC_SOURCE else _absolute_path(text)
+    return text if text == SYNTHETIC_SOURCE else _absolute_path(text)
 
 
 def train_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -167,13 +175,13 @@ def _add_train(subparsers) -> None:
     )
     parser.add_argument("--config", help="paper | small | path to a TOML file (default paper)")
     parser.add_argument("--data", type=_data_source, help="synthetic | dataset root folder")
-    parser.add_argument("--format", choices=cfg.DATA_FORMATS, help="reader for --data ROOT")
-    parser.add_argument("--model", choices=cfg.MODEL_KINDS, help="paper | baseline (Liu & Lu)")
-    parser.add_argument("--aug", choices=cfg.AUG_PRESETS, help="augmentation preset")
+    parser.add_argument("--format", choices=DATA_FORMATS, help="reader for --data ROOT")
+    parser.add_argument("--model", choices=MODEL_KINDS, help="paper | baseline (Liu & Lu)")
+    parser.add_argument("--aug", choices=PRESETS, help="augmentation preset")
     parser.add_argument("--out", help="run folder (default runs/<time>-<config>)")
     parser.add_argument("--seed", type=non_negative_int)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
-    parser.add_argument("--device", choices=cfg.DEVICES)
+    parser.add_argument("--device", choices=DEVICES)
     parser.add_argument("--epochs1", type=non_negative_int, help="stage-1 (landmark) epochs")
     parser.add_argument("--epochs2", type=non_negative_int, help="max stage-2 epochs")
     parser.add_argument("--batch-size", type=positive_int, help="global training batch")
@@ -185,7 +193,7 @@ def _add_train(subparsers) -> None:
     )
     parser.add_argument("--workers", type=non_negative_int, help="DataLoader workers")
     parser.add_argument("--synthetic-n", type=positive_int, help="synthetic images")
-    parser.add_argument("--synthetic-style", choices=cfg.SYNTHETIC_STYLES)
+    parser.add_argument("--synthetic-style", choices=SYNTHETIC_STYLES)
     parser.add_argument("--synthetic-size", type=positive_int, help="synthetic image px")
     parser.add_argument("--cache-dir", help="folder for generated synthetic data")
     parser.add_argument(
@@ -201,6 +209,7 @@ def _add_train(subparsers) -> None:
 
 
 def _add_evaluate(subparsers) -> None:
+    from fashionnet.data.labels import SPLITS
     from fashionnet.evaluate import ALL_SPLITS, MASKS
 
     parser = subparsers.add_parser(
@@ -211,12 +220,10 @@ def _add_evaluate(subparsers) -> None:
     )
     parser.add_argument("checkpoint", help="best.pt / last.pt of a run")
     parser.add_argument(
-        "--data", type=_data_source, default=cfg.SYNTHETIC_SOURCE, help="ROOT | synthetic"
+        "--data", type=_data_source, default=SYNTHETIC_SOURCE, help="ROOT | synthetic"
     )
-    parser.add_argument("--format", choices=cfg.DATA_FORMATS, default="deepfashion")
-    parser.add_argument(
-        "--split", choices=("train", "val", "test", ALL_SPLITS), default="test", help="or all"
-    )
+    parser.add_argument("--format", choices=DATA_FORMATS, default="deepfashion")
+    parser.add_argument("--split", choices=(*SPLITS, ALL_SPLITS), default="test", help="or all")
     parser.add_argument(
         "--out", help="output folder (default <checkpoint dir>/eval-<data>-<split>)"
     )
@@ -226,8 +233,8 @@ def _add_evaluate(subparsers) -> None:
     parser.add_argument("--mask", choices=MASKS, default="auto", help="class masking")
     parser.add_argument("--batch-size", type=positive_int)
     parser.add_argument("--workers", type=non_negative_int, default=0)
-    parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
-    parser.add_argument("--synthetic-style", choices=cfg.SYNTHETIC_STYLES)
+    parser.add_argument("--device", choices=DEVICES, default="auto")
+    parser.add_argument("--synthetic-style", choices=SYNTHETIC_STYLES)
     parser.add_argument("--synthetic-n", type=positive_int)
     parser.add_argument("--force", action="store_true", help="replace an existing report")
     parser.set_defaults(func=_evaluate)
@@ -249,7 +256,7 @@ def _add_predict(subparsers) -> None:
         default=VISIBLE_THRESHOLD,
         help="heatmap maximum above which a landmark counts as visible",
     )
-    parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
+    parser.add_argument("--device", choices=DEVICES, default="auto")
     parser.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True)
     parser.set_defaults(func=_predict)
 

@@ -17,18 +17,22 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fashionnet.vocab import (
+    DATA_FORMATS,
+    DEFAULT_HEATMAP_SIGMA,
+    DEVICES,
+    MODEL_KINDS,
+    PRESETS,
+    SYNTHETIC_SOURCE,
+    SYNTHETIC_STYLES,
+)
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 BUNDLED_CONFIGS = ("paper", "small")
-DATA_FORMATS = ("deepfashion", "ctu", "inlab")
-MODEL_KINDS = ("paper", "baseline")
-AUG_PRESETS = ("none", "R", "EW", "R+EW")
-DEVICES = ("auto", "cpu", "cuda")
-SYNTHETIC_STYLES = ("upright", "robotic")
-SYNTHETIC_SOURCE = "synthetic"
 #: Keys that only change how a run executes, not what it computes; they may differ on --resume.
 RUNTIME_KEYS = frozenset({"train.workers", "train.device", "data.cache_dir"})
 
@@ -39,7 +43,7 @@ class DataConfig:
 
     ``source`` is "synthetic" (garments generated into ``cache_dir``) or a dataset root folder
     read with ``format``. ``synthetic_size`` is the side in pixels of the generated pictures.
-    An empty ``cache_dir`` means the per-user cache (see ``fashionnet.train.default_cache_dir``).
+    An empty ``cache_dir`` means the per-user cache (see ``fashionnet.inputs.default_cache_dir``).
     """
 
     source: str = SYNTHETIC_SOURCE
@@ -83,7 +87,7 @@ class TrainConfig:
     attribute loss in stage 2; ``deterministic`` asks torch for deterministic kernels."""
 
     seed: int = 0
-    heatmap_sigma: float = 5.0
+    heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA
     batch_size: int = 32
     val_batch_size: int = 64
     lr: float = 2e-4
@@ -125,7 +129,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "data.format": DATA_FORMATS,
     "data.synthetic_style": SYNTHETIC_STYLES,
     "model.kind": MODEL_KINDS,
-    "augment.preset": AUG_PRESETS,
+    "augment.preset": PRESETS,
     "train.device": DEVICES,
 }
 _POSITIVE = {

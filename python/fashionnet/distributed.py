@@ -14,6 +14,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from fashionnet.vocab import DEVICES
+
 
 @dataclass(frozen=True)
 class Context:
@@ -47,8 +49,9 @@ def _env_int(name: str, default: int) -> int:
 def resolve_device(choice: str, local_rank: int = 0) -> torch.device:
     """The device for a choice: auto = CUDA (GPU ``local_rank``) when available, else CPU;
     "cuda" fails clearly without a GPU."""
-    if choice not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"device must be auto, cpu or cuda, got {choice!r}")
+    if choice not in DEVICES:
+        names = f"{', '.join(DEVICES[:-1])} or {DEVICES[-1]}"
+        raise ValueError(f"device must be {names}, got {choice!r}")
     if choice == "cpu" or (choice == "auto" and not torch.cuda.is_available()):
         return torch.device("cpu")
     if not torch.cuda.is_available():

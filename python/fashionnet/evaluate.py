@@ -22,11 +22,13 @@ import torch
 from fashionnet import checkpoint as ckpt
 from fashionnet import config as cfg
 from fashionnet import distributed as dist
+from fashionnet._checks import check_choice
 from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import make_loader
 from fashionnet.metrics import EvaluationAccumulator, report
 from fashionnet.runtime import Precision, model_from_checkpoint, to_device
+from fashionnet.vocab import MODEL_LABELS, SYNTHETIC_SOURCE
 
 MASKS = ("auto", "none", "dataset", "ctu")
 ALL_SPLITS = "all"
@@ -41,8 +43,7 @@ class OutputExistsError(ValueError):
 
 def allowed_classes(mask: str, fmt: str, records: list[dict] | None) -> Any:
     """The ``allowed`` argument of :class:`EvaluationAccumulator` for a mask choice."""
-    if mask not in MASKS:
-        raise ValueError(f"mask must be one of {MASKS}, got {mask!r}")
+    check_choice("mask", mask, MASKS)
     if mask == "auto":
         mask = {"deepfashion": "none", "ctu": "ctu", "inlab": "dataset"}[fmt]
     if mask == "none":
@@ -118,7 +119,7 @@ class EvaluationResult:
 def evaluate_checkpoint(
     checkpoint: str | Path,
     *,
-    data: str = cfg.SYNTHETIC_SOURCE,
+    data: str = SYNTHETIC_SOURCE,
     fmt: str = "deepfashion",
     split: str = "test",
     out_dir: str | Path | None = None,
@@ -143,7 +144,7 @@ def evaluate_checkpoint(
     saved = cfg.from_dict(state["config"], where=str(checkpoint))
     data_cfg = saved.data
     data_cfg.source = data
-    if data == cfg.SYNTHETIC_SOURCE:
+    if data == SYNTHETIC_SOURCE:
         data_cfg.synthetic_style = synthetic_style or data_cfg.synthetic_style
         data_cfg.synthetic_n = synthetic_n or data_cfg.synthetic_n
         name = f"synthetic-{data_cfg.synthetic_style}"
@@ -178,8 +179,8 @@ def evaluate_checkpoint(
     metrics = run_evaluation(
         model, loader, ctx.device, precision=precision, allowed=allowed, symmetric=symmetric
     )
-    kind = "Ours" if state["model_hparams"].get("rotation_invariant", True) else "Liu & Lu"
+    kind = "paper" if state["model_hparams"].get("rotation_invariant", True) else "baseline"
     text = write_report(
-        metrics, out_dir, label=kind, source=f"{root} ({reader_fmt}, split {split})"
+        metrics, out_dir, label=MODEL_LABELS[kind], source=f"{root} ({reader_fmt}, split {split})"
     )
     return EvaluationResult(metrics=metrics, report=text, out_dir=out_dir)

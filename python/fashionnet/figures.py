@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_SHORT
-from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
+from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 HEATMAP_ALPHA = 0.75
 HIDDEN_ALPHA = 0.35  # crosses of landmarks predicted as not visible

@@ -11,22 +11,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from fashionnet._checks import check_int, check_positive
+
 #: Products below this round to +0 in float32 (half the smallest subnormal).
 FLOAT32_ZERO_BELOW = float(np.finfo(np.float32).smallest_subnormal) / 2
-
-
-def _check_size(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
-
-
-def _check_sigma(sigma: object) -> float:
-    if isinstance(sigma, bool) or not isinstance(sigma, (int, float, np.floating, np.integer)):
-        raise TypeError(f"sigma must be a number, got {type(sigma).__name__}")
-    if not np.isfinite(sigma) or sigma <= 0:
-        raise ValueError(f"sigma must be finite and > 0, got {sigma!r}")
-    return float(sigma)
 
 
 def gaussian_heatmaps(
@@ -43,9 +31,9 @@ def gaussian_heatmaps(
     Returns:
         (K, height, width) float32 in [0, 1].
     """
-    height = _check_size("height", height)
-    width = _check_size("width", width)
-    sigma = _check_sigma(sigma)
+    height = check_int("height", height, 1)
+    width = check_int("width", width, 1)
+    sigma = check_positive("sigma", sigma)
     points = np.asarray(landmarks, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f"landmarks must have shape (K, 2), got {points.shape}")
@@ -92,9 +80,9 @@ def gaussian_heatmaps_torch(
         (B, K, height, width) in the floating dtype of ``landmarks`` (float32 for integer
         input), on its device.
     """
-    height = _check_size("height", height)
-    width = _check_size("width", width)
-    sigma = _check_sigma(sigma)
+    height = check_int("height", height, 1)
+    width = check_int("width", width, 1)
+    sigma = check_positive("sigma", sigma)
     if not isinstance(landmarks, torch.Tensor) or not isinstance(visible, torch.Tensor):
         raise TypeError(
             "landmarks and visible must be torch tensors, got "

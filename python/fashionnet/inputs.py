@@ -14,10 +14,9 @@ from fashionnet import distributed as dist
 from fashionnet import transforms
 from fashionnet.data import open_dataset
 from fashionnet.data.synthetic import ensure_synthetic
+from fashionnet.vocab import PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE, SYNTHETIC_SOURCE
 
 CACHE_ENV = "FASHIONNET_CACHE"
-PAPER_INPUT_SIZE = 224
-PAPER_EW_ALPHA, PAPER_EW_SIGMA = 500.0, 40.0  # elastic warp at 224 px (paper Sec. III-B.2)
 EW_ALPHA_EXPONENT = 1.5  # see warp_parameters
 
 
@@ -33,7 +32,7 @@ def default_cache_dir() -> Path:
 def resolve_data_root(data: cfg.DataConfig, ctx: dist.Context) -> Path:
     """The dataset root: generated synthetic garments (one writer per node, the others wait)
     or the configured folder, which must exist."""
-    if data.source != cfg.SYNTHETIC_SOURCE:
+    if data.source != SYNTHETIC_SOURCE:
         root = Path(data.source).expanduser()
         if not root.is_dir():
             raise FileNotFoundError(f"dataset folder {str(root)!r} does not exist")
@@ -54,7 +53,7 @@ def resolve_data_root(data: cfg.DataConfig, ctx: dist.Context) -> Path:
 
 def data_format(data: cfg.DataConfig) -> str:
     """Reader format: synthetic garments are written in the DeepFashion layout."""
-    return "deepfashion" if data.source == cfg.SYNTHETIC_SOURCE else data.format
+    return "deepfashion" if data.source == SYNTHETIC_SOURCE else data.format
 
 
 def open_split(root: Path, fmt: str, split: str | None, transform: Callable | None):

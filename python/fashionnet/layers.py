@@ -22,18 +22,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fashionnet._checks import check_int, check_positive
+
 DEFAULT_ORIENTATIONS = 4
 SE_REDUCTION = 16
 #: Std of the landmark head's initial weights (LandmarkBranch.init_for_targets).
 HEAD_INIT_STD = 0.01
 #: Largest initial mean heatmap value (LandmarkBranch.init_for_targets).
 HEATMAP_PRIOR_MAX = 0.5
-
-
-def _positive_int(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return value
 
 
 def _grouped(x: torch.Tensor, n_orientations: int, name: str) -> torch.Tensor:
@@ -90,12 +86,11 @@ class ORConv2d(nn.Module):
         n_orientations: int = DEFAULT_ORIENTATIONS,
     ) -> None:
         super().__init__()
-        _positive_int("in_channels", in_channels)
-        _positive_int("out_channels", out_channels)
-        _positive_int("kernel_size", kernel_size)
-        _positive_int("stride", stride)
-        if isinstance(padding, bool) or not isinstance(padding, int) or padding < 0:
-            raise ValueError(f"padding must be a non-negative int, got {padding!r}")
+        check_int("in_channels", in_channels, 1)
+        check_int("out_channels", out_channels, 1)
+        check_int("kernel_size", kernel_size, 1)
+        check_int("stride", stride, 1)
+        check_int("padding", padding, 0)
         if n_orientations not in (1, 2, 4):
             raise ValueError(f"n_orientations must be 1, 2 or 4, got {n_orientations!r}")
         if out_channels % n_orientations:
@@ -197,8 +192,8 @@ class ORBatchNorm2d(nn.Module):
 
     def __init__(self, num_channels: int, n_orientations: int = DEFAULT_ORIENTATIONS) -> None:
         super().__init__()
-        _positive_int("num_channels", num_channels)
-        _positive_int("n_orientations", n_orientations)
+        check_int("num_channels", num_channels, 1)
+        check_int("n_orientations", n_orientations, 1)
         if num_channels % n_orientations:
             raise ValueError(
                 f"num_channels must be a multiple of n_orientations={n_orientations}, "
@@ -227,7 +222,7 @@ class SORAlign(nn.Module):
 
     def __init__(self, n_orientations: int = DEFAULT_ORIENTATIONS) -> None:
         super().__init__()
-        self.n_orientations = _positive_int("n_orientations", n_orientations)
+        self.n_orientations = check_int("n_orientations", n_orientations, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, G*N, H, W) -> same shape, orientation channels rolled per (sample, group)."""
@@ -249,8 +244,8 @@ class ChannelAttention(nn.Module):
 
     def __init__(self, channels: int, reduction: int = SE_REDUCTION) -> None:
         super().__init__()
-        _positive_int("channels", channels)
-        _positive_int("reduction", reduction)
+        check_int("channels", channels, 1)
+        check_int("reduction", reduction, 1)
         hidden = max(1, channels // reduction)
         self.squeeze = nn.Linear(channels, hidden)
         self.excite = nn.Linear(hidden, channels)
@@ -273,8 +268,8 @@ class CategoryAttention(nn.Module):
 
     def __init__(self, in_channels: int, base_channels: int = 32) -> None:
         super().__init__()
-        _positive_int("in_channels", in_channels)
-        c1 = _positive_int("base_channels", base_channels)
+        check_int("in_channels", in_channels, 1)
+        c1 = check_int("base_channels", base_channels, 1)
         c2, c3 = 2 * c1, 4 * c1
         self.reduce = nn.Conv2d(in_channels, c1, 1)
         self.down1 = nn.Conv2d(c1, c2, 4, stride=2, padding=1)
@@ -315,13 +310,13 @@ class LandmarkBranch(nn.Module):
         block_channels: tuple[int, ...] = (32, 16, 16),
     ) -> None:
         super().__init__()
-        _positive_int("in_channels", in_channels)
-        _positive_int("num_landmarks", num_landmarks)
-        channels = _positive_int("reduced_channels", reduced_channels)
+        check_int("in_channels", in_channels, 1)
+        check_int("num_landmarks", num_landmarks, 1)
+        channels = check_int("reduced_channels", reduced_channels, 1)
         self.reduce = nn.Conv2d(in_channels, channels, 1)
         blocks = []
         for out in block_channels:
-            _positive_int("block_channels entry", out)
+            check_int("block_channels entry", out, 1)
             blocks.append(
                 nn.Sequential(
                     nn.Conv2d(channels, channels, 3, padding=1),
@@ -354,9 +349,8 @@ class LandmarkBranch(nn.Module):
         π·sigma² / input² (at most ``HEATMAP_PRIOR_MAX``): the maps start at the targets'
         background level.
         """
-        if not (math.isfinite(heatmap_sigma) and heatmap_sigma > 0):
-            raise ValueError(f"heatmap_sigma must be finite and > 0, got {heatmap_sigma!r}")
-        _positive_int("input_size", input_size)
+        check_positive("heatmap_sigma", heatmap_sigma)
+        check_int("input_size", input_size, 1)
         for module in [self.reduce, *self.blocks.modules()]:
             if isinstance(module, nn.Conv2d | nn.ConvTranspose2d):
                 nn.init.kaiming_normal_(module.weight, nonlinearity="relu")

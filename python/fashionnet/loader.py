@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
+from fashionnet._checks import check_int
 from fashionnet.transforms import Transform
 
 WORKER_SEED_MODULUS = 2**32
@@ -32,17 +33,14 @@ class AugmentedDataset(Dataset):
     """
 
     def __init__(self, base, transform: Callable | None, seed: int = 0):
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-            raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+        seed = check_int("seed", seed, 0)
         if transform is not None and not callable(transform):
             raise TypeError(f"transform must be callable, got {transform!r}")
-        self.base, self.transform, self.seed = base, transform, int(seed)
+        self.base, self.transform, self.seed = base, transform, seed
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
-        if isinstance(epoch, bool) or not isinstance(epoch, int | np.integer) or epoch < 0:
-            raise ValueError(f"epoch must be a non-negative int, got {epoch!r}")
-        self.epoch = int(epoch)
+        self.epoch = check_int("epoch", epoch, 0)
 
     def __len__(self) -> int:
         return len(self.base)
@@ -146,13 +144,10 @@ def make_loader(
     DistributedSampler (rank / world size from torch.distributed unless given). Workers use
     the "fork" context where available and stay alive across epochs by default.
     """
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
-    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 0:
-        raise ValueError(f"num_workers must be an int >= 0, got {num_workers!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-    sampler = EpochSampler(dataset, shuffle=shuffle, seed=int(seed), distributed=distributed,
+    batch_size = check_int("batch_size", batch_size, 1)
+    num_workers = check_int("num_workers", num_workers, 0)
+    seed = check_int("seed", seed, 0)
+    sampler = EpochSampler(dataset, shuffle=shuffle, seed=seed, distributed=distributed,
                            rank=rank, world_size=world_size, drop_last=drop_last)  # fmt: skip
     indexed = dataset if isinstance(dataset, AugmentedDataset) else _EpochIndexed(dataset)
     options = {}
@@ -160,10 +155,10 @@ def make_loader(
         if "fork" in multiprocessing.get_all_start_methods():
             options["multiprocessing_context"] = "fork"
         options["persistent_workers"] = True if persistent_workers is None else persistent_workers
-        options["worker_init_fn"] = functools.partial(seed_worker, base_seed=int(seed))
+        options["worker_init_fn"] = functools.partial(seed_worker, base_seed=seed)
     loader = FashionLoader(
         indexed, batch_size=batch_size, sampler=sampler, num_workers=num_workers,
         drop_last=drop_last, pin_memory=pin_memory,
-        generator=torch.Generator().manual_seed(int(seed)), **options,
+        generator=torch.Generator().manual_seed(seed), **options,
     )  # fmt: skip
     return loader

@@ -9,7 +9,6 @@ landmarks, categories or attributes are safe.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
@@ -17,11 +16,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fashionnet._checks import check_non_negative, check_positive
 from fashionnet.heatmaps import gaussian_heatmaps_torch
+from fashionnet.vocab import DEFAULT_HEATMAP_SIGMA
 
 IGNORE_CATEGORY = -1
 DEFAULT_POS_WEIGHT = 10.0
-DEFAULT_HEATMAP_SIGMA = 5.0
 #: The loss terms, in the order of :meth:`FashionNetLoss.terms`'s vectors.
 TERMS = ("heatmap", "category", "attributes")
 
@@ -170,22 +170,10 @@ class FashionNetLoss(nn.Module):
         heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA,
     ) -> None:
         super().__init__()
-        for name, value in (
-            ("heatmap_weight", heatmap_weight),
-            ("category_weight", category_weight),
-            ("attribute_weight", attribute_weight),
-            ("heatmap_sigma", heatmap_sigma),
-        ):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-            if not math.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-        if heatmap_sigma <= 0:
-            raise ValueError(f"heatmap_sigma must be > 0, got {heatmap_sigma!r}")
-        self.heatmap_weight = float(heatmap_weight)
-        self.category_weight = float(category_weight)
-        self.attribute_weight = float(attribute_weight)
-        self.heatmap_sigma = float(heatmap_sigma)
+        self.heatmap_weight = check_non_negative("heatmap_weight", heatmap_weight)
+        self.category_weight = check_non_negative("category_weight", category_weight)
+        self.attribute_weight = check_non_negative("attribute_weight", attribute_weight)
+        self.heatmap_sigma = check_positive("heatmap_sigma", heatmap_sigma)
         self.register_buffer(
             "attribute_pos_weight", torch.as_tensor(attribute_pos_weight, dtype=torch.float32)
         )

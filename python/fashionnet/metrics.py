@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fashionnet._checks import check_int
 from fashionnet.data.labels import (
     CATEGORY_NAMES,
     CTU_CATEGORY_SETS,
@@ -196,9 +197,7 @@ class EvaluationAccumulator:
         elif self.allowed is not None:
             self.allowed = _as_tensor("allowed", self.allowed, 1).bool()
         for name in ("width", "height"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+            check_int(name, getattr(self, name), 1)
 
     def update(
         self,

@@ -17,12 +17,12 @@ S-ORAlign), ``landmark_branch``, ``attention``, ``conv5``, ``category_head``,
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import torch
 from torch import nn
 
+from fashionnet._checks import check_int, check_number, check_positive
 from fashionnet.heatmaps import heatmap_argmax
 from fashionnet.layers import (
     DEFAULT_ORIENTATIONS,
@@ -32,7 +32,6 @@ from fashionnet.layers import (
     ORBatchNorm2d,
     ORConv2d,
     SORAlign,
-    _positive_int,
 )
 
 INPUT_CHANNELS = 3
@@ -134,21 +133,16 @@ class FashionNet(nn.Module):
         dropout: float = 0.5,
     ) -> None:
         super().__init__()
-        _positive_int("num_categories", num_categories)
-        _positive_int("num_attributes", num_attributes)
-        _positive_int("num_landmarks", num_landmarks)
-        _positive_int("input_size", input_size)
+        check_int("num_categories", num_categories, 1)
+        check_int("num_attributes", num_attributes, 1)
+        check_int("num_landmarks", num_landmarks, 1)
+        check_int("input_size", input_size, 1)
         if input_size % INPUT_MULTIPLE:
             raise ValueError(
                 f"input_size must be a positive multiple of {INPUT_MULTIPLE}, got {input_size}"
             )
-        if isinstance(width, bool) or not isinstance(width, (int, float)):
-            raise TypeError(f"width must be a number, got {type(width).__name__}")
-        if not math.isfinite(width) or width <= 0:
-            raise ValueError(f"width must be finite and > 0, got {width!r}")
-        if isinstance(dropout, bool) or not isinstance(dropout, (int, float)):
-            raise TypeError(f"dropout must be a number, got {type(dropout).__name__}")
-        if not 0.0 <= dropout < 1.0:
+        check_positive("width", width)
+        if not 0.0 <= check_number("dropout", dropout) < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
         self._config: dict[str, Any] = {
             "num_categories": num_categories,

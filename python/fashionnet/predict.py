@@ -21,11 +21,12 @@ import torch
 
 from fashionnet import checkpoint as ckpt
 from fashionnet import distributed as dist
+from fashionnet._checks import check_int
 from fashionnet.data import read_image
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
 from fashionnet.figures import prediction_overlay
 from fashionnet.runtime import model_from_checkpoint
-from fashionnet.transforms import IMAGENET_MEAN, IMAGENET_STD
+from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 PREDICTIONS_JSON = "predictions.json"
 DEFAULT_TOPK = 3
@@ -61,8 +62,7 @@ def predict_images(
     figures: bool = True,
 ) -> list[dict[str, Any]]:
     """Predict every image; write out_dir/predictions.json and overlays; return the records."""
-    if isinstance(topk, bool) or not isinstance(topk, int) or topk < 1:
-        raise ValueError(f"topk must be a positive int, got {topk!r}")
+    check_int("topk", topk, 1)
     if not images:
         raise ValueError("images must name at least one image file, got none")
     paths = [Path(p) for p in images]

@@ -53,6 +53,7 @@ from fashionnet.runtime import (
     to_device,
 )
 from fashionnet.vgg import load_vgg16_state_dict
+from fashionnet.vocab import MODEL_LABELS
 
 STAGES = (1, 2)
 #: Submodules of FashionNet trained in each stage (all others are frozen, in eval mode).
@@ -524,7 +525,7 @@ def _finish(trainer: Trainer, figures: bool) -> TrainResult:
     written: list[Path] = []
     report = ""
     if ctx.is_main:
-        label = "Ours" if config.model.kind == "paper" else "Liu & Lu"
+        label = MODEL_LABELS[config.model.kind]
         if config.augment.preset != "none":
             label += f" {config.augment.preset}"
         report = write_report(metrics, run_dir, label=label, source=f"{trainer.data_root} test")

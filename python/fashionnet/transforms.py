@@ -15,7 +15,6 @@ warp (same result within interpolation error, much cheaper).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import cv2
@@ -23,29 +22,30 @@ import numpy as np
 import torch
 
 import elasticwarp
+from fashionnet._checks import (
+    check_choice,
+    check_int,
+    check_non_negative,
+    check_number,
+    check_positive,
+    check_probability,
+)
 from fashionnet.heatmaps import gaussian_heatmaps
+from fashionnet.vocab import (
+    DEFAULT_HEATMAP_SIGMA,
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    PAPER_EW_ALPHA,
+    PAPER_EW_P,
+    PAPER_EW_POINTS,
+    PAPER_EW_SIGMA,
+    PAPER_ROTATION_DEGREES,
+    PAPER_ROTATION_P,
+    PRESET_ALIASES,
+    PRESETS,
+)
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-DEFAULT_HEATMAP_SIGMA = 5.0  # px of the network input, as fashionnet.losses
 SEED_BITS = 63
-PRESETS = ("none", "R", "EW", "R+EW")
-PRESET_ALIASES = {"R&EW": "R+EW", "R & EW": "R+EW"}
-
-
-def _check_probability(p) -> float:
-    if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
-        raise ValueError(f"p must be a probability in [0, 1], got {p!r}")
-    return float(p)
-
-
-def _check_positive(name: str, value, integer: bool = False):
-    kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
-    if isinstance(value, bool) or not isinstance(value, kinds):
-        raise TypeError(f"{name} must be a {'int' if integer else 'number'}, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return value
 
 
 def _global_rng() -> np.random.Generator:
@@ -115,9 +115,9 @@ class RandomRotation(Transform):
     bbox centre onto an enlarged canvas (nothing is cut), replicate border (SPEC §1.4), with
     probability p. Uses ``elasticwarp.rotate``; the new bbox is the hull of the rotated box."""
 
-    def __init__(self, degrees: float = 180.0, p: float = 0.9):
-        self.degrees = float(_check_positive("degrees", degrees))
-        self.p = _check_probability(p)
+    def __init__(self, degrees: float = PAPER_ROTATION_DEGREES, p: float = PAPER_ROTATION_P):
+        self.degrees = check_positive("degrees", degrees)
+        self.p = check_probability("p", p)
 
     def get_params(self, sample, rng):
         applied = bool(rng.random() < self.p)
@@ -146,9 +146,7 @@ class BBoxCrop(Transform):
     """
 
     def __init__(self, margin: float = 0.0):
-        if isinstance(margin, bool) or not isinstance(margin, int | float) or margin < 0:
-            raise ValueError(f"margin must be a number >= 0, got {margin!r}")
-        self.margin = float(margin)
+        self.margin = check_non_negative("margin", margin)
 
     def window(self, bbox: np.ndarray) -> tuple[float, float, int, int]:
         """(x0, y0, width, height) of the crop for ``bbox``."""
@@ -184,7 +182,7 @@ class Resize(Transform):
         pair = (size, size) if not isinstance(size, tuple | list) else tuple(size)
         if len(pair) != 2:
             raise ValueError(f"size must be an int or (width, height), got {size!r}")
-        self.size = tuple(int(_check_positive("size", s, integer=True)) for s in pair)
+        self.size = tuple(check_int("size", s, 1) for s in pair)
 
     def matrix(self, width: int, height: int) -> np.ndarray:
         """Forward map of cv2.resize: x' = (x + 0.5) * out/in - 0.5."""
@@ -252,28 +250,20 @@ class ElasticWarp(Transform):
 
     def __init__(
         self,
-        p: float = 0.6,
-        n_points: int = 3,
-        alpha: float = 500.0,
-        sigma: float = 40.0,
+        p: float = PAPER_EW_P,
+        n_points: int = PAPER_EW_POINTS,
+        alpha: float = PAPER_EW_ALPHA,
+        sigma: float = PAPER_EW_SIGMA,
         method: str = "exact",
         border: str = "constant",
         fill: float = 0,
     ):
-        self.p = _check_probability(p)
-        if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 0:
-            raise ValueError(f"n_points must be an int >= 0, got {n_points!r}")
-        self.n_points = n_points
-        self.alpha = float(alpha)
-        if not math.isfinite(self.alpha):
-            raise ValueError(f"alpha must be finite, got {alpha!r}")
-        self.sigma = float(_check_positive("sigma", sigma))
-        if method not in elasticwarp.METHODS:
-            raise ValueError(f"method must be one of {elasticwarp.METHODS}, got {method!r}")
-        self.method = method
-        if border not in elasticwarp.BORDERS:
-            raise ValueError(f"border must be one of {elasticwarp.BORDERS}, got {border!r}")
-        self.border = border
+        self.p = check_probability("p", p)
+        self.n_points = check_int("n_points", n_points, 0)
+        self.alpha = check_number("alpha", alpha)
+        self.sigma = check_positive("sigma", sigma)
+        self.method = check_choice("method", method, elasticwarp.METHODS)
+        self.border = check_choice("border", border, elasticwarp.BORDERS)
         self.fill = fill
 
     def get_params(self, sample, rng):
@@ -305,7 +295,7 @@ class HeatmapTargets(Transform):
     """Add "heatmaps": (8, H, W) float32 Gaussians (``sigma`` px) at the visible landmarks."""
 
     def __init__(self, sigma: float = DEFAULT_HEATMAP_SIGMA):
-        self.sigma = float(_check_positive("sigma", sigma))
+        self.sigma = check_positive("sigma", sigma)
 
     def _apply(self, sample, params):
         out = _copy(sample)
@@ -349,7 +339,7 @@ class Normalize(Transform):
 
     def __init__(self, mean: Sequence[float] = IMAGENET_MEAN, std: Sequence[float] = IMAGENET_STD):
         self.mean = tuple(float(m) for m in mean)
-        self.std = tuple(float(_check_positive("std", s)) for s in std)
+        self.std = tuple(check_positive("std", s) for s in std)
         if len(self.mean) != len(self.std):
             raise ValueError(f"mean and std must have equal lengths, got {mean!r}, {std!r}")
         self._mean = torch.tensor(self.mean).view(-1, 1, 1)
@@ -407,12 +397,12 @@ def preset(
     size: int = 224,
     *,
     margin: float = 0.0,
-    degrees: float = 180.0,
-    rotation_p: float = 0.9,
-    elastic_p: float = 0.6,
-    n_points: int = 3,
-    alpha: float = 500.0,
-    sigma: float = 40.0,
+    degrees: float = PAPER_ROTATION_DEGREES,
+    rotation_p: float = PAPER_ROTATION_P,
+    elastic_p: float = PAPER_EW_P,
+    n_points: int = PAPER_EW_POINTS,
+    alpha: float = PAPER_EW_ALPHA,
+    sigma: float = PAPER_EW_SIGMA,
     method: str = "exact",
     heatmap_sigma: float | None = DEFAULT_HEATMAP_SIGMA,
     normalize: bool = True,

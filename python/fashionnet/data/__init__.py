@@ -8,20 +8,22 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from fashionnet._checks import check_choice
+from fashionnet.vocab import DATA_FORMATS
+
 from .ctu import read_ctu
 from .deepfashion import read_deepfashion
 from .inlab import read_inlab
 from .sample import DataFormatError, Problems, SampleDataset, read_image
 
+#: Reader of each format of fashionnet.vocab.DATA_FORMATS.
 READERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
-FORMATS = tuple(READERS)
+FORMATS = DATA_FORMATS
 
 
 def read_records(root: str | Path, fmt: str, split: str | None = None, **options) -> list[dict]:
     """Records (samples without images) of ``root`` in format ``fmt`` (see READERS)."""
-    if fmt not in READERS:
-        raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
-    return READERS[fmt](root, split, **options)
+    return READERS[check_choice("fmt", fmt, FORMATS)](root, split, **options)
 
 
 def open_dataset(

@@ -26,6 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fashionnet.vocab import SYNTHETIC_STYLES as STYLES
+
 from . import deepfashion as df
 from .labels import (
     CATEGORY_INDEX,
@@ -38,7 +40,6 @@ from .labels import (
     category_type,
 )
 
-STYLES = ("upright", "robotic")
 CATEGORIES = ("Tee", "Tank", "Sweater", "Hoodie", "Jacket", "Jeans", "Skirt", "Dress")
 COLOURS: dict[str, tuple[int, int, int]] = {
     "red": (200, 30, 35), "orange": (240, 130, 30), "yellow": (240, 215, 50),

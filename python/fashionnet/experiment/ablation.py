@@ -18,22 +18,17 @@ import torch
 from tqdm import tqdm
 
 import elasticwarp
-from fashionnet import config as cfg
 from fashionnet import distributed as dist
+from fashionnet._checks import check_choice, check_int
 from fashionnet.experiment.cells import CellJob, estimate_seconds, finished_record, run_jobs
 from fashionnet.experiment.grid import AUGS, MODELS, grid
 from fashionnet.experiment.report import bar_chart, markdown_report
 from fashionnet.experiment.settings import DEFAULT, DEFAULT_SEEDS, Settings
 from fashionnet.experiment.summary import summarize
 from fashionnet.experiment.testsets import load_test_sets, resolve_inlab
-from fashionnet.inputs import (
-    PAPER_EW_ALPHA,
-    PAPER_EW_SIGMA,
-    PAPER_INPUT_SIZE,
-    default_cache_dir,
-    warp_parameters,
-)
+from fashionnet.inputs import default_cache_dir, warp_parameters
 from fashionnet.rundir import write_json_atomic
+from fashionnet.vocab import DEVICES, PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE
 
 SETTINGS_JSON = "settings.json"
 ABLATION_JSON, ABLATION_MD, ABLATION_PNG = "ablation.json", "ablation.md", "ablation.png"
@@ -135,10 +130,8 @@ def run_ablation(
     started = time.perf_counter()
     out_dir = Path(out_dir)
     cells = grid(models, augs, seeds)
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"jobs must be an int >= 1, got {jobs!r}")
-    if device not in cfg.DEVICES:
-        raise ValueError(f"device must be one of {cfg.DEVICES}, got {device!r}")
+    check_int("jobs", jobs, 1)
+    check_choice("device", device, DEVICES)
     cache = Path(cache_dir).expanduser() if cache_dir else default_cache_dir()
     check_settings(out_dir, settings)
     inlab_root, inlab_note = resolve_inlab(inlab, use_default_inlab)

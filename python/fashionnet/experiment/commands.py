@@ -9,7 +9,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from fashionnet import config as cfg
 from fashionnet.argtypes import non_negative_int, positive_int
 from fashionnet.experiment.grid import AUGS, MODELS
 from fashionnet.experiment.settings import (
@@ -19,6 +18,7 @@ from fashionnet.experiment.settings import (
     QUICK,
     QUICK_SEEDS,
 )
+from fashionnet.vocab import DEVICES
 
 RUNS_DIR = "runs"
 
@@ -92,7 +92,7 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--models", nargs="+", choices=MODELS, default=list(MODELS))
     parser.add_argument("--augs", nargs="+", choices=AUGS, default=list(AUGS))
-    parser.add_argument("--device", choices=cfg.DEVICES, default="auto")
+    parser.add_argument("--device", choices=DEVICES, default="auto")
     parser.add_argument("--workers", type=non_negative_int, default=0, help="loader workers")
     parser.add_argument(
         "--jobs", type=positive_int, default=DEFAULT_JOBS, help="cells trained at once"

@@ -5,12 +5,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from fashionnet._checks import check_int_list
+from fashionnet.vocab import MODEL_LABELS, PRESET_LABELS, PRESETS
+
+#: The model kinds in the paper's row order (Liu & Lu first) and the augmentation presets.
 MODELS = ("baseline", "paper")
-AUGS = ("none", "R", "EW", "R+EW")
-#: Row order of the paper's tables: augmentation blocks none, EW, R, R & EW; Liu & Lu first.
+AUGS = PRESETS
+#: Row order of the paper's tables: augmentation blocks none, EW, R, R & EW.
 PAPER_AUG_ORDER = ("none", "EW", "R", "R+EW")
-MODEL_LABELS = {"baseline": "Liu & Lu", "paper": "Ours"}
-AUG_LABELS = {"none": "", "R": "R", "EW": "EW", "R+EW": "R & EW"}
 #: The test sets of a cell, in report order.
 TEST_SETS = ("upright_test", "robotic", "inlab")
 SET_TITLES = {
@@ -41,7 +43,7 @@ class Cell:
 
 def setting_label(model: str, aug: str) -> str:
     """The paper's row label, e.g. "Liu & Lu R & EW", "Ours"."""
-    return f"{MODEL_LABELS[model]} {AUG_LABELS[aug]}".strip()
+    return f"{MODEL_LABELS[model]} {PRESET_LABELS[aug]}".strip()
 
 
 def grid(models: Sequence[str], augs: Sequence[str], seeds: Sequence[int]) -> list[Cell]:
@@ -50,9 +52,7 @@ def grid(models: Sequence[str], augs: Sequence[str], seeds: Sequence[int]) -> li
         unknown = [v for v in values if v not in known]
         if not values or unknown:
             raise ValueError(f"{name} must be a non-empty subset of {known}, got {list(values)}")
-    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
-    if not seeds or bad:
-        raise ValueError(f"seeds must be a non-empty list of ints >= 0, got {list(seeds)}")
+    seeds = check_int_list("seeds", list(seeds), 0)
     return [
         Cell(model, aug, seed)
         for aug in PAPER_AUG_ORDER

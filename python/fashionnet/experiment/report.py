@@ -11,16 +11,9 @@ from typing import Any
 import numpy as np
 
 from fashionnet.data.labels import CATEGORY_INDEX, LANDMARK_NAMES
-from fashionnet.experiment.grid import (
-    AUG_LABELS,
-    INLAB_CLASSES,
-    MODEL_LABELS,
-    MODELS,
-    PAPER_AUG_ORDER,
-    SET_TITLES,
-    TEST_SETS,
-)
+from fashionnet.experiment.grid import INLAB_CLASSES, MODELS, PAPER_AUG_ORDER, SET_TITLES, TEST_SETS
 from fashionnet.metrics import LANDMARK_TITLES
+from fashionnet.vocab import MODEL_LABELS, PRESET_LABELS
 
 
 def _cell(stat: dict[str, Any] | None, scale: float = 1.0, digits: int = 4) -> str:
@@ -186,7 +179,7 @@ def bar_chart(summary: dict[str, Any], path: Path) -> Path:
                     points = [v * scale for v in (stat["values"] if stat else []) if v is not None]
                     axis.scatter([x] * len(points), points, color="black", s=10, zorder=3)
                 axis.bar(offsets, means, width, yerr=stds, capsize=3, label=MODEL_LABELS[model])
-            axis.set_xticks(np.arange(len(augs)), [AUG_LABELS[a] or "none" for a in augs])
+            axis.set_xticks(np.arange(len(augs)), [PRESET_LABELS[a] or "none" for a in augs])
             axis.set_title(f"{SET_TITLES[name]}: {title}", fontsize=10)
             axis.legend(fontsize=8)
     figure.tight_layout()

@@ -9,7 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from fashionnet import config as cfg
+from fashionnet._checks import check_int, check_int_list
 from fashionnet.experiment.grid import Cell
+from fashionnet.vocab import SYNTHETIC_SOURCE
 
 CONFIG_NAME = "ablation"
 #: Batch size of every evaluation pass (validation, test sets).
@@ -44,11 +46,8 @@ class Settings:
     overlays: int
 
     def __post_init__(self) -> None:
-        for name in ("robotic_n", "overlays"):
-            value = getattr(self, name)
-            minimum = 1 if name == "robotic_n" else 0
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+        check_int("robotic_n", self.robotic_n, 1)
+        check_int("overlays", self.overlays, 0)
         # the training settings are checked by fashionnet.config
         self.training_config(Cell("paper", "none", 0), Path("."), "auto", 0)
 
@@ -57,7 +56,7 @@ class Settings:
         return cfg.with_overrides(
             cfg.Config(),
             {
-                "data.source": cfg.SYNTHETIC_SOURCE,
+                "data.source": SYNTHETIC_SOURCE,
                 "data.synthetic_n": self.synthetic_n,
                 "data.synthetic_style": "upright",
                 "data.synthetic_size": self.synthetic_size,
@@ -107,29 +106,27 @@ def preset_from_dict(raw: Any, where: str) -> Preset:
     missing = sorted(known - set(raw))
     if unknown or missing:
         raise ValueError(f"{where}: unknown keys {unknown}, missing keys {missing}")
-    seeds = raw["seeds"]
-    bad = not isinstance(seeds, list) or not seeds
-    if bad or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
-        raise ValueError(f"{where}: seeds must be a non-empty list of ints >= 0, got {seeds!r}")
     values = {k: cfg.coerce(k, raw[k], t, where) for k, t in _FIELD_TYPES.items()}
     try:
+        seeds = check_int_list("seeds", raw["seeds"], 0)
         settings = Settings(**values)
     except ValueError as error:
         raise ValueError(f"{where}: {error}") from error
-    return Preset(settings, tuple(seeds))
+    return Preset(settings, seeds)
 
 
 def load_presets(path: Path | None = None) -> tuple[dict[str, Preset], int]:
     """({name: Preset}, jobs) from ``path`` (default: the bundled configs/ablation.toml)."""
     path = cfg.bundled_path(CONFIG_NAME) if path is None else Path(path)
     raw = cfg.read_toml(path)
-    jobs = raw.pop("jobs", None)
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"{path}: jobs must be an int >= 1, got {jobs!r}")
+    try:
+        jobs = check_int("jobs", raw.pop("jobs", None), 1)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from error
     presets = {name: preset_from_dict(table, f"{path} [{name}]") for name, table in raw.items()}
     return presets, jobs
 
 
-PRESETS, DEFAULT_JOBS = load_presets()
-DEFAULT, DEFAULT_SEEDS = PRESETS["default"].settings, PRESETS["default"].seeds
-QUICK, QUICK_SEEDS = PRESETS["quick"].settings, PRESETS["quick"].seeds
+GRIDS, DEFAULT_JOBS = load_presets()
+DEFAULT, DEFAULT_SEEDS = GRIDS["default"].settings, GRIDS["default"].seeds
+QUICK, QUICK_SEEDS = GRIDS["quick"].settings, GRIDS["quick"].seeds

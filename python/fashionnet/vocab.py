@@ -1,0 +1,46 @@
+"""fashionnet's vocabularies and the paper's defaults, each defined here once.
+
+Plain constants that import nothing, so every module, the command line and the config reader can
+use them. The dataset label vocabularies (categories, landmark slots, the CTU mapping, the
+in-lab columns, splits) live beside the readers in :mod:`fashionnet.data.labels`.
+"""
+
+from __future__ import annotations
+
+#: Augmentation presets (SPEC §2.2): no augmentation, rotation, elastic warp, both.
+PRESETS = ("none", "R", "EW", "R+EW")
+#: Other spellings accepted for a preset name.
+PRESET_ALIASES = {"R&EW": "R+EW", "R & EW": "R+EW"}
+#: A preset as the paper's tables write it after the model's name ("Ours R & EW").
+PRESET_LABELS = {"none": "", "R": "R", "EW": "EW", "R+EW": "R & EW"}
+
+#: Model kinds: the paper's network (A-ORConv + S-ORAlign) and the Liu & Lu 2018 baseline.
+MODEL_KINDS = ("paper", "baseline")
+#: A model kind as the paper's tables name it.
+MODEL_LABELS = {"paper": "Ours", "baseline": "Liu & Lu"}
+
+#: Dataset reader formats (fashionnet.data.READERS).
+DATA_FORMATS = ("deepfashion", "ctu", "inlab")
+#: The data source that means "generated synthetic garments" (written in the DeepFashion
+#: layout) instead of a dataset folder.
+SYNTHETIC_SOURCE = "synthetic"
+#: Styles of the synthetic garments (fashionnet.data.synthetic).
+SYNTHETIC_STYLES = ("upright", "robotic")
+
+#: Where a run computes: CUDA when available, else the CPU; or forced.
+DEVICES = ("auto", "cpu", "cuda")
+
+#: Per-channel mean and standard deviation of ImageNet (RGB, images in [0, 1]), the input
+#: normalisation of the network.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+#: Sigma in pixels of the network input of the Gaussian landmark targets (paper: 5 px at 224).
+DEFAULT_HEATMAP_SIGMA = 5.0
+#: The paper's network input size in pixels.
+PAPER_INPUT_SIZE = 224
+#: The paper's elastic warp at PAPER_INPUT_SIZE (Sec. III-B.2): alpha, sigma in pixels,
+#: impulses n_S, and the probability that a training sample is warped.
+PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_EW_POINTS, PAPER_EW_P = 500.0, 40.0, 3, 0.6
+#: The paper's rotation (authors' code): angle ~ U(-180, 180) degrees with probability 0.9.
+PAPER_ROTATION_DEGREES, PAPER_ROTATION_P = 180.0, 0.9
