@@ -20,7 +20,6 @@ from fashionnet.data.labels import (
     category_type,
 )
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 IMAGE_SIZE = (48, 64)  # h, w
 
 
@@ -314,9 +313,8 @@ def test_ctu_yaml_is_read_safely(tmp_path):
 # ---------------------------------------------------------------- real samples
 
 
-@pytest.mark.skipif(not (SHARED_DATA / "inlab-sample").is_dir(), reason="no ../shared/data")
-def test_real_inlab_sample():
-    dataset = open_dataset(SHARED_DATA / "inlab-sample", "inlab")
+def test_real_inlab_sample(inlab_sample):
+    dataset = open_dataset(inlab_sample, "inlab")
     assert len(dataset) == 10
     names = {CATEGORY_NAMES[r["category"]] for r in dataset.records}
     assert names == {"Tank", "Tee", "Jeans", "Jacket", "Sweater"}
@@ -327,13 +325,12 @@ def test_real_inlab_sample():
         expected = {1: [1, 1, 1, 1, 0, 0, 1, 1], 2: [0, 0, 0, 0, 1, 1, 1, 1]}
         np.testing.assert_array_equal(record["visible"], expected[record["clothes_type"]])
         assert (record["landmarks"][record["visible"]] >= record["bbox"][:2] - 60).all()
-    good, problems = check_dataset(SHARED_DATA / "inlab-sample", "inlab", decode=True)
+    good, problems = check_dataset(inlab_sample, "inlab", decode=True)
     assert (good, len(problems)) == (10, 0)
 
 
-@pytest.mark.skipif(not (SHARED_DATA / "ctu-sample").is_dir(), reason="no ../shared/data")
-def test_real_ctu_sample():
-    dataset = open_dataset(SHARED_DATA / "ctu-sample", "ctu")
+def test_real_ctu_sample(ctu_sample):
+    dataset = open_dataset(ctu_sample, "ctu")
     assert len(dataset) == 3
     kinds = [Path(r["path"]).name for r in dataset.records]
     assert kinds == ["cloC00023.png", "cloC01158.png", "cloC02321.png"]

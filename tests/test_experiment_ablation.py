@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import cv2
 import pytest
-import torch
 
 import elasticwarp
 from fashionnet.data.labels import LANDMARK_NAMES
@@ -19,8 +17,6 @@ from fashionnet.experiment.grid import INLAB_CLASSES
 from fashionnet.experiment.settings import QUICK
 from fashionnet.metrics import LANDMARK_TITLES
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-INLAB = SHARED_DATA / "inlab-sample"
 TINY = dataclasses.replace(
     QUICK,
     synthetic_n=16,
@@ -37,19 +33,13 @@ CELLS = ["baseline-R+EW-s0", "paper-R+EW-s0"]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
-def ablation(tmp_path_factory):
-    """One tiny grid (2 settings x 1 seed, the cells in 2 processes) and its rerun."""
+def ablation(tmp_path_factory, shared_data):
+    """One tiny grid (2 settings x 1 seed, the cells in 2 processes) and its rerun, tested on
+    the in-lab sample too when it is there."""
     root = tmp_path_factory.mktemp("ablation")
-    inlab = INLAB if (INLAB / "info.csv").is_file() else None
+    inlab = shared_data / "inlab-sample"
+    inlab = inlab if (inlab / "info.csv").is_file() else None
     kwargs = dict(
         models=["baseline", "paper"],
         augs=["R+EW"],

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -44,10 +43,6 @@ RTOL, ATOL = 1e-5, 1e-5
 TRAIN_FLAGS = ("train", "--no-progress", "--no-figures")
 
 
-def _env() -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
 def _close(a, b, tol=RTOL) -> bool:
     if a is None or b is None:
         return a is b
@@ -55,7 +50,7 @@ def _close(a, b, tol=RTOL) -> bool:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, subprocess_env):
     base = tmp_path_factory.mktemp("ddp")
     config = base / "tiny.toml"
     config.write_text(TINY.format(cache=base / "cache"))
@@ -63,7 +58,7 @@ def runs(tmp_path_factory):
     common = ["--config", str(config)]
     one = subprocess.run(
         [sys.executable, "-m", "fashionnet", *TRAIN_FLAGS, *common, "--out", str(single)],
-        env=_env(),
+        env=subprocess_env,
         capture_output=True,
         text=True,
         timeout=300,
@@ -82,7 +77,7 @@ def runs(tmp_path_factory):
             "--out",
             str(double),
         ],  # fmt: skip
-        env=_env(),
+        env=subprocess_env,
         capture_output=True,
         text=True,
         timeout=300,
@@ -118,37 +113,3 @@ def test_only_rank_zero_writes_and_logs(runs):
     assert not [p for p in double.iterdir() if p.name.startswith(".")]  # no stray temp files
     assert stdout.count("stage 1 epoch   1") == 1
     assert "processes 2" in stdout
-
-
-def test_without_torchrun_everything_is_one_process(monkeypatch):
-    from fashionnet import distributed as dist
-
-    for name in ("WORLD_SIZE", "RANK", "LOCAL_RANK"):
-        monkeypatch.delenv(name, raising=False)
-    ctx = dist.init("cpu")
-    assert (ctx.rank, ctx.world_size, ctx.is_main, ctx.distributed) == (0, 1, True, False)
-    tensor = torch.tensor([1.0, 2.0])
-    assert dist.all_reduce_sum(tensor) is tensor and tensor.tolist() == [1.0, 2.0]
-    assert dist.all_gather_objects({"a": 1}) == [{"a": 1}]
-    monkeypatch.setenv("WORLD_SIZE", "two")
-    with pytest.raises(ValueError, match="WORLD_SIZE must be an int, got 'two'"):
-        dist.init("cpu")
-
-
-@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-GPU message")
-def test_asking_for_cuda_without_a_gpu_is_a_clear_error():
-    from fashionnet import distributed as dist
-
-    with pytest.raises(ValueError, match="no CUDA device"):
-        dist.resolve_device("cuda")
-    with pytest.raises(ValueError, match="auto, cpu or cuda, got 'tpu'"):
-        dist.resolve_device("tpu")
-
-
-def test_cpu_precision_is_plain_float32():
-    from fashionnet.runtime import Precision
-
-    precision = Precision.for_device(torch.device("cpu"))
-    assert precision.dtype is None and not precision.channels_last
-    with precision.autocast(torch.device("cpu")):
-        assert (torch.ones(2, 2) @ torch.ones(2, 2)).dtype == torch.float32

@@ -8,7 +8,6 @@ its wall time, and bit-identical final weights.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -56,15 +55,9 @@ train.train(config.load(sys.argv[1]), sys.argv[2], log=log, progress=False, figu
 """
 
 
-def _env() -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
+def _cli(env: dict[str, str], *args: str) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "fashionnet", "train", "--no-progress", "--no-figures"]
-    return subprocess.run(
-        [*command, *args], env=_env(), capture_output=True, text=True, timeout=300
-    )
+    return subprocess.run([*command, *args], env=env, capture_output=True, text=True, timeout=300)
 
 
 def _epochs(run: Path) -> list[dict]:
@@ -75,12 +68,12 @@ def _epochs(run: Path) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, subprocess_env):
     base = tmp_path_factory.mktemp("resume")
     config = base / "tiny.toml"
     config.write_text(TINY.format(cache=base / "cache"))
     reference = base / "reference"
-    done = _cli("--config", str(config), "--out", str(reference))
+    done = _cli(subprocess_env, "--config", str(config), "--out", str(reference))
     assert done.returncode == 0, done.stderr
     return base, config, reference
 
@@ -90,14 +83,14 @@ def setup(tmp_path_factory):
     [("stage 1 epoch   1", (1, 1)), ("stage 2 epoch   1", (2, 1))],
     ids=["mid-stage-1", "mid-stage-2"],
 )
-def test_killed_and_resumed_run_equals_the_uninterrupted_one(setup, kill_at, saved):
+def test_killed_and_resumed_run_equals_the_uninterrupted_one(setup, subprocess_env, kill_at, saved):
     base, config, reference = setup
     run = base / f"killed-{saved[0]}"
     script = base / "killer.py"
     script.write_text(KILLER)
     killed = subprocess.run(
         [sys.executable, str(script), str(config), str(run), kill_at],
-        env=_env(),
+        env=subprocess_env,
         capture_output=True,
         text=True,
         timeout=300,
@@ -107,7 +100,7 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_one(setup, kill_at, sav
     assert (state["stage"], state["epoch"]) == saved
     assert not (run / "metrics.json").exists()  # the run really was cut short
 
-    resumed = _cli("--out", str(run), "--resume")
+    resumed = _cli(subprocess_env, "--out", str(run), "--resume")
     assert resumed.returncode == 0, resumed.stderr
 
     assert json.loads((run / "metrics.json").read_text()) == json.loads(

@@ -7,8 +7,6 @@ import torch
 from fashionnet import FashionNet
 from fashionnet.export import OUTPUT_NAMES, export_onnx, export_program
 
-torch.set_num_threads(1)
-
 
 @pytest.fixture(scope="module")
 def model():

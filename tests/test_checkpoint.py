@@ -1,5 +1,5 @@
-"""Checkpoints: atomic writes, safe loading (no code from the file), clear errors, RNG
-capture, stage freezing and early stopping."""
+"""Checkpoints (fashionnet.checkpoint): atomic writes, safe loading (no code from the file),
+clear errors, RNG capture."""
 
 from __future__ import annotations
 
@@ -15,8 +15,6 @@ from torch import nn
 
 from fashionnet import checkpoint as ckpt
 from fashionnet import cli
-from fashionnet.model import FashionNet
-from fashionnet.train import EarlyStopping, freeze_for_stage, set_train_mode
 
 
 def _state(model: nn.Module) -> dict:
@@ -121,46 +119,3 @@ def test_rng_capture_and_restore_survive_a_weights_only_round_trip(tmp_path):
     ckpt.restore_rng(torch.load(path, weights_only=True)["rng"])
     again = (random.random(), np.random.rand(), torch.rand(1).item())  # noqa: NPY002
     assert first == again
-
-
-def test_stage_two_freezes_encoder_landmark_branch_and_their_norms():
-    torch.manual_seed(0)
-    model = FashionNet(width=0.125, input_size=32, batch_norm=True)
-    frozen_before = {
-        k: v.clone()
-        for k, v in model.state_dict().items()
-        if k.startswith(("encoder.", "landmark_branch."))
-    }
-    attention_before = model.attention.fuse.weight.detach().clone()
-    params = freeze_for_stage(model, 2, attributes=True)
-    set_train_mode(model, 2, attributes=True)
-    optimizer = torch.optim.Adam(params, lr=1e-2)
-    out = model(torch.randn(4, 3, 32, 32))
-    (out["category"].sum() + out["attributes"].sum()).backward()
-    optimizer.step()
-    after = model.state_dict()
-    for key, value in frozen_before.items():
-        assert torch.equal(after[key], value), key  # weights and BatchNorm running stats
-    assert not torch.equal(model.attention.fuse.weight, attention_before)
-    assert not model.encoder.training and model.conv5.training
-    assert all(not p.requires_grad for p in model.landmark_branch.parameters())
-
-
-def test_stage_one_trains_only_encoder_and_landmark_branch():
-    model = FashionNet(width=0.125, input_size=32)
-    params = freeze_for_stage(model, 1, attributes=True)
-    expected = list(model.encoder.parameters()) + list(model.landmark_branch.parameters())
-    assert {id(p) for p in params} == {id(p) for p in expected}
-
-
-def test_early_stopping_patience():
-    early = EarlyStopping(patience=2)
-    assert early.update(0.5, 1)
-    assert not early.update(0.5, 2)  # equal is no improvement
-    assert early.update(0.6, 3)
-    assert not early.update(None, 4) and not early.stopped
-    assert not early.update(0.1, 5) and early.stopped
-    assert (early.best, early.best_epoch) == (0.6, 3)
-    again = EarlyStopping(patience=2)
-    again.load_state_dict(early.state_dict())
-    assert again == early

@@ -7,7 +7,6 @@ from torch import nn
 from fashionnet import FashionNet
 from fashionnet.layers import ORBatchNorm2d, ORConv2d, SORAlign
 
-torch.set_num_threads(1)
 VGG16_CONV_PARAMETERS = 14_714_688  # torchvision vgg16().features
 SMALL = {"width": 0.125, "input_size": 64, "num_attributes": 20}
 

@@ -1,4 +1,5 @@
-"""Masked heatmap MSE, category cross-entropy, positive-weighted attribute BCE."""
+"""Losses (fashionnet.losses): masked heatmap MSE, category cross-entropy, positive-weighted
+attribute BCE, and their terms with the counts the trainer reduces over processes."""
 
 import math
 

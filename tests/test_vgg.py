@@ -7,8 +7,6 @@ import torchvision
 from fashionnet import FashionNet
 from fashionnet.vgg import load_vgg16_state_dict
 
-torch.set_num_threads(1)
-
 
 @pytest.fixture(scope="module")
 def vgg_file(tmp_path_factory):

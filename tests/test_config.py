@@ -1,10 +1,10 @@
-"""Training configs: bundled files, strict validation, overrides, TOML round trip, CLI errors."""
+"""Training configs (fashionnet.config): bundled files, strict validation, overrides, TOML
+round trip."""
 
 from __future__ import annotations
 
 import pytest
 
-from fashionnet import cli
 from fashionnet import config as cfg
 
 
@@ -68,23 +68,3 @@ def test_differences_ignore_runtime_keys():
     a = cfg.Config()
     b = cfg.with_overrides(a, {"train.workers": 0, "train.device": "cpu", "train.seed": 3})
     assert cfg.differences(a, b) == ["train.seed: 0 != 3"]
-
-
-def test_cli_bad_config_fails_before_touching_the_run_folder(tmp_path, capsys):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[train]\nlearning_rate = 0.1\n")
-    out = tmp_path / "run"
-    assert cli.main(["train", "--config", str(bad), "--out", str(out)]) == cli.EXIT_ERROR
-    assert "unknown key train.learning_rate" in capsys.readouterr().err
-    assert not out.exists()
-
-
-def test_cli_resume_needs_out(capsys):
-    assert cli.main(["train", "--resume"]) == cli.EXIT_ERROR
-    assert "--resume needs --out" in capsys.readouterr().err
-
-
-def test_cli_has_every_spec_subcommand():
-    parser = cli.build_parser()
-    choices = parser._subparsers._group_actions[0].choices  # argparse keeps them here
-    assert {"synth", "check-data", "train", "evaluate", "predict"} <= set(choices)

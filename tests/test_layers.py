@@ -1,4 +1,5 @@
-"""A-ORConv equivariance and averaged gradients, ORBatchNorm, S-ORAlign, attention units."""
+"""Layers (fashionnet.layers): A-ORConv equivariance and averaged gradients, ORBatchNorm,
+S-ORAlign, attention units, the landmark branch's initialisation for its targets."""
 
 import math
 
@@ -20,7 +21,6 @@ from fashionnet.layers import (
     SORAlign,
 )
 
-torch.set_num_threads(1)
 EXACT = 1e-10
 
 
