@@ -17,8 +17,8 @@ from fashionnet.data.synthetic import CATEGORIES, ensure_synthetic
 from fashionnet.evaluate import run_evaluation
 from fashionnet.experiment.grid import INLAB_CLASSES
 from fashionnet.experiment.settings import EVAL_BATCH, Settings
+from fashionnet.inputs import make_transform
 from fashionnet.loader import make_loader
-from fashionnet.transforms import preset
 
 DEFAULT_INLAB = Path("..") / "shared" / "data" / "inlab-sample"
 #: The robotic test garments use data_seed + this, so none repeats a training garment.
@@ -74,7 +74,7 @@ def load_test_sets(
 ) -> dict[str, TestSet]:
     """Generate (once, cached) the synthetic data and open the robotic and in-lab test sets.
     A malformed default-located in-lab folder is skipped with a printed reason."""
-    transform = preset("none", settings.input_size, heatmap_sigma=None)
+    transform = make_transform("none", settings.input_size)
     ensure_synthetic(
         cache_dir, settings.synthetic_n, "upright", settings.data_seed, settings.synthetic_size
     )
