@@ -28,6 +28,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fashionnet.vocab import SYNTHETIC_STYLES as STYLES
+
 from . import deepfashion as df
 from .labels import (
     CATEGORY_INDEX,
@@ -40,7 +42,6 @@ from .labels import (
     category_type,
 )
 
-STYLES = ("upright", "robotic", "held")
 CATEGORIES = ("Tee", "Tank", "Sweater", "Hoodie", "Jacket", "Jeans", "Skirt", "Dress")
 COLOURS: dict[str, tuple[int, int, int]] = {
     "red": (200, 30, 35), "orange": (240, 130, 30), "yellow": (240, 215, 50),
