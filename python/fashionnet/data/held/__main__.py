@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..garments import CATEGORIES
 from ..labels import LANDMARK_SHORT, VIS_OCCLUDED, VIS_VISIBLE
-from ..synthetic import CATEGORIES
 from . import compose, make_drape, sprite_scale
 
 SLOT_COLOURS = ((230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48),

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..garments import Garment, make_garment
 from ..labels import CATEGORY_INDEX, LOWER, SLOTS_BY_TYPE, category_type
-from ..synthetic import Garment, make_garment
 from .cloth import DrapeParams, PatternMesh, drape, inside_any, mesh_pattern, vertex_normals
 from .raster import interpolate, rasterize
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..synthetic import Garment
+from ..garments import Garment
 from .drapes import Drape, outline_edge, outline_path
 
 SUBPIXEL_SHIFT = 3
