@@ -8,8 +8,6 @@ pub mod field;
 pub mod landmarks;
 pub mod parallel;
 pub mod remap;
-#[cfg(target_arch = "x86_64")]
-mod remap_avx2;
 pub mod rng;
 pub mod rotate;
 

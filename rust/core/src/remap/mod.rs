@@ -9,26 +9,25 @@
 //! Rows are processed in chunks: the chunk's source coordinates first, then the taps. A pixel
 //! whose four taps lie inside the image takes the interior kernel (`Sample::blend`; integer
 //! fixed-point for uint8), any other pixel the border path.
+//!
+//! Modules: `pixel` (sample types, their arithmetic, the uint8 fixed-point format) and
+//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step); this file drives
+//! them row by row. Imports run one way: mod -> avx2 -> pixel.
 
-use std::ops::{Add, Mul, Sub};
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+mod pixel;
+
+pub use pixel::{Accumulator, Sample};
+
+use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
 use crate::error::{try_filled, Error, Result};
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
 
-/// Source coordinates are clamped to +-this before flooring (far outside any image; the
-/// uint8 kernel's fixed-point coordinates stay exact in f64 and i64).
-pub(crate) const COORDINATE_LIMIT: f64 = (1u64 << 40) as f64;
 /// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
 const CHUNK: usize = 256;
-/// Largest field height and width whose displacements the vector kernel reads directly:
-/// within it, the f64 path's `floor(2^11 (p + d) + 0.5)` is the exact value for every
-/// |d| < [`DISPLACED_SHIFT_LIMIT`] (its sums are exact for |d| >= 2^-15; smaller shifts
-/// leave the value far from a rounding boundary), as is the kernel's float32 formula.
-pub(crate) const DISPLACED_EXTENT: usize = 1 << 15;
-/// Largest |displacement| (px, exclusive) the vector kernel reads directly; pixels with
-/// larger ones take the border path.
-pub(crate) const DISPLACED_SHIFT_LIMIT: f32 = 65536.0;
 
 /// How taps outside the image are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,80 +55,6 @@ impl Border {
     }
 }
 
-/// Arithmetic type of the interpolation.
-pub trait Accumulator:
-    Copy + Send + Sync + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
-{
-    /// 0.
-    const ZERO: Self;
-    /// 1.
-    const ONE: Self;
-    /// Narrowing (or identity) conversion from f64.
-    fn from_f64(value: f64) -> Self;
-}
-
-impl Accumulator for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline]
-    fn from_f64(value: f64) -> Self {
-        value as f32
-    }
-}
-
-impl Accumulator for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline]
-    fn from_f64(value: f64) -> Self {
-        value
-    }
-}
-
-/// A pixel component type.
-pub trait Sample: Copy + Send + Sync + 'static {
-    /// Smallest representable value (as f64).
-    const MIN: f64;
-    /// Largest representable value (as f64).
-    const MAX: f64;
-    /// Interpolation arithmetic of pixels with a tap outside the image (and of all pixels
-    /// except uint8 ones, whose interior kernel is fixed-point): f32 for uint8, uint16 and
-    /// float32 (errors far below one level), f64 for float64. IEEE operations in a fixed
-    /// order, never fused: the same on every platform.
-    type Acc: Accumulator;
-    /// The fractional part of a coordinate, as the kernels use it.
-    type Frac: Copy;
-    /// Widening conversion.
-    fn widen(self) -> Self::Acc;
-    /// Narrowing conversion (rounded to nearest and clamped for integers).
-    fn narrow(value: Self::Acc) -> Self;
-    /// `(floor(v), fraction)` of a coordinate with |v| <= COORDINATE_LIMIT.
-    fn split(v: f64) -> (i64, Self::Frac);
-    /// The fraction in `Acc` arithmetic (border path).
-    fn frac(f: Self::Frac) -> Self::Acc;
-    /// Bilinear blend of the taps top-left, top-right, bottom-left, bottom-right at the
-    /// fractional offsets (fx, fy) from the top-left one.
-    fn blend(fx: Self::Frac, fy: Self::Frac, t00: Self, t10: Self, t01: Self, t11: Self) -> Self;
-    /// Whether a vectorised kernel exists for images of this many channels.
-    fn has_vector_kernel(_channels: usize) -> bool {
-        false
-    }
-    /// The vectorised kernel for `C`-channel images where one exists: writes the pixels of
-    /// the leading whole groups of `coordinates` into `out` (bit-identical to
-    /// [`Self::blend`]) except those with a tap outside `image`, whose indices it lists in
-    /// `border` for the border path; returns (pixels covered, border pixels listed). The
-    /// default covers none.
-    #[inline(always)]
-    fn vector_groups<const C: usize>(
-        _image: &Image<'_, Self>,
-        _coordinates: Coordinates<'_>,
-        _out: &mut [Self],
-        _border: &mut [u16],
-    ) -> (usize, usize) {
-        (0, 0)
-    }
-}
-
 /// The source coordinates of a run of output pixels of one row, as a vector kernel reads them.
 #[derive(Debug, Clone, Copy)]
 pub enum Coordinates<'a> {
@@ -144,217 +69,49 @@ pub enum Coordinates<'a> {
     },
 }
 
-/// The four bilinear weights in tap order (00, 10, 01, 11).
-#[inline(always)]
-fn float_weights<A: Accumulator>(ax: A, ay: A) -> [A; 4] {
-    let one = A::ONE;
-    [
-        (one - ax) * (one - ay),
-        ax * (one - ay),
-        (one - ax) * ay,
-        ax * ay,
-    ]
-}
-
-/// `sum_k weights[k] * taps[k]`, summed left to right.
-#[inline(always)]
-fn float_blend<A: Accumulator>(weights: [A; 4], taps: [A; 4]) -> A {
-    weights[0] * taps[0] + weights[1] * taps[1] + weights[2] * taps[2] + weights[3] * taps[3]
-}
-
-/// `v` clamped to +-COORDINATE_LIMIT; NaN becomes -COORDINATE_LIMIT.
-#[inline(always)]
-fn clamp_coordinate(v: f64) -> f64 {
-    let v = if v >= -COORDINATE_LIMIT {
-        v
-    } else {
-        -COORDINATE_LIMIT
-    };
-    if v <= COORDINATE_LIMIT {
-        v
-    } else {
-        COORDINATE_LIMIT
-    }
-}
-
-/// `floor` of a value in +-2^62 without a libm call (baseline x86-64 has no rounding
-/// instruction).
-#[inline(always)]
-fn floor_i64(value: f64) -> i64 {
-    debug_assert!(value.abs() <= (1u64 << 62) as f64);
-    // SAFETY: callers pass clamped coordinates (|value| <= 2^51), finite and within i64.
-    let truncated: i64 = unsafe { value.to_int_unchecked() };
-    if (truncated as f64) > value {
-        truncated - 1
-    } else {
-        truncated
-    }
-}
-
-/// `(floor, fraction)` in f64, the fraction narrowed to `A`.
-#[inline(always)]
-fn float_split<A: Accumulator>(v: f64) -> (i64, A) {
-    let floor = floor_i64(v);
-    (floor, A::from_f64(v - floor as f64))
-}
-
-/// Fractional bits of the fixed-point coordinates of the uint8 kernel: coordinates are
-/// rounded to multiples of 2^-11 px (error <= 2^-12 px per axis, so a blend is off by at most
-/// 255 * 2^-11 < 0.13 grey levels), the horizontal lerps are truncated to 2^-7 levels
-/// (< 0.008 more) so that every operand of the vertical lerp fits in 16 bits (as the AVX2
-/// kernel needs), and the result is rounded half up.
-pub(crate) const WEIGHT_BITS: u32 = 11;
-/// Fixed-point 1.
-pub(crate) const WEIGHT_ONE: u32 = 1 << WEIGHT_BITS;
-/// Right shift of the uint8 kernel's horizontal lerps (255 * 2^11 >> 4 < 2^15).
-pub(crate) const HORIZONTAL_SHIFT: u32 = 4;
-/// Right shift of the uint8 kernel's final value.
-pub(crate) const BLEND_SHIFT: u32 = 2 * WEIGHT_BITS - HORIZONTAL_SHIFT;
-
-/// Round half up (negatives end at 0 anyway); `as` saturates, NaN gives 0.
-macro_rules! round_to {
-    ($t:ty, $value:expr) => {
-        ($value + 0.5) as $t
-    };
-}
-
-impl Sample for u8 {
-    const MIN: f64 = 0.0;
-    const MAX: f64 = u8::MAX as f64;
-    type Acc = f32;
-    /// Multiples of 2^-WEIGHT_BITS in 0..WEIGHT_ONE.
-    type Frac = u32;
-    #[inline(always)]
-    fn widen(self) -> f32 {
-        self as f32
-    }
-    #[inline(always)]
-    fn narrow(value: f32) -> Self {
-        round_to!(u8, value)
-    }
-    #[inline(always)]
-    fn split(v: f64) -> (i64, u32) {
-        // Exact scaling by a power of two; |v| * 2^11 + 0.5 <= 2^51 is exact too.
-        let q = floor_i64(v * WEIGHT_ONE as f64 + 0.5);
-        (q >> WEIGHT_BITS, (q & (WEIGHT_ONE as i64 - 1)) as u32)
-    }
-    #[inline(always)]
-    fn frac(f: u32) -> f32 {
-        f as f32 / WEIGHT_ONE as f32
-    }
-    fn has_vector_kernel(channels: usize) -> bool {
-        channels == 3
-    }
-    #[inline(always)]
-    fn vector_groups<const C: usize>(
-        image: &Image<'_, u8>,
-        coordinates: Coordinates<'_>,
-        out: &mut [u8],
-        border: &mut [u16],
-    ) -> (usize, usize) {
-        #[cfg(target_arch = "x86_64")]
-        if C == 3 && image.vector {
-            // SAFETY: `image.vector` was set only after checking AVX2 and the kernel's size
-            // conditions (Image::new); the row loop passes runs of at most CHUNK pixels, C
-            // values per pixel in `out` and CHUNK border slots.
-            return unsafe {
-                crate::remap_avx2::vector_groups(
-                    image.data,
-                    image.height,
-                    image.width,
-                    coordinates,
-                    out,
-                    border,
-                )
-            };
-        }
-        let _ = (image, coordinates, out, border);
-        (0, 0)
-    }
-    #[inline(always)]
-    fn blend(wx: u32, wy: u32, t00: u8, t10: u8, t01: u8, t11: u8) -> u8 {
-        // Horizontal lerps (< 2^19), truncated to 16 bits, then the vertical lerp (< 2^27),
-        // all in integers (exact on every platform), rounded half up.
-        let top = (t00 as u32 * (WEIGHT_ONE - wx) + t10 as u32 * wx) >> HORIZONTAL_SHIFT;
-        let bottom = (t01 as u32 * (WEIGHT_ONE - wx) + t11 as u32 * wx) >> HORIZONTAL_SHIFT;
-        let value = top * (WEIGHT_ONE - wy) + bottom * wy;
-        ((value + (1 << (BLEND_SHIFT - 1))) >> BLEND_SHIFT) as u8
-    }
-}
-
-macro_rules! float_kernel {
-    ($t:ty, $acc:ty) => {
-        type Frac = $acc;
-        #[inline(always)]
-        fn split(v: f64) -> (i64, $acc) {
-            float_split(v)
-        }
-        #[inline(always)]
-        fn frac(f: $acc) -> $acc {
-            f
-        }
-        #[inline(always)]
-        fn blend(fx: $acc, fy: $acc, t00: $t, t10: $t, t01: $t, t11: $t) -> $t {
-            let taps = [t00, t10, t01, t11].map(<$t>::widen);
-            Self::narrow(float_blend(float_weights(fx, fy), taps))
-        }
-    };
-}
-
-impl Sample for u16 {
-    const MIN: f64 = 0.0;
-    const MAX: f64 = u16::MAX as f64;
-    type Acc = f32;
-    float_kernel!(u16, f32);
-    #[inline(always)]
-    fn widen(self) -> f32 {
-        self as f32
-    }
-    #[inline(always)]
-    fn narrow(value: f32) -> Self {
-        round_to!(u16, value)
-    }
-}
-
-impl Sample for f32 {
-    const MIN: f64 = f32::MIN as f64;
-    const MAX: f64 = f32::MAX as f64;
-    type Acc = f32;
-    float_kernel!(f32, f32);
-    #[inline(always)]
-    fn widen(self) -> f32 {
-        self
-    }
-    #[inline(always)]
-    fn narrow(value: f32) -> Self {
-        value
-    }
-}
-
-impl Sample for f64 {
-    const MIN: f64 = f64::MIN;
-    const MAX: f64 = f64::MAX;
-    type Acc = f64;
-    float_kernel!(f64, f64);
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        self
-    }
-    #[inline(always)]
-    fn narrow(value: f64) -> Self {
-        value
-    }
-}
-
 /// Whether the AVX2 kernel can serve an image of this size on this CPU (it needs two rows and
 /// columns and i32 byte offsets).
 fn vector_kernel_fits(height: usize, width: usize, len: usize) -> bool {
     #[cfg(target_arch = "x86_64")]
     if height >= 2 && width >= 2 && len < i32::MAX as usize {
-        return crate::remap_avx2::available();
+        return avx2::available();
     }
     let _ = (height, width, len);
     false
+}
+
+/// The AVX2 kernel on the leading whole groups of `coordinates` where it serves the image
+/// (uint8, three channels, see [`Image`]): writes their pixels into `out` except those with a
+/// tap outside the image, whose indices it lists in `border` for the border path; returns
+/// (pixels covered, border pixels listed). Elsewhere it covers none.
+#[inline(always)]
+fn vector_groups<T: Sample, const C: usize>(
+    image: &Image<'_, T>,
+    coordinates: Coordinates<'_>,
+    out: &mut [T],
+    border: &mut [u16],
+) -> (usize, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if C == 3 && image.vector {
+        if let (Some(data), Some(out)) = (T::bytes(image.data), T::bytes_mut(out)) {
+            let (height, width) = (image.height, image.width);
+            // SAFETY: `image.vector` was set only after checking AVX2 and the kernel's size
+            // conditions (Image::new); the row loop passes runs of at most CHUNK pixels, C
+            // values per pixel in `out` and CHUNK border slots.
+            return unsafe {
+                match coordinates {
+                    Coordinates::Sources(sources) => {
+                        avx2::source_groups(data, height, width, sources, out, border)
+                    }
+                    Coordinates::Displaced { row, x_start, y } => {
+                        avx2::displaced_groups(data, height, width, row, x_start, y, out, border)
+                    }
+                }
+            };
+        }
+    }
+    let _ = (image, coordinates, out, border);
+    (0, 0)
 }
 
 /// A borrowed row-major `height x width x channels` image.
@@ -395,7 +152,9 @@ impl<'a, T: Sample> Image<'a, T> {
             height,
             width,
             channels,
-            vector: T::has_vector_kernel(channels) && vector_kernel_fits(height, width, data.len()),
+            vector: T::bytes(data).is_some()
+                && channels == 3
+                && vector_kernel_fits(height, width, data.len()),
         })
     }
     /// Rows.
@@ -644,7 +403,7 @@ pub fn remap<T: Sample, M: SourceMap>(
                 let (x_start, n) = (k * CHUNK, pixels.len() / channels);
                 let (done, listed) = if sampler.image.vector {
                     map.with_coordinates(x_start, y, n, |coordinates| {
-                        T::vector_groups::<C>(&sampler.image, coordinates, pixels, &mut border)
+                        vector_groups::<T, C>(&sampler.image, coordinates, pixels, &mut border)
                     })
                 } else {
                     (0, 0)
@@ -699,6 +458,7 @@ pub fn warp_image<T: Sample>(
 
 #[cfg(test)]
 mod tests {
+    use super::pixel::{floor_i64, COORDINATE_LIMIT, DISPLACED_SHIFT_LIMIT, WEIGHT_ONE};
     use super::*;
 
     #[test]

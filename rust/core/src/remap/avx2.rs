@@ -5,9 +5,9 @@
 
 use std::arch::x86_64::*;
 
-use crate::remap::{
-    Coordinates, BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT,
-    HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE,
+use super::pixel::{
+    BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT, HORIZONTAL_SHIFT,
+    WEIGHT_BITS, WEIGHT_ONE,
 };
 
 /// Pixels per step.
@@ -22,109 +22,123 @@ pub(crate) fn available() -> bool {
     is_x86_feature_detected!("avx2")
 }
 
-/// Writes the pixels of the leading groups of [`LANES`] pixels of `coordinates` (all whole
-/// groups) into `out` and returns how many pixels that is. Pixels with a tap outside the
-/// `height x width x 3` image `data` are not computed here: their indices (into the run)
-/// go to `border`, in order, and the count of them is returned second, so the caller can
-/// fill them in with the border path; groups without any such pixel take no extra work.
+/// The contract of both entry points: they write the pixels of the leading groups of
+/// [`LANES`] pixels of a run of `n` output pixels (all whole groups) into `out` and return how
+/// many pixels that is. Pixels with a tap outside the `height x width x 3` image `data` are not
+/// computed here: their indices (into the run) go to `border`, in order, and the count of them
+/// is returned second, so the caller can fill them in with the border path; groups without
+/// any such pixel take no extra work.
 ///
-/// # Safety
+/// # Safety (both entry points)
 /// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
-/// `out.len() >= 3 * n`, `border.len() >= n` for the run's `n` pixels, `height, width >= 2`,
-/// `data.len() < i32::MAX` and `n <= u16::MAX`.
+/// `out.len() >= 3 * n`, `border.len() >= n`, `height, width >= 2`, `data.len() < i32::MAX`
+/// and `n <= u16::MAX`.
+///
+/// This one reads explicit f64 sources `(x, y)` per pixel (`n = sources.len()`).
 #[target_feature(enable = "avx2")]
-pub(crate) unsafe fn vector_groups(
+pub(crate) unsafe fn source_groups(
     data: &[u8],
     height: usize,
     width: usize,
-    coordinates: Coordinates<'_>,
+    sources: &[[f64; 2]],
     out: &mut [u8],
     border: &mut [u16],
 ) -> (usize, usize) {
-    match coordinates {
-        Coordinates::Sources(sources) => {
-            let limit = _mm256_set1_pd(COORDINATE_LIMIT);
-            let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
-            let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
-            let half = _mm256_set1_pd(0.5);
-            // Lane order 0 2 1 3 | 4 6 5 7 after the unpacks, restored by one permute.
-            let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
-            let fixed = |v: __m256d| {
-                // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
-                // beyond i32 become i32::MIN and fail the interior test).
-                let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
-                let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
-                _mm256_cvttpd_epi32(q)
-            };
-            let group = |start: usize| {
-                // SAFETY: the blend loop asks only for whole groups within `sources`.
-                let src = sources.as_ptr().add(start).cast::<f64>();
-                // (x, y) pairs of pixels 0-1, 2-3, 4-5, 6-7.
-                let p01 = _mm256_loadu_pd(src);
-                let p23 = _mm256_loadu_pd(src.add(4));
-                let p45 = _mm256_loadu_pd(src.add(8));
-                let p67 = _mm256_loadu_pd(src.add(12));
-                let (xa, ya) = (_mm256_unpacklo_pd(p01, p23), _mm256_unpackhi_pd(p01, p23));
-                let (xb, yb) = (_mm256_unpacklo_pd(p45, p67), _mm256_unpackhi_pd(p45, p67));
-                let qx = _mm256_setr_m128i(fixed(xa), fixed(xb));
-                let qy = _mm256_setr_m128i(fixed(ya), fixed(yb));
-                let all = _mm256_set1_epi32(-1);
-                (
-                    _mm256_permutevar8x32_epi32(qx, order),
-                    _mm256_permutevar8x32_epi32(qy, order),
-                    all,
-                )
-            };
-            blend_groups(data, height, width, sources.len(), group, out, border)
-        }
-        Coordinates::Displaced { row, x_start, y } => {
-            debug_assert!(height <= DISPLACED_EXTENT && width <= DISPLACED_EXTENT);
-            let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
-            let half = _mm256_set1_ps(0.5);
-            let shift_limit = _mm256_set1_ps(DISPLACED_SHIFT_LIMIT);
-            let sign = _mm256_set1_ps(-0.0);
-            let lane_columns = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-            let row_q = _mm256_set1_epi32((y << WEIGHT_BITS) as i32);
-            // floor(2^11 (p + d) + 0.5) for an integer pixel coordinate p (given as p << 11)
-            // and a float32 shift d: with a = 2^11 d (exact), (p << 11) + floor(a) +
-            // [a - floor(a) >= 0.5], where the difference and the test are exact in f32. Within
-            // DISPLACED_EXTENT and DISPLACED_SHIFT_LIMIT the f64 path gives the exact value
-            // too (see there), so both agree. Lanes with |d| at or beyond the limit (or NaN) are
-            // flagged for the border path.
-            let fixed = |p: __m256i, d: __m256| {
-                let a = _mm256_mul_ps(d, scale);
-                let floor = _mm256_floor_ps(a);
-                let up = _mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_sub_ps(a, floor), half);
-                let q = _mm256_sub_epi32(
-                    _mm256_add_epi32(p, _mm256_cvttps_epi32(floor)),
-                    _mm256_castps_si256(up),
-                );
-                let ok = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_andnot_ps(sign, d), shift_limit);
-                (q, _mm256_castps_si256(ok))
-            };
-            let group = |start: usize| {
-                // SAFETY: the blend loop asks only for whole groups within `row`.
-                let d = row.as_ptr().add(start).cast::<f32>();
-                // dx dy of pixels 0-3 and 4-7; the even / odd floats are dx / dy of pixels
-                // 0 1 4 5 | 2 3 6 7, put in order by one 64-bit permute.
-                let (lo, hi) = (_mm256_loadu_ps(d), _mm256_loadu_ps(d.add(8)));
-                let order = |v: __m256| {
-                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)))
-                };
-                let dx = order(_mm256_shuffle_ps::<0b10_00_10_00>(lo, hi));
-                let dy = order(_mm256_shuffle_ps::<0b11_01_11_01>(lo, hi));
-                let columns =
-                    _mm256_add_epi32(_mm256_set1_epi32((x_start + start) as i32), lane_columns);
-                let (qx, x_ok) = fixed(_mm256_slli_epi32::<{ WEIGHT_BITS as i32 }>(columns), dx);
-                let (qy, y_ok) = fixed(row_q, dy);
-                (qx, qy, _mm256_and_si256(x_ok, y_ok))
-            };
-            blend_groups(data, height, width, row.len(), group, out, border)
-        }
-    }
+    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
+    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+    let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
+    let half = _mm256_set1_pd(0.5);
+    // Lane order 0 2 1 3 | 4 6 5 7 after the unpacks, restored by one permute.
+    let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
+    let fixed = |v: __m256d| {
+        // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
+        // beyond i32 become i32::MIN and fail the interior test).
+        let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+        let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
+        _mm256_cvttpd_epi32(q)
+    };
+    let group = |start: usize| {
+        // SAFETY: the blend loop asks only for whole groups within `sources`.
+        let src = sources.as_ptr().add(start).cast::<f64>();
+        // (x, y) pairs of pixels 0-1, 2-3, 4-5, 6-7.
+        let p01 = _mm256_loadu_pd(src);
+        let p23 = _mm256_loadu_pd(src.add(4));
+        let p45 = _mm256_loadu_pd(src.add(8));
+        let p67 = _mm256_loadu_pd(src.add(12));
+        let (xa, ya) = (_mm256_unpacklo_pd(p01, p23), _mm256_unpackhi_pd(p01, p23));
+        let (xb, yb) = (_mm256_unpacklo_pd(p45, p67), _mm256_unpackhi_pd(p45, p67));
+        let qx = _mm256_setr_m128i(fixed(xa), fixed(xb));
+        let qy = _mm256_setr_m128i(fixed(ya), fixed(yb));
+        let all = _mm256_set1_epi32(-1);
+        (
+            _mm256_permutevar8x32_epi32(qx, order),
+            _mm256_permutevar8x32_epi32(qy, order),
+            all,
+        )
+    };
+    blend_groups(data, height, width, sources.len(), group, out, border)
 }
 
-/// The body of [`vector_groups`] for `n` pixels whose fixed-point coordinates (x, y with
+/// This one reads pixels `(x_start + i, y)` displaced by the float32 shifts `row[i]`, of a
+/// field of at most [`DISPLACED_EXTENT`] rows and columns (`n = row.len()`); see
+/// [`DISPLACED_EXTENT`] for why its rounding equals the f64 path's.
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn displaced_groups(
+    data: &[u8],
+    height: usize,
+    width: usize,
+    row: &[[f32; 2]],
+    x_start: usize,
+    y: usize,
+    out: &mut [u8],
+    border: &mut [u16],
+) -> (usize, usize) {
+    debug_assert!(height <= DISPLACED_EXTENT && width <= DISPLACED_EXTENT);
+    let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
+    let half = _mm256_set1_ps(0.5);
+    let shift_limit = _mm256_set1_ps(DISPLACED_SHIFT_LIMIT);
+    let sign = _mm256_set1_ps(-0.0);
+    let lane_columns = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let row_q = _mm256_set1_epi32((y << WEIGHT_BITS) as i32);
+    // floor(2^11 (p + d) + 0.5) for an integer pixel coordinate p (given as p << 11)
+    // and a float32 shift d: with a = 2^11 d (exact), (p << 11) + floor(a) +
+    // [a - floor(a) >= 0.5], where the difference and the test are exact in f32. Within
+    // DISPLACED_EXTENT and DISPLACED_SHIFT_LIMIT the f64 path gives the exact value
+    // too (see there), so both agree. Lanes with |d| at or beyond the limit (or NaN) are
+    // flagged for the border path.
+    let fixed = |p: __m256i, d: __m256| {
+        let a = _mm256_mul_ps(d, scale);
+        let floor = _mm256_floor_ps(a);
+        let up = _mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_sub_ps(a, floor), half);
+        let q = _mm256_sub_epi32(
+            _mm256_add_epi32(p, _mm256_cvttps_epi32(floor)),
+            _mm256_castps_si256(up),
+        );
+        let ok = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_andnot_ps(sign, d), shift_limit);
+        (q, _mm256_castps_si256(ok))
+    };
+    let group = |start: usize| {
+        // SAFETY: the blend loop asks only for whole groups within `row`.
+        let d = row.as_ptr().add(start).cast::<f32>();
+        // dx dy of pixels 0-3 and 4-7; the even / odd floats are dx / dy of pixels
+        // 0 1 4 5 | 2 3 6 7, put in order by one 64-bit permute.
+        let (lo, hi) = (_mm256_loadu_ps(d), _mm256_loadu_ps(d.add(8)));
+        let order = |v: __m256| {
+            _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)))
+        };
+        let dx = order(_mm256_shuffle_ps::<0b10_00_10_00>(lo, hi));
+        let dy = order(_mm256_shuffle_ps::<0b11_01_11_01>(lo, hi));
+        let columns = _mm256_add_epi32(_mm256_set1_epi32((x_start + start) as i32), lane_columns);
+        let (qx, x_ok) = fixed(_mm256_slli_epi32::<{ WEIGHT_BITS as i32 }>(columns), dx);
+        let (qy, y_ok) = fixed(row_q, dy);
+        (qx, qy, _mm256_and_si256(x_ok, y_ok))
+    };
+    blend_groups(data, height, width, row.len(), group, out, border)
+}
+
+/// The body of [`source_groups`] and [`displaced_groups`] for `n` pixels whose fixed-point
+/// coordinates (x, y with
 /// [`WEIGHT_BITS`] fractional bits, in pixel order) and validity mask `group(start)` gives
 /// for the group of pixels `start..start + LANES`; invalid lanes take the border path.
 #[target_feature(enable = "avx2")]
