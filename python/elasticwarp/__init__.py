@@ -6,7 +6,11 @@ origin top-left. Images are H x W or H x W x C numpy arrays (uint8, uint16, floa
 * :class:`ElasticField` — the paper's random field, its image warp and landmark recovery;
   :func:`warp` does all three at once; :func:`peak_displacement` bounds one impulse.
 * :func:`rotate` — rotation with landmarks and bounding box.
-* :data:`BORDERS` / :data:`METHODS` — the accepted ``border`` and landmark ``method`` names.
+* :class:`Warp` — any chain of affine / rotate / crop / resize / elastic stages applied to
+  images, masks, points and boxes with ONE resampling (antialiased when it shrinks).
+* :func:`warp_batch` — :func:`warp` of many samples in one parallel call.
+* :data:`BORDERS` / :data:`METHODS` / :data:`INTERPOLATIONS` — the accepted ``border``,
+  landmark ``method`` and ``interpolation`` names.
 * :func:`set_num_threads` / :func:`get_num_threads` — worker threads of the kernels
   (1 = serial); results never depend on it. Forked children (DataLoader workers) get a fresh
   pool of their own.
@@ -20,9 +24,11 @@ from importlib import metadata
 
 from . import _core
 from . import _validation as _check
+from ._batch import warp_batch
 from ._field import ElasticField, WarpResult, peak_displacement, warp
 from ._rotate import RotateResult, rotate
-from ._validation import BORDERS, METHODS
+from ._validation import BORDERS, INTERPOLATIONS, METHODS
+from ._warp import ANTIALIAS_SHRINK, Warp
 
 #: Largest accepted thread count.
 MAX_THREADS = 1024
@@ -48,10 +54,13 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_core._reset_after_fork)
 
 __all__ = [
+    "ANTIALIAS_SHRINK",
     "BORDERS",
+    "INTERPOLATIONS",
     "METHODS",
     "ElasticField",
     "RotateResult",
+    "Warp",
     "WarpResult",
     "__version__",
     "get_num_threads",
@@ -59,4 +68,5 @@ __all__ = [
     "rotate",
     "set_num_threads",
     "warp",
+    "warp_batch",
 ]

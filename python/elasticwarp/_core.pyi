@@ -41,6 +41,63 @@ class Field:
         max_residual: float,
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]: ...
 
+class Chain:
+    """Immutable chain of affine and elastic stages on an H x W input."""
+
+    def __init__(self, height: int, width: int) -> None: ...
+    @property
+    def shape(self) -> tuple[int, int]: ...
+    @property
+    def input_shape(self) -> tuple[int, int]: ...
+    @property
+    def n_stages(self) -> int: ...
+    def forward_matrices(self) -> list[npt.NDArray[np.float64] | None]: ...
+    def affine(self, matrix: list[float], out_shape: tuple[int, int] | None) -> Chain: ...
+    def rotate(
+        self, angle_deg: float, center: tuple[float, float] | None, expand: bool
+    ) -> Chain: ...
+    def crop(self, x: float, y: float, width: int, height: int) -> Chain: ...
+    def resize(self, height: int, width: int) -> Chain: ...
+    def elastic(self, field: Field) -> Chain: ...
+    def apply_image(
+        self,
+        image: np.ndarray,
+        border: str,
+        fill: list[float],
+        interpolation: str,
+        antialias: bool,
+    ) -> np.ndarray: ...
+    def apply_points(
+        self,
+        points: npt.NDArray[np.float64],
+        visible: npt.NDArray[np.bool_] | None,
+        method: str,
+        n_candidates: int,
+        max_residual: float,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]: ...
+    def apply_boxes(
+        self, boxes: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]: ...
+    def source_map(self) -> npt.NDArray[np.float64]: ...
+
+ANTIALIAS_SHRINK: float
+
+def warp_batch(
+    images: list[np.ndarray],
+    landmarks: list[npt.NDArray[np.float64] | None],
+    visible: list[npt.NDArray[np.bool_] | None],
+    seeds: list[int],
+    fills: list[list[float]],
+    n_points: int,
+    alpha: float,
+    sigma: float,
+    border: str,
+    method: str,
+    n_candidates: int,
+    max_residual: float,
+) -> list[
+    tuple[np.ndarray, npt.NDArray[np.float64] | None, npt.NDArray[np.bool_] | None, Field]
+]: ...
 def rotate_image(
     image: np.ndarray,
     landmarks: npt.NDArray[np.float64] | None,

@@ -12,6 +12,7 @@ import numpy as np
 IMAGE_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
 BORDERS = ("constant", "replicate", "reflect")
 METHODS = ("exact", "paper")
+INTERPOLATIONS = ("bilinear", "nearest")
 SEED_BITS = 63
 MAX_SEED = 2**64 - 1
 MAX_CANDIDATES = 2**24
@@ -122,7 +123,10 @@ def fill(value: object, channels: int) -> list[float]:
 
 
 def _real_array(value: object, name: str) -> np.ndarray:
-    array = np.asarray(value)
+    try:
+        array = np.asarray(value)
+    except ValueError as error:  # a ragged nested sequence
+        raise ValueError(f"{name} must be a rectangular array of numbers: {error}") from None
     if array.dtype.kind not in "iuf":
         raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}")
     return array
@@ -139,18 +143,25 @@ def points(value: object, name: str, *, finite: bool) -> np.ndarray:
     return array
 
 
-def visibility(value: object, count: int) -> np.ndarray | None:
+def visibility(value: object, count: int, name: str = "visible") -> np.ndarray | None:
     """A (K,) bool array; None (all visible) is passed through."""
     if value is None:
         return None
-    array = np.asarray(value)
+    array = _real_or_bool_array(value, name)
     if array.dtype != np.bool_:
         if array.dtype.kind not in "iu" or not np.isin(array, (0, 1)).all():
-            raise TypeError(f"visible must be bool (or 0/1 integers), got dtype {array.dtype}")
+            raise TypeError(f"{name} must be bool (or 0/1 integers), got dtype {array.dtype}")
         array = array.astype(bool)
     if array.shape != (count,):
-        raise ValueError(f"visible must have shape ({count},) like landmarks, got {array.shape}")
+        raise ValueError(f"{name} must have shape ({count},) like its points, got {array.shape}")
     return np.ascontiguousarray(array)
+
+
+def _real_or_bool_array(value: object, name: str) -> np.ndarray:
+    try:
+        return np.asarray(value)
+    except ValueError as error:  # a ragged nested sequence
+        raise ValueError(f"{name} must be a rectangular array: {error}") from None
 
 
 def plane(value: object, name: str) -> np.ndarray:
@@ -163,3 +174,43 @@ def plane(value: object, name: str) -> np.ndarray:
     if not np.isfinite(copy).all():
         raise ValueError(f"{name} must be finite (in float32)")
     return copy
+
+
+def boolean(value: object, name: str) -> bool:
+    """A bool (numpy bools too)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {_describe(value)}")
+    return bool(value)
+
+
+def shape(value: object, name: str) -> tuple[int, int]:
+    """A pair (height, width) of ints >= 1."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
+        raise TypeError(f"{name} must be a pair (height, width) of ints, got {_describe(value)}")
+    return (integer(value[0], f"{name}[0]", 1), integer(value[1], f"{name}[1]", 1))
+
+
+def pair(value: object, name: str) -> tuple[float, float]:
+    """A pair (x, y) of finite reals."""
+    if isinstance(value, (str, bytes)) or np.ndim(value) != 1 or len(value) != 2:
+        raise ValueError(f"{name} must be a pair (x, y), got {_describe(value)}")
+    return (real(value[0], name), real(value[1], name))
+
+
+def matrix(value: object, name: str = "matrix") -> np.ndarray:
+    """A finite 2 x 3 real matrix as float64."""
+    array = _real_array(value, name)
+    if array.shape != (2, 3):
+        raise ValueError(f"{name} must have shape (2, 3) (a forward affine map), got {array.shape}")
+    array = np.array(array, dtype=np.float64)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite, got {array.tolist()}")
+    return array
+
+
+def boxes(value: object, name: str = "boxes") -> np.ndarray:
+    """An (N, 4) real array as float64 C-contiguous (x1, y1, x2, y2 per row)."""
+    array = _real_array(value, name)
+    if array.ndim != 2 or array.shape[1] != 4:
+        raise ValueError(f"{name} must have shape (N, 4) as (x1, y1, x2, y2), got {array.shape}")
+    return np.ascontiguousarray(array, dtype=np.float64)

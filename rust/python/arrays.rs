@@ -5,7 +5,8 @@ use std::borrow::Cow;
 use elasticwarp_core::{Executor, Image, Result, Sample};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{
-    Element, IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
+    Element, IntoPyArray, PyArray2, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -88,6 +89,14 @@ pub fn new_array<'py, T: Element>(
     data: Vec<T>,
 ) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
     let array = ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// A new (n, 2) float64 array of `rows`.
+pub fn array2<'py>(py: Python<'py>, rows: &[[f64; 2]]) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+    let array = numpy::ndarray::Array2::from_shape_vec((rows.len(), 2), flat)
         .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))?;
     Ok(array.into_pyarray(py))
 }

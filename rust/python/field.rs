@@ -1,5 +1,7 @@
 //! `_core.Field`: an immutable displacement field with its warps.
 
+use std::sync::Arc;
+
 use elasticwarp_core::landmarks::recover_landmarks;
 use elasticwarp_core::remap::warp_image;
 use elasticwarp_core::rng::sample_impulses;
@@ -11,25 +13,22 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{contiguous, extract_image, image_kernel, new_array, rows2, AnyImage, Pixel};
+use crate::arrays::{
+    array2, contiguous, extract_image, image_kernel, new_array, rows2, AnyImage, Pixel,
+};
 use crate::errors::{detached, to_py};
 
 /// Output landmarks (K, 2) and their visibility (K,).
-type Recovered<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>);
+pub type Recovered<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>);
 
 /// A displacement field (dx, dy) in pixels on an H x W grid, with its impulses when it was
 /// built from them. Immutable.
 #[pyclass(frozen, module = "elasticwarp._core", name = "Field")]
 pub struct PyField {
-    field: DisplacementField,
-    impulses: Impulses,
-}
-
-fn array2<'py>(py: Python<'py>, rows: &[[f64; 2]]) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let flat: Vec<f64> = rows.iter().flatten().copied().collect();
-    let array = numpy::ndarray::Array2::from_shape_vec((rows.len(), 2), flat)
-        .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))?;
-    Ok(array.into_pyarray(py))
+    /// Shared with the chains that use it.
+    pub field: Arc<DisplacementField>,
+    /// Empty for a field from arrays.
+    pub impulses: Impulses,
 }
 
 fn plane<'py>(
@@ -71,7 +70,10 @@ impl PyField {
             let field = DisplacementField::from_impulses(
                 height, width, &impulses, alpha, sigma, &executor,
             )?;
-            Ok(PyField { field, impulses })
+            Ok(PyField {
+                field: Arc::new(field),
+                impulses,
+            })
         })
     }
 
@@ -95,7 +97,10 @@ impl PyField {
             let field = DisplacementField::from_impulses(
                 height, width, &impulses, alpha, sigma, &executor,
             )?;
-            Ok(PyField { field, impulses })
+            Ok(PyField {
+                field: Arc::new(field),
+                impulses,
+            })
         })
     }
 
@@ -116,7 +121,7 @@ impl PyField {
         )
         .map_err(to_py)?;
         Ok(PyField {
-            field,
+            field: Arc::new(field),
             impulses: Impulses::default(),
         })
     }

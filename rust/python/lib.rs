@@ -3,6 +3,8 @@
 //! `python/elasticwarp/__init__.py`.
 
 mod arrays;
+mod batch;
+mod chain;
 mod errors;
 mod field;
 mod rotate;
@@ -13,6 +15,12 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<field::PyField>()?;
+    m.add_class::<chain::PyChain>()?;
+    m.add(
+        "ANTIALIAS_SHRINK",
+        elasticwarp_core::chain::antialias::ANTIALIAS_SHRINK,
+    )?;
+    m.add_function(wrap_pyfunction!(batch::warp_batch, m)?)?;
     m.add_function(wrap_pyfunction!(rotate::rotate_image, m)?)?;
     m.add_function(wrap_pyfunction!(threads::set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(threads::get_num_threads, m)?)?;

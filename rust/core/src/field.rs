@@ -14,6 +14,9 @@ pub const MAX_IMPULSES: usize = 1 << 20;
 const REGISTER_COLUMNS: usize = 16;
 /// Pixels scanned side by side when checking a field.
 const SCAN_LANES: usize = 8;
+/// Estimated single-thread time (ns) of one impulse's term at one pixel (for
+/// [`Executor::for_each_row`]'s choice of serial or parallel).
+const NS_PER_TERM: f64 = 0.4;
 /// Largest accepted image (pixels), so that pixel indices fit in `u32`.
 pub const MAX_PIXELS: usize = (u32::MAX as usize) / 2;
 
@@ -188,7 +191,8 @@ impl DisplacementField {
             }
         }
         let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
-        executor.for_each_row(&mut d, width, |y, row| {
+        let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
+        executor.for_each_row(&mut d, width, work_ns, |y, row| {
             // Row factors norm * exp(-(y - s_y)^2 / (2 sigma^2)) times (u, v), per impulse.
             let weights: Vec<(usize, f64, f64)> = impulses
                 .points
@@ -353,7 +357,7 @@ mod tests {
         let imp = crate::rng::sample_impulses(300, 200, 7, 40.0, 9).unwrap();
         let a =
             DisplacementField::from_impulses(300, 200, &imp, 40.0, 8.0, &Executor::Serial).unwrap();
-        let pool = Executor::with_threads(4).unwrap();
+        let pool = Executor::with_threads(4).unwrap().with_min_work(0.0);
         let b = DisplacementField::from_impulses(300, 200, &imp, 40.0, 8.0, &pool).unwrap();
         assert_eq!(a, b);
     }

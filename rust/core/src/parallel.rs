@@ -17,9 +17,13 @@ use crate::error::{Error, Result};
 /// Largest accepted thread count.
 pub const MAX_THREADS: usize = 1024;
 
-/// Below this many output pixels a kernel runs serially even with a pool (the fan-out would
-/// cost more than it saves). Results do not depend on it.
-pub const MIN_PIXELS_FOR_PARALLEL: usize = 1 << 14;
+/// Estimated single-thread time (ns) below which a job runs in the calling thread even when a
+/// pool is configured. Handing a job to the pool wakes its sleeping workers and joins them:
+/// tens of microseconds on an idle machine, up to milliseconds on a loaded one (a woken worker
+/// waits for a core), while two workers save at most half the job. Each kernel estimates its
+/// work from its size (see the `NS_PER_*` constants beside the kernels); results never depend
+/// on the choice.
+pub const MIN_PARALLEL_NS: f64 = 1.0e6;
 
 struct Slot {
     threads: usize,
@@ -88,8 +92,14 @@ pub fn reset_after_fork() {
 pub enum Executor {
     /// In the calling thread.
     Serial,
-    /// On a dedicated pool.
-    Pool(Arc<rayon::ThreadPool>),
+    /// On a dedicated pool, for jobs of at least `min_work_ns` estimated single-thread time
+    /// (smaller ones run in the calling thread).
+    Pool {
+        /// The workers.
+        pool: Arc<rayon::ThreadPool>,
+        /// [`MIN_PARALLEL_NS`] unless changed with [`Executor::with_min_work`].
+        min_work_ns: f64,
+    },
 }
 
 impl Executor {
@@ -107,14 +117,29 @@ impl Executor {
         let pid = std::process::id();
         if let Some((owner, pool)) = &guard.pool {
             if *owner == pid {
-                return Ok(Executor::Pool(Arc::clone(pool)));
+                return Ok(Executor::pool(Arc::clone(pool)));
             }
         }
         let old = guard.pool.take();
         abandon(old);
         let pool = Arc::new(build_pool(threads)?);
         guard.pool = Some((pid, Arc::clone(&pool)));
-        Ok(Executor::Pool(pool))
+        Ok(Executor::pool(pool))
+    }
+
+    fn pool(pool: Arc<rayon::ThreadPool>) -> Self {
+        Executor::Pool {
+            pool,
+            min_work_ns: MIN_PARALLEL_NS,
+        }
+    }
+
+    /// The same workers with another threshold (tests use 0 to run every job in parallel).
+    pub fn with_min_work(self, min_work_ns: f64) -> Self {
+        match self {
+            Executor::Serial => Executor::Serial,
+            Executor::Pool { pool, .. } => Executor::Pool { pool, min_work_ns },
+        }
     }
 
     /// A private pool of `threads` workers (tests, embedding).
@@ -122,13 +147,23 @@ impl Executor {
         if threads <= 1 {
             Ok(Executor::Serial)
         } else {
-            Ok(Executor::Pool(Arc::new(build_pool(threads)?)))
+            Ok(Executor::pool(Arc::new(build_pool(threads)?)))
+        }
+    }
+
+    /// Whether a job of `work_ns` estimated single-thread nanoseconds goes to the pool.
+    pub fn parallel_for(&self, work_ns: f64) -> bool {
+        match self {
+            Executor::Serial => false,
+            Executor::Pool { min_work_ns, .. } => work_ns >= *min_work_ns,
         }
     }
 
     /// Calls `work(row, chunk)` for every `row_len`-long chunk of `out`; rows are independent,
-    /// so the result is the same serially and in parallel.
-    pub fn for_each_row<T, F>(&self, out: &mut [T], row_len: usize, work: F)
+    /// so the result is the same serially and in parallel. `work_ns` is the job's estimated
+    /// single-thread time: below the threshold ([`MIN_PARALLEL_NS`]) it runs in the calling
+    /// thread.
+    pub fn for_each_row<T, F>(&self, out: &mut [T], row_len: usize, work_ns: f64, work: F)
     where
         T: Send,
         F: Fn(usize, &mut [T]) + Sync + Send,
@@ -137,7 +172,7 @@ impl Executor {
             return;
         }
         match self {
-            Executor::Pool(pool) if out.len() >= MIN_PIXELS_FOR_PARALLEL => pool.install(|| {
+            Executor::Pool { pool, .. } if self.parallel_for(work_ns) => pool.install(|| {
                 out.par_chunks_mut(row_len)
                     .enumerate()
                     .for_each(|(row, chunk)| work(row, chunk))
@@ -149,15 +184,48 @@ impl Executor {
         }
     }
 
-    /// Maps `items` through `work`, keeping the order.
-    pub fn map<I, O, F>(&self, items: &[I], work: F) -> Vec<O>
+    /// [`Self::for_each_row`] with a scratch value per worker: `work(scratch, row, chunk)`,
+    /// `scratch` made by `init` once per worker (rows must not depend on what earlier rows
+    /// left in it).
+    pub fn for_each_row_with<T, S, I, F>(
+        &self,
+        out: &mut [T],
+        row_len: usize,
+        work_ns: f64,
+        init: I,
+        work: F,
+    ) where
+        T: Send,
+        I: Fn() -> S + Sync + Send,
+        F: Fn(&mut S, usize, &mut [T]) + Sync + Send,
+    {
+        if row_len == 0 {
+            return;
+        }
+        match self {
+            Executor::Pool { pool, .. } if self.parallel_for(work_ns) => pool.install(|| {
+                out.par_chunks_mut(row_len)
+                    .enumerate()
+                    .for_each_init(&init, |scratch, (row, chunk)| work(scratch, row, chunk))
+            }),
+            _ => {
+                let mut scratch = init();
+                out.chunks_mut(row_len)
+                    .enumerate()
+                    .for_each(|(row, chunk)| work(&mut scratch, row, chunk))
+            }
+        }
+    }
+
+    /// Maps `items` through `work`, keeping the order; `work_ns` as in [`Self::for_each_row`].
+    pub fn map<I, O, F>(&self, items: &[I], work_ns: f64, work: F) -> Vec<O>
     where
         I: Sync,
         O: Send,
         F: Fn(&I) -> O + Sync + Send,
     {
         match self {
-            Executor::Pool(pool) if items.len() > 1 => {
+            Executor::Pool { pool, .. } if items.len() > 1 && self.parallel_for(work_ns) => {
                 pool.install(|| items.par_iter().map(&work).collect())
             }
             _ => items.iter().map(work).collect(),
@@ -179,15 +247,30 @@ mod tests {
 
     #[test]
     fn rows_are_visited_once_in_both_modes() {
-        for executor in [Executor::Serial, Executor::with_threads(3).unwrap()] {
-            let mut out = vec![0usize; MIN_PIXELS_FOR_PARALLEL * 2];
-            executor.for_each_row(&mut out, 64, |row, chunk| {
+        for (executor, work_ns) in [
+            (Executor::Serial, MIN_PARALLEL_NS),
+            (Executor::with_threads(3).unwrap(), 0.0),
+            (Executor::with_threads(3).unwrap().with_min_work(0.0), 0.0),
+        ] {
+            let mut out = vec![0usize; 1 << 15];
+            executor.for_each_row(&mut out, 64, work_ns, |row, chunk| {
                 for (i, v) in chunk.iter_mut().enumerate() {
                     *v += row * 64 + i;
                 }
             });
             assert!(out.iter().enumerate().all(|(i, &v)| v == i));
+            let items: Vec<usize> = (0..100).collect();
+            let doubled = executor.map(&items, work_ns, |&i| 2 * i);
+            assert!(doubled.iter().enumerate().all(|(i, &v)| v == 2 * i));
         }
+    }
+
+    #[test]
+    fn small_jobs_stay_serial() {
+        let pool = Executor::with_threads(2).unwrap();
+        assert!(!pool.parallel_for(MIN_PARALLEL_NS / 2.0));
+        assert!(pool.parallel_for(MIN_PARALLEL_NS));
+        assert!(!Executor::Serial.parallel_for(1e12));
     }
 
     #[test]

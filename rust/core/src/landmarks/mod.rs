@@ -12,6 +12,9 @@ use crate::parallel::Executor;
 
 /// Largest accepted candidate count of the paper's method.
 pub const MAX_CANDIDATES: usize = 1 << 24;
+/// Estimated single-thread time (ns) of one landmark's recovery (for [`Executor::map`]'s
+/// choice of serial or parallel).
+const NS_PER_LANDMARK: f64 = 10_000.0;
 /// Extra search reach (pixels) beyond `bound + max_residual` for the exact solver.
 const SEARCH_MARGIN: f64 = 1.0;
 
@@ -95,7 +98,8 @@ pub fn recover_landmarks(
         .collect();
     let (w, h) = ((field.width() - 1) as f64, (field.height() - 1) as f64);
     let tiles = exact::TileBounds::new(field);
-    Ok(executor.map(&items, |&(target, was_visible)| {
+    let work_ns = items.len() as f64 * NS_PER_LANDMARK;
+    Ok(executor.map(&items, work_ns, |&(target, was_visible)| {
         if !(target[0].is_finite() && target[1].is_finite()) {
             return Recovered {
                 point: [f64::NAN, f64::NAN],
@@ -155,7 +159,7 @@ mod tests {
             .map(|k| [k as f64 * 4.1, 79.0 - k as f64 * 3.3])
             .collect();
         let vis = vec![true; marks.len()];
-        let pool = Executor::with_threads(3).unwrap();
+        let pool = Executor::with_threads(3).unwrap().with_min_work(0.0);
         for method in [Method::Exact, Method::parse("paper", 50).unwrap()] {
             let a = recover_landmarks(&field, &marks, &vis, method, 1.0, &Executor::Serial);
             let b = recover_landmarks(&field, &marks, &vis, method, 1.0, &pool);

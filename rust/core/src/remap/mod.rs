@@ -18,7 +18,7 @@
 mod avx2;
 mod pixel;
 
-pub use pixel::{Accumulator, Sample};
+pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
 
 use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
@@ -27,7 +27,11 @@ use crate::field::DisplacementField;
 use crate::parallel::Executor;
 
 /// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
-const CHUNK: usize = 256;
+pub(crate) const CHUNK: usize = 256;
+/// Estimated single-thread time (ns) per output value (pixel x channel) of the AVX2 kernel
+/// and of the portable one (for [`Executor::for_each_row`]'s choice of serial or parallel).
+const VECTOR_NS_PER_VALUE: f64 = 1.0;
+const PORTABLE_NS_PER_VALUE: f64 = 4.0;
 
 /// How taps outside the image are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -169,6 +173,10 @@ impl<'a, T: Sample> Image<'a, T> {
     pub fn channels(&self) -> usize {
         self.channels
     }
+    /// The values, row-major.
+    pub fn data(&self) -> &'a [T] {
+        self.data
+    }
 }
 
 /// Checks a fill value (one number, or one per channel) against the image and the dtype and
@@ -259,6 +267,33 @@ impl SourceMap for ElasticMap<'_> {
     }
 }
 
+/// Explicit sources per output pixel, row-major, `width` per row (a source map computed
+/// beforehand; runs are handed to the kernels as slices of it).
+pub struct TableMap<'a> {
+    /// Output columns.
+    pub width: usize,
+    /// `(x, y)` per output pixel.
+    pub sources: &'a [[f64; 2]],
+}
+
+impl SourceMap for TableMap<'_> {
+    #[inline]
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        self.sources[y * self.width + x]
+    }
+    #[inline]
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        let start = y * self.width + x_start;
+        kernel(Coordinates::Sources(&self.sources[start..start + n]))
+    }
+}
+
 /// `A (x, y, 1)` for a 2 x 3 affine matrix (row-major).
 pub struct AffineMap(pub [f64; 6]);
 
@@ -273,7 +308,7 @@ impl SourceMap for AffineMap {
 
 /// Index of tap `i` (any integer) inside `0..n`, or `None` for a constant border.
 #[inline]
-fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
+pub(crate) fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
     let last = n as i64 - 1;
     if (0..=last).contains(&i) {
         return Some(i as usize);
@@ -395,7 +430,13 @@ pub fn remap<T: Sample, M: SourceMap>(
         executor: &Executor,
     ) {
         let channels = if C == 0 { sampler.image.channels } else { C };
-        executor.for_each_row(out, out_width * channels, |y, row| {
+        let per_value = if sampler.image.vector {
+            VECTOR_NS_PER_VALUE
+        } else {
+            PORTABLE_NS_PER_VALUE
+        };
+        let work_ns = out.len() as f64 * per_value;
+        executor.for_each_row(out, out_width * channels, work_ns, |y, row| {
             // A local copy keeps the image's pointer and sizes in registers.
             let sampler = *sampler;
             let mut border = [0u16; CHUNK];
@@ -422,6 +463,79 @@ pub fn remap<T: Sample, M: SourceMap>(
         4 => run::<T, M, 4>(&sampler, &mut out, out_width, map, executor),
         _ => run::<T, M, 0>(&sampler, &mut out, out_width, map, executor),
     }
+    Ok(out)
+}
+
+/// How a source coordinate between pixel centres is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Interpolation {
+    /// The bilinear blend of the four surrounding pixels ([`remap`]).
+    Bilinear,
+    /// The nearest pixel, `floor(x + 0.5)` per axis ([`remap_nearest`]): the output holds only
+    /// input values (and the fill), as label maps and masks need.
+    Nearest,
+}
+
+impl Interpolation {
+    /// Parses "bilinear" or "nearest".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "bilinear" => Ok(Interpolation::Bilinear),
+            "nearest" => Ok(Interpolation::Nearest),
+            other => Err(Error::invalid(
+                "interpolation",
+                format!("must be one of 'bilinear', 'nearest', got {other:?}"),
+            )),
+        }
+    }
+}
+
+/// Estimated single-thread time (ns) per output value of [`remap_nearest`].
+const NEAREST_NS_PER_VALUE: f64 = 2.0;
+
+/// [`remap`] with nearest-neighbour sampling: output pixel p copies the pixel nearest to
+/// `source(p)` (`floor(x + 0.5)`, `floor(y + 0.5)`); outside the image the border mode picks
+/// the pixel (`Constant`: the fill value, with no blending).
+pub fn remap_nearest<T: Sample, M: SourceMap>(
+    image: Image<'_, T>,
+    out_height: usize,
+    out_width: usize,
+    map: &M,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    crate::field::check_size(out_height, out_width)?;
+    let channels = image.channels;
+    let fill: Vec<T> = expand_fill::<T>(fill, channels)?
+        .into_iter()
+        .map(|v| T::narrow(T::Acc::from_f64(v)))
+        .collect();
+    let len = out_height
+        .checked_mul(out_width)
+        .and_then(|n| n.checked_mul(channels))
+        .ok_or_else(|| Error::invalid("image", "output too large"))?;
+    let mut out = try_filled(len, fill[0], "output image")?;
+    let work_ns = len as f64 * NEAREST_NS_PER_VALUE;
+    let (width, height) = (image.width, image.height);
+    let nearest = |v: f64| pixel::floor_i64(clamp_coordinate(v) + 0.5);
+    executor.for_each_row(&mut out, out_width * channels, work_ns, |y, row| {
+        for (x, pixel) in row.chunks_exact_mut(channels).enumerate() {
+            let [sx, sy] = map.source(x, y);
+            let tap = border_index(nearest(sx), width, border).zip(border_index(
+                nearest(sy),
+                height,
+                border,
+            ));
+            match tap {
+                Some((tx, ty)) => {
+                    let start = (ty * width + tx) * channels;
+                    pixel.copy_from_slice(&image.data[start..start + channels]);
+                }
+                None => pixel.copy_from_slice(&fill),
+            }
+        }
+    });
     Ok(out)
 }
 
@@ -596,18 +710,6 @@ mod tests {
         assert!(worst < 0.63, "worst deviation {worst}");
     }
 
-    /// Explicit source coordinates per output pixel (row-major, `width` per row).
-    struct TableMap {
-        width: usize,
-        table: Vec<[f64; 2]>,
-    }
-
-    impl SourceMap for TableMap {
-        fn source(&self, x: usize, y: usize) -> [f64; 2] {
-            self.table[y * self.width + x]
-        }
-    }
-
     #[test]
     fn vector_kernel_is_bit_identical_to_the_portable_one() {
         let (h, w, c) = (37, 53, 3);
@@ -635,7 +737,7 @@ mod tests {
             .collect();
         let map = TableMap {
             width: out_w,
-            table,
+            sources: &table,
         };
         let mut image = Image::new(&data, h, w, c).unwrap();
         for border in [Border::Constant, Border::Replicate, Border::Reflect] {
@@ -706,7 +808,7 @@ mod tests {
             DisplacementField::from_impulses(h, w, &imp, 60.0, 10.0, &Executor::Serial).unwrap();
         let img = Image::new(&data, h, w, c).unwrap();
         let a = warp_image(img, &field, Border::Reflect, &[0.0], &Executor::Serial).unwrap();
-        let pool = Executor::with_threads(4).unwrap();
+        let pool = Executor::with_threads(4).unwrap().with_min_work(0.0);
         let b = warp_image(img, &field, Border::Reflect, &[0.0], &pool).unwrap();
         assert_eq!(a, b);
     }

@@ -1,7 +1,7 @@
 //! Pixel arithmetic of the remap kernels: the sample types, their interpolation arithmetic
 //! and the fixed-point format of the uint8 kernel (shared with its AVX2 version).
 
-use std::ops::{Add, Mul, Sub};
+use std::ops::{Add, AddAssign, Mul, Sub};
 
 /// Source coordinates are clamped to +-this before flooring (far outside any image; the
 /// uint8 kernel's fixed-point coordinates stay exact in f64 and i64).
@@ -46,6 +46,53 @@ impl Accumulator for f64 {
     }
 }
 
+/// An exact sum of samples (the box sums of the antialiasing prefilter).
+pub trait BoxSum: Copy + Default + Send + Sync + AddAssign {
+    /// The sum as f64.
+    fn to_f64(self) -> f64;
+}
+
+impl BoxSum for u32 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl BoxSum for u64 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl BoxSum for f64 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// A box size `n` as the prefilter divides its sums by it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Divisor {
+    /// `1 / n`.
+    pub inverse: f64,
+    /// `1 / n` in float32 (the uint8 path).
+    pub inverse32: f32,
+}
+
+impl Divisor {
+    /// The divisor of a box of `n >= 1` samples.
+    pub fn new(n: usize) -> Self {
+        let n = n.max(1) as f64;
+        Divisor {
+            inverse: 1.0 / n,
+            inverse32: (1.0 / n) as f32,
+        }
+    }
+}
+
 /// A pixel component type.
 pub trait Sample: Copy + Send + Sync + 'static {
     /// Smallest representable value (as f64).
@@ -70,6 +117,16 @@ pub trait Sample: Copy + Send + Sync + 'static {
     /// Bilinear blend of the taps top-left, top-right, bottom-left, bottom-right at the
     /// fractional offsets (fx, fy) from the top-left one.
     fn blend(fx: Self::Frac, fy: Self::Frac, t00: Self, t10: Self, t01: Self, t11: Self) -> Self;
+    /// Box sums: u32 for uint8 (exact for boxes up to 2^22 samples), u64 for uint16, f64 for
+    /// floats.
+    type Sum: BoxSum;
+    /// The sample as a sum term.
+    fn to_sum(self) -> Self::Sum;
+    /// A fill value (already checked against the dtype's range) as a sum term, rounded to the
+    /// dtype's precision.
+    fn sum_of_fill(value: f64) -> Self::Sum;
+    /// The mean `total / n` as a sample (rounded to nearest and clamped for integers).
+    fn from_sum(total: Self::Sum, n: &Divisor) -> Self;
     /// The values as bytes when `Self` is `u8` (the type the vector kernel serves), else None.
     #[inline(always)]
     fn bytes(_values: &[Self]) -> Option<&[u8]> {
@@ -157,6 +214,20 @@ macro_rules! round_to {
 }
 
 impl Sample for u8 {
+    type Sum = u32;
+    #[inline(always)]
+    fn to_sum(self) -> u32 {
+        self as u32
+    }
+    fn sum_of_fill(value: f64) -> u32 {
+        round_to!(u8, value) as u32
+    }
+    #[inline(always)]
+    fn from_sum(total: u32, n: &Divisor) -> Self {
+        // In float32 (eight lanes): boxes of at most 2^22 samples keep total < 2^31, and the
+        // mean is off by at most 255 * 2^-23 before rounding.
+        round_to!(u8, total as i32 as f32 * n.inverse32)
+    }
     const MIN: f64 = 0.0;
     const MAX: f64 = u8::MAX as f64;
     type Acc = f32;
@@ -219,6 +290,18 @@ macro_rules! float_kernel {
 }
 
 impl Sample for u16 {
+    type Sum = u64;
+    #[inline(always)]
+    fn to_sum(self) -> u64 {
+        self as u64
+    }
+    fn sum_of_fill(value: f64) -> u64 {
+        round_to!(u16, value) as u64
+    }
+    #[inline(always)]
+    fn from_sum(total: u64, n: &Divisor) -> Self {
+        round_to!(u16, total as f64 * n.inverse)
+    }
     const MIN: f64 = 0.0;
     const MAX: f64 = u16::MAX as f64;
     type Acc = f32;
@@ -234,6 +317,18 @@ impl Sample for u16 {
 }
 
 impl Sample for f32 {
+    type Sum = f64;
+    #[inline(always)]
+    fn to_sum(self) -> f64 {
+        self as f64
+    }
+    fn sum_of_fill(value: f64) -> f64 {
+        value as f32 as f64
+    }
+    #[inline(always)]
+    fn from_sum(total: f64, n: &Divisor) -> Self {
+        (total * n.inverse) as f32
+    }
     const MIN: f64 = f32::MIN as f64;
     const MAX: f64 = f32::MAX as f64;
     type Acc = f32;
@@ -249,6 +344,18 @@ impl Sample for f32 {
 }
 
 impl Sample for f64 {
+    type Sum = f64;
+    #[inline(always)]
+    fn to_sum(self) -> f64 {
+        self
+    }
+    fn sum_of_fill(value: f64) -> f64 {
+        value
+    }
+    #[inline(always)]
+    fn from_sum(total: f64, n: &Divisor) -> Self {
+        total * n.inverse
+    }
     const MIN: f64 = f64::MIN;
     const MAX: f64 = f64::MAX;
     type Acc = f64;

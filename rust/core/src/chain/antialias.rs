@@ -1,0 +1,478 @@
+//! The antialiasing prefilter of a shrinking chain (SPEC §3.1): box (area) reduction of the
+//! input region the chain reads, to within 2x of the output scale, then the single resample.
+//!
+//! The chain's shrink per input axis is `s` input pixels per output pixel ([`ComposedMap::scale`],
+//! the affine stages' Jacobian). Above [`ANTIALIAS_SHRINK`] the input is reduced by the integer
+//! factor `k = floor(s)` per axis (the remaining shrink `s / k` lies in [1, 2)): reduced pixel
+//! `j` is the mean of input pixels `origin + j k .. origin + j k + k - 1`, its centre at
+//! `origin + j k + (k - 1) / 2`. Only the region the chain reads (its source bounds, plus a
+//! block of margin on each side, clipped to the image plus two blocks) is reduced; pixels of a
+//! block outside the image are read through the border mode, so the reduced image is the
+//! prefiltered bordered image and is sampled with the same border and fill. Blocks are aligned
+//! to multiples of `k` in input coordinates, whatever the region.
+
+use crate::error::{try_filled, Result};
+use crate::parallel::Executor;
+use multiversion::multiversion;
+
+use crate::remap::{border_index, expand_fill, Border, BoxSum, Divisor, Image, Sample};
+
+use super::apply_affine;
+#[cfg(doc)]
+use super::map::ComposedMap;
+
+/// Shrink (input pixels per output pixel along an input axis) above which a chain is
+/// prefiltered.
+pub const ANTIALIAS_SHRINK: f64 = 2.0;
+/// Largest reduction factor per axis (keeps uint8 box sums below 2^31).
+pub const MAX_FACTOR: usize = 2048;
+/// Estimated single-thread time (ns) per input value read by the reduction.
+const NS_PER_VALUE: f64 = 0.5;
+
+/// A box reduction of part of an image: factors, the input position of the first block and
+/// the reduced shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Block width and height `[kx, ky]` (input pixels).
+    factors: [usize; 2],
+    /// Input column and row of the first block's first pixel.
+    origin: [i64; 2],
+    /// Reduced columns and rows.
+    counts: [usize; 2],
+    /// Per reduced row, the reduced columns `[start, end)` the resample can read (the others
+    /// are left 0 and never read).
+    spans: Vec<(usize, usize)>,
+}
+
+/// Output pixels per run whose sources' bounding box marks the reduced pixels the resample
+/// reads (the spans of [`Plan`]).
+const BOX_RUN: usize = 32;
+
+/// Whether a chain of this shrink (see [`ComposedMap::scale`]) is prefiltered.
+pub fn needs_prefilter(scale: [f64; 2]) -> bool {
+    scale[0] > ANTIALIAS_SHRINK || scale[1] > ANTIALIAS_SHRINK
+}
+
+/// `[x_min, x_max, y_min, y_max]` of the non-NaN coordinates of `points` (infinities when
+/// none), in lanes so that it vectorises.
+fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
+    const LANES: usize = 4;
+    let mut lo = [[f64::INFINITY; 2]; LANES];
+    let mut hi = [[f64::NEG_INFINITY; 2]; LANES];
+    let chunks = points.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks.chain([rest]) {
+        for ((p, l), h) in chunk.iter().zip(&mut lo).zip(&mut hi) {
+            for k in 0..2 {
+                // Comparisons with NaN are false: NaN never enters.
+                l[k] = if p[k] < l[k] { p[k] } else { l[k] };
+                h[k] = if p[k] > h[k] { p[k] } else { h[k] };
+            }
+        }
+    }
+    let fold = |v: &[[f64; 2]; LANES], k: usize, pick: fn(f64, f64) -> f64| {
+        v.iter().map(|x| x[k]).reduce(pick).unwrap_or(f64::NAN)
+    };
+    [
+        fold(&lo, 0, f64::min),
+        fold(&hi, 0, f64::max),
+        fold(&lo, 1, f64::min),
+        fold(&hi, 1, f64::max),
+    ]
+}
+
+impl Plan {
+    /// The reduction for a chain of shrink `scale` ([`ComposedMap::scale`], see
+    /// [`needs_prefilter`]) whose output pixels read `sources` (row-major, `out_width` per
+    /// row) from an input of `in_shape` with `border`; None when no source is finite.
+    pub fn new(
+        scale: [f64; 2],
+        sources: &[[f64; 2]],
+        out_width: usize,
+        in_shape: (usize, usize),
+        border: Border,
+    ) -> Option<Self> {
+        let boxes: Vec<[f64; 4]> = sources
+            .chunks(out_width)
+            .flat_map(|row| row.chunks(BOX_RUN).map(bounding_box))
+            .filter(|b| b[0] <= b[1] && b[2] <= b[3])
+            .collect();
+        let bounds = boxes.iter().fold(
+            [
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            ],
+            |a, b| {
+                [
+                    a[0].min(b[0]),
+                    a[1].max(b[1]),
+                    a[2].min(b[2]),
+                    a[3].max(b[3]),
+                ]
+            },
+        );
+        if boxes.is_empty() {
+            return None;
+        }
+        let sides = [in_shape.1, in_shape.0];
+        let mut plan = Plan {
+            factors: [1; 2],
+            origin: [0; 2],
+            counts: [0; 2],
+            spans: Vec::new(),
+        };
+        let mut clipped = false;
+        for axis in 0..2 {
+            let k = if scale[axis] >= MAX_FACTOR as f64 {
+                MAX_FACTOR
+            } else {
+                (scale[axis].floor() as usize).max(1)
+            };
+            let kf = k as f64;
+            // The region: the sources' bounds clipped to the image plus two blocks.
+            let (low, high) = (-2.0 * kf, (sides[axis] - 1) as f64 + 2.0 * kf);
+            let lo = bounds[2 * axis].clamp(low, high);
+            let hi = bounds[2 * axis + 1].clamp(low, high);
+            clipped |= lo != bounds[2 * axis] || hi != bounds[2 * axis + 1];
+            // A block of margin before the first reduced tap, one after the last.
+            let k_i = k as i64;
+            let origin = ((lo.floor() as i64).div_euclid(k_i) - 1) * k_i;
+            let last = ((hi - origin as f64 - (kf - 1.0) / 2.0) / kf).floor() as i64 + 1;
+            plan.factors[axis] = k;
+            plan.origin[axis] = origin;
+            plan.counts[axis] = (last.max(0) + 1) as usize;
+        }
+        let [columns, rows] = plan.counts;
+        // Only the reduced pixels the taps read are reduced: a tap outside the reduced image
+        // reads the fill (constant) or the nearest edge pixel (replicate, where the clamped
+        // box says which); reflected taps land anywhere, so then every row is reduced whole.
+        if border == Border::Reflect && clipped {
+            plan.spans = vec![(0, columns); rows];
+            return Some(plan);
+        }
+        plan.spans = vec![(usize::MAX, 0); rows];
+        let to = plan.to_reduced();
+        let (last_column, last_row) = ((columns - 1) as f64, (rows - 1) as f64);
+        for b in &boxes {
+            // The map to reduced coordinates is increasing per axis, so the box of the mapped
+            // sources is the mapped box; its taps reach one pixel beyond.
+            let lo = apply_affine(&to, [b[0], b[2]]);
+            let hi = apply_affine(&to, [b[1], b[3]]);
+            let index = |v: f64, last: f64| v.floor().clamp(0.0, last) as usize;
+            let (first, end) = (
+                index(lo[0], last_column),
+                index(hi[0] + 1.0, last_column) + 1,
+            );
+            for span in &mut plan.spans[index(lo[1], last_row)..=index(hi[1] + 1.0, last_row)] {
+                *span = (span.0.min(first), span.1.max(end));
+            }
+        }
+        for span in &mut plan.spans {
+            if span.0 >= span.1 {
+                *span = (0, 0);
+            }
+        }
+        Some(plan)
+    }
+
+    /// Reduced `(height, width)`.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.counts[1], self.counts[0])
+    }
+
+    /// The affine map from input coordinates to reduced ones:
+    /// `x' = (x - origin - (k - 1) / 2) / k` per axis.
+    pub fn to_reduced(&self) -> [f64; 6] {
+        let axis = |a: usize| {
+            let k = self.factors[a] as f64;
+            (1.0 / k, -(self.origin[a] as f64 + (k - 1.0) / 2.0) / k)
+        };
+        let ((ax, bx), (ay, by)) = (axis(0), axis(1));
+        [ax, 0.0, bx, 0.0, ay, by]
+    }
+
+    /// The reduced image: each pixel the mean of its block, pixels outside `image` read through
+    /// `border` (`fill` for a constant border: one value or one per channel).
+    pub fn reduce<T: Sample>(
+        &self,
+        image: Image<'_, T>,
+        border: Border,
+        fill: &[f64],
+        executor: &Executor,
+    ) -> Result<Vec<T>> {
+        let c = image.channels();
+        let fill: Vec<T::Sum> = expand_fill::<T>(fill, c)?
+            .into_iter()
+            .map(T::sum_of_fill)
+            .collect();
+        let (rows, columns) = self.shape();
+        let [kx, ky] = self.factors;
+        let [ox, _] = self.origin;
+        let width = image.width();
+        let span = columns * kx;
+        // Columns of the region inside the image: the contiguous run [inside.0, inside.1).
+        let inside = (
+            (-ox).clamp(0, span as i64) as usize,
+            (width as i64 - ox).clamp(0, span as i64) as usize,
+        );
+        let outside: Vec<(usize, Option<usize>)> = (0..inside.0)
+            .chain(inside.1.max(inside.0)..span)
+            .map(|i| (i, border_index(ox + i as i64, width, border)))
+            .collect();
+        let zero = T::from_sum(T::Sum::default(), &Divisor::new(1));
+        let mut out = try_filled(rows * columns * c, zero, "reduced image")?;
+        let job = Rows {
+            plan: self,
+            image,
+            border,
+            fill: &fill,
+            inside,
+            outside: &outside,
+            divisor: Divisor::new(kx * ky),
+        };
+        let work_ns = (rows * ky * span * c) as f64 * NS_PER_VALUE;
+        let scratch = || Scratch {
+            sums: vec![T::Sum::default(); span * c],
+            blocks: vec![T::Sum::default(); columns * c],
+        };
+        executor.for_each_row_with(&mut out, columns * c, work_ns, scratch, |s, r, reduced| {
+            reduce_row(&job, s, r, reduced)
+        });
+        Ok(out)
+    }
+}
+
+/// What every reduced row needs (see [`Plan::reduce`]).
+struct Rows<'a, T: Sample> {
+    plan: &'a Plan,
+    image: Image<'a, T>,
+    border: Border,
+    fill: &'a [T::Sum],
+    /// The region's columns inside the image, `[inside.0, inside.1)`.
+    inside: (usize, usize),
+    /// The others, with the image column the border mode reads (None: the fill).
+    outside: &'a [(usize, Option<usize>)],
+    divisor: Divisor,
+}
+
+/// A worker's buffers: the column sums of the region's row of blocks and the block sums.
+struct Scratch<S> {
+    sums: Vec<S>,
+    blocks: Vec<S>,
+}
+
+/// `target[i] (+)= values[i]` (assigned for the block's first row, added for the others).
+#[inline(always)]
+fn accumulate<T: Sample>(target: &mut [T::Sum], values: &[T], first: bool) {
+    if first {
+        target
+            .iter_mut()
+            .zip(values)
+            .for_each(|(s, &v)| *s = v.to_sum());
+    } else {
+        target
+            .iter_mut()
+            .zip(values)
+            .for_each(|(s, &v)| *s += v.to_sum());
+    }
+}
+
+/// `target[i] (+)= fill[i % c]`.
+#[inline(always)]
+fn accumulate_fill<S: BoxSum>(target: &mut [S], fill: &[S], first: bool) {
+    for pixel in target.chunks_exact_mut(fill.len()) {
+        for (s, &f) in pixel.iter_mut().zip(fill) {
+            if first {
+                *s = f;
+            } else {
+                *s += f;
+            }
+        }
+    }
+}
+
+/// Reduced row `r` into `reduced` (compiled for AVX2 as well, picked at run time; integer sums
+/// and the same float operations in every version, so the same values).
+#[multiversion(targets("x86_64+avx2"))]
+fn reduce_row<T: Sample>(
+    job: &Rows<'_, T>,
+    scratch: &mut Scratch<T::Sum>,
+    r: usize,
+    reduced: &mut [T],
+) {
+    let c = job.image.channels();
+    let [kx, ky] = job.plan.factors;
+    let [ox, oy] = job.plan.origin;
+    let (width, height) = (job.image.width(), job.image.height());
+    let (start, end) = job.plan.spans[r];
+    if start >= end {
+        return;
+    }
+    // The region's columns of the span, and the part of them inside the image.
+    let (first_column, end_column) = (start * kx, end * kx);
+    let inside_lo = job.inside.0.clamp(first_column, end_column);
+    let inside_hi = job.inside.1.clamp(inside_lo, end_column);
+    let data = job.image.data();
+    // Every column of the span is written by the block's first row: no clearing needed.
+    let sums = &mut scratch.sums[first_column * c..end_column * c];
+    for m in 0..ky {
+        let first = m == 0;
+        let Some(y) = border_index(oy + (r * ky + m) as i64, height, job.border) else {
+            accumulate_fill(sums, job.fill, first);
+            continue;
+        };
+        let row = &data[y * width * c..(y + 1) * width * c];
+        if inside_hi > inside_lo {
+            let at = (ox + inside_lo as i64) as usize * c;
+            let run = &row[at..at + (inside_hi - inside_lo) * c];
+            let target = &mut sums[(inside_lo - first_column) * c..(inside_hi - first_column) * c];
+            accumulate(target, run, first);
+        }
+        let in_span = |&&(i, _): &&(usize, Option<usize>)| (first_column..end_column).contains(&i);
+        for &(i, column) in job.outside.iter().filter(in_span) {
+            let i = i - first_column;
+            let target = &mut sums[i * c..(i + 1) * c];
+            match column {
+                Some(x) => accumulate(target, &row[x * c..(x + 1) * c], first),
+                None => accumulate_fill(target, job.fill, first),
+            }
+        }
+    }
+    let blocks = &mut scratch.blocks[..(end - start) * c];
+    sum_blocks(sums, kx, c, blocks);
+    for (value, &total) in reduced[start * c..end * c].iter_mut().zip(blocks.iter()) {
+        *value = T::from_sum(total, &job.divisor);
+    }
+}
+
+/// `out[j c + ch] = sum over m < k of sums[(j k + m) c + ch]`: the sums of `k` consecutive
+/// pixels of `c` channels (fixed sizes for the common cases, so that they vectorise).
+#[inline(always)]
+fn sum_blocks<S: BoxSum>(sums: &[S], k: usize, c: usize, out: &mut [S]) {
+    fn fixed<S: BoxSum, const C: usize, const K: usize>(sums: &[S], out: &mut [S]) {
+        for (o, block) in out.chunks_exact_mut(C).zip(sums.chunks_exact(C * K)) {
+            for ch in 0..C {
+                let mut total = block[ch];
+                for m in 1..K {
+                    total += block[m * C + ch];
+                }
+                o[ch] = total;
+            }
+        }
+    }
+    match (c, k) {
+        (1, 2) => fixed::<S, 1, 2>(sums, out),
+        (1, 3) => fixed::<S, 1, 3>(sums, out),
+        (1, 4) => fixed::<S, 1, 4>(sums, out),
+        (3, 2) => fixed::<S, 3, 2>(sums, out),
+        (3, 3) => fixed::<S, 3, 3>(sums, out),
+        (3, 4) => fixed::<S, 3, 4>(sums, out),
+        (4, 2) => fixed::<S, 4, 2>(sums, out),
+        (4, 3) => fixed::<S, 4, 3>(sums, out),
+        (4, 4) => fixed::<S, 4, 4>(sums, out),
+        _ => {
+            for (o, block) in out.chunks_exact_mut(c).zip(sums.chunks_exact(c * k)) {
+                for (ch, o) in o.iter_mut().enumerate() {
+                    let mut total = S::default();
+                    for m in 0..k {
+                        total += block[m * c + ch];
+                    }
+                    *o = total;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::chain::Chain;
+
+    #[test]
+    fn prefilter_only_beyond_twice_the_scale() {
+        let chain = Chain::new(100, 100).unwrap().resize(50, 50).unwrap();
+        assert!(!needs_prefilter(chain.composed().scale()));
+        let chain = Chain::new(100, 100).unwrap().resize(49, 100).unwrap();
+        assert!(needs_prefilter(chain.composed().scale()));
+        let nowhere = [[f64::NAN; 2]; 2];
+        assert_eq!(
+            Plan::new([3.0, 3.0], &nowhere, 2, (10, 10), Border::Constant),
+            None
+        );
+    }
+
+    #[test]
+    fn blocks_are_means_and_the_map_points_at_their_centres() {
+        let (h, w) = (12, 16);
+        let data: Vec<f64> = (0..h * w).map(|i| i as f64).collect();
+        let chain = Chain::new(h, w).unwrap().resize(3, 4).unwrap();
+        let map = chain.composed();
+        let sources = map.sources((3, 4), &Executor::Serial).unwrap();
+        let plan = Plan::new(map.scale(), &sources, 4, (h, w), Border::Replicate).unwrap();
+        assert_eq!(plan.factors, [4, 4]);
+        let image = Image::new(&data, h, w, 1).unwrap();
+        let reduced = plan
+            .reduce(image, Border::Replicate, &[0.0], &Executor::Serial)
+            .unwrap();
+        let (rh, rw) = plan.shape();
+        let to = plan.to_reduced();
+        for j in 0..rh {
+            for i in plan.spans[j].0..plan.spans[j].1 {
+                let x0 = plan.origin[0] + (i * 4) as i64;
+                let y0 = plan.origin[1] + (j * 4) as i64;
+                let mut sum = 0.0;
+                for y in y0..y0 + 4 {
+                    for x in x0..x0 + 4 {
+                        let (cx, cy) = (x.clamp(0, w as i64 - 1), y.clamp(0, h as i64 - 1));
+                        sum += data[cy as usize * w + cx as usize];
+                    }
+                }
+                assert_eq!(reduced[j * rw + i], sum / 16.0, "block ({i}, {j})");
+                // The block's centre maps to the reduced pixel.
+                let centre = [x0 as f64 + 1.5, y0 as f64 + 1.5];
+                let q = crate::chain::apply_affine(&to, centre);
+                assert!((q[0] - i as f64).abs() < 1e-12 && (q[1] - j as f64).abs() < 1e-12);
+            }
+        }
+        // Every source of the chain lies between the reduced image's first and last taps
+        // with a block to spare, and its taps in the rows' spans.
+        for s in sources {
+            let q = crate::chain::apply_affine(&to, s);
+            assert!(q[0] >= 1.0 && q[0] <= (rw - 2) as f64, "{q:?}");
+            assert!(q[1] >= 1.0 && q[1] <= (rh - 2) as f64, "{q:?}");
+            let (i, j) = (q[0].floor() as usize, q[1].floor() as usize);
+            for row in [j, j + 1] {
+                let (start, end) = plan.spans[row];
+                assert!(
+                    start <= i && i + 1 < end,
+                    "{q:?} outside {:?}",
+                    plan.spans[row]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn checkerboard_shrinks_flat() {
+        let (h, w) = (72, 96);
+        let data: Vec<u8> = (0..h * w)
+            .map(|i| if (i / w + i % w) % 2 == 0 { 255 } else { 0 })
+            .collect();
+        let chain = Chain::new(h, w).unwrap().resize(22, 22).unwrap();
+        let image = Image::new(&data, h, w, 1).unwrap();
+        let e = &Executor::Serial;
+        let bilinear = crate::remap::Interpolation::Bilinear;
+        let out = chain
+            .apply_image(image, Border::Reflect, &[0.0], bilinear, true, e)
+            .unwrap();
+        let (lo, hi) = (out.iter().min().unwrap(), out.iter().max().unwrap());
+        assert!(hi - lo <= 1, "{lo}..{hi}");
+        let aliased = chain
+            .apply_image(image, Border::Reflect, &[0.0], bilinear, false, e)
+            .unwrap();
+        assert!(aliased.iter().max().unwrap() - aliased.iter().min().unwrap() > 100);
+    }
+}

@@ -1,0 +1,259 @@
+//! Points and boxes through a chain (SPEC §3.1).
+//!
+//! Points go forward stage by stage: an affine stage maps them exactly, an elastic stage by
+//! the inverse of its backward map (`landmarks::recover_landmarks`: exact sub-pixel preimage,
+//! or the paper's search). The visibility rules of SPEC §1.2 apply at every stage: a point
+//! becomes invisible when it is NaN, when an elastic stage finds no preimage within
+//! `max_residual`, or when it leaves that stage's frame `[0, W-1] x [0, H-1]`; its
+//! coordinates are still carried on.
+//!
+//! A box's image is the axis-aligned hull of the output pixel centres `p` whose source `S(p)`
+//! lies in the (closed) box: the whole warped region, folds and parts pushed out of the frame
+//! included, exact at pixel-centre resolution and inside the frame by construction. The
+//! pixels are searched in the window the box's forward image can reach (affine stages map
+//! its corners, elastic ones widen it by their field's bound).
+
+use crate::error::{Error, Result};
+use crate::landmarks::{recover_landmarks, Method};
+use crate::parallel::Executor;
+use crate::remap::SourceMap;
+
+use super::{apply_affine, Chain, Stage};
+
+/// Pixels added around a box's forward window (covers the rounding of its bounds).
+const WINDOW_MARGIN: f64 = 1.0;
+/// Estimated single-thread time (ns) per output pixel tested for a box.
+const NS_PER_TESTED_PIXEL: f64 = 5.0;
+
+fn inside_frame(p: [f64; 2], shape: (usize, usize)) -> bool {
+    let (h, w) = shape;
+    (0.0..=(w - 1) as f64).contains(&p[0]) && (0.0..=(h - 1) as f64).contains(&p[1])
+}
+
+impl Chain {
+    /// Output positions and visibility of input `points` (`visible[k] == false` keeps point
+    /// k invisible), see the module documentation.
+    pub fn apply_points(
+        &self,
+        points: &[[f64; 2]],
+        visible: &[bool],
+        method: Method,
+        max_residual: f64,
+        executor: &Executor,
+    ) -> Result<Vec<([f64; 2], bool)>> {
+        if visible.len() != points.len() {
+            return Err(Error::invalid(
+                "visible",
+                format!(
+                    "has {} entries but points has {}",
+                    visible.len(),
+                    points.len()
+                ),
+            ));
+        }
+        if !max_residual.is_finite() || max_residual <= 0.0 {
+            return Err(Error::invalid(
+                "max_residual",
+                format!("must be finite and > 0, got {max_residual}"),
+            ));
+        }
+        let mut state: Vec<([f64; 2], bool)> = points
+            .iter()
+            .zip(visible)
+            .map(|(&p, &v)| (p, v && p[0].is_finite() && p[1].is_finite()))
+            .collect();
+        let mut shape = self.input_shape();
+        for stage in self.stages() {
+            shape = stage.shape();
+            match stage {
+                Stage::Affine(a) => {
+                    for (p, v) in &mut state {
+                        *p = apply_affine(&a.forward, *p);
+                        *v &= inside_frame(*p, shape);
+                    }
+                }
+                Stage::Elastic(field) => {
+                    let targets: Vec<[f64; 2]> = state.iter().map(|s| s.0).collect();
+                    let flags: Vec<bool> = state.iter().map(|s| s.1).collect();
+                    let recovered =
+                        recover_landmarks(field, &targets, &flags, method, max_residual, executor)?;
+                    for (s, r) in state.iter_mut().zip(recovered) {
+                        *s = (r.point, r.visible);
+                    }
+                }
+            }
+        }
+        for (p, v) in &mut state {
+            *v &= inside_frame(*p, shape);
+        }
+        Ok(state)
+    }
+
+    /// The image of each box `[x1, y1, x2, y2]` (finite, `x1 <= x2`, `y1 <= y2`): the hull
+    /// of the output pixel centres whose source lies in it, or None when there is none.
+    pub fn apply_boxes(
+        &self,
+        boxes: &[[f64; 4]],
+        executor: &Executor,
+    ) -> Result<Vec<Option<[f64; 4]>>> {
+        if let Some(bad) = boxes
+            .iter()
+            .find(|b| !b.iter().all(|v| v.is_finite()) || b[0] > b[2] || b[1] > b[3])
+        {
+            return Err(Error::invalid(
+                "boxes",
+                format!(
+                    "each box must be finite (x1, y1, x2, y2) with x1 <= x2, y1 <= y2, got {bad:?}"
+                ),
+            ));
+        }
+        let map = self.composed();
+        let windows: Vec<Option<[usize; 4]>> = boxes.iter().map(|b| self.window(b)).collect();
+        let tested: usize = windows
+            .iter()
+            .flatten()
+            .map(|w| (w[1] - w[0] + 1) * (w[3] - w[2] + 1))
+            .sum();
+        let items: Vec<([f64; 4], Option<[usize; 4]>)> =
+            boxes.iter().copied().zip(windows).collect();
+        Ok(executor.map(
+            &items,
+            tested as f64 * NS_PER_TESTED_PIXEL,
+            |(b, window)| {
+                let [x_lo, x_hi, y_lo, y_hi] = (*window)?;
+                let mut hull = [
+                    f64::INFINITY,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::NEG_INFINITY,
+                ];
+                for y in y_lo..=y_hi {
+                    for x in x_lo..=x_hi {
+                        let s = map.source(x, y);
+                        if s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3] {
+                            let (xf, yf) = (x as f64, y as f64);
+                            hull = [
+                                hull[0].min(xf),
+                                hull[1].min(yf),
+                                hull[2].max(xf),
+                                hull[3].max(yf),
+                            ];
+                        }
+                    }
+                }
+                (hull[0] <= hull[2]).then_some(hull)
+            },
+        ))
+    }
+
+    /// Output pixel window `[x_lo, x_hi, y_lo, y_hi]` (inclusive) that can hold pixels whose
+    /// source lies in box `b`, or None when it misses the frame.
+    fn window(&self, b: &[f64; 4]) -> Option<[usize; 4]> {
+        let mut lo = [b[0], b[1]];
+        let mut hi = [b[2], b[3]];
+        for stage in self.stages() {
+            match stage {
+                Stage::Affine(a) => {
+                    let corners = [
+                        [lo[0], lo[1]],
+                        [hi[0], lo[1]],
+                        [lo[0], hi[1]],
+                        [hi[0], hi[1]],
+                    ];
+                    let images = corners.map(|c| apply_affine(&a.forward, c));
+                    for k in 0..2 {
+                        lo[k] = images.iter().map(|q| q[k]).fold(f64::INFINITY, f64::min);
+                        hi[k] = images
+                            .iter()
+                            .map(|q| q[k])
+                            .fold(f64::NEG_INFINITY, f64::max);
+                    }
+                }
+                Stage::Elastic(field) => {
+                    let bound = field.bound();
+                    for k in 0..2 {
+                        lo[k] -= bound[k];
+                        hi[k] += bound[k];
+                    }
+                }
+            }
+        }
+        let (h, w) = self.shape();
+        let sides = [w, h];
+        let mut window = [0usize; 4];
+        for k in 0..2 {
+            let last = (sides[k] - 1) as f64;
+            let first = (lo[k] - WINDOW_MARGIN).ceil().max(0.0);
+            let end = (hi[k] + WINDOW_MARGIN).floor().min(last);
+            if first.is_nan() || end.is_nan() || first > end {
+                return None;
+            }
+            window[2 * k] = first as usize;
+            window[2 * k + 1] = end as usize;
+        }
+        Some(window)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::field::DisplacementField;
+
+    #[test]
+    fn points_follow_affine_stages_and_leave_the_frame() {
+        let e = &Executor::Serial;
+        let chain = Chain::new(100, 200)
+            .unwrap()
+            .crop(50.0, 10.0, 100, 80)
+            .unwrap()
+            .resize(40, 50)
+            .unwrap();
+        let points = [[60.0, 20.0], [10.0, 20.0], [f64::NAN, 3.0], [149.0, 89.0]];
+        let out = chain
+            .apply_points(&points, &[true, true, true, false], Method::Exact, 1.0, e)
+            .unwrap();
+        // crop then x' = (x + 0.5) / 2 - 0.5.
+        assert_eq!(out[0], ([4.75, 4.75], true));
+        assert!(!out[1].1 && out[1].0[0] < 0.0);
+        assert!(!out[2].1 && out[2].0[0].is_nan());
+        assert!(!out[3].1);
+    }
+
+    #[test]
+    fn points_invert_elastic_stages() {
+        let e = &Executor::Serial;
+        let field = Arc::new(DisplacementField::uniform(30, 40, 2.5, -1.0));
+        let chain = Chain::new(30, 40).unwrap().elastic(field).unwrap();
+        let out = chain
+            .apply_points(
+                &[[10.0, 10.0], [1.0, 5.0]],
+                &[true, true],
+                Method::Exact,
+                1.0,
+                e,
+            )
+            .unwrap();
+        assert!(out[0].1 && (out[0].0[0] - 7.5).abs() < 1e-9 && (out[0].0[1] - 11.0).abs() < 1e-9);
+        assert!(!out[1].1);
+    }
+
+    #[test]
+    fn box_images_are_the_hull_of_the_pixels_inside() {
+        let e = &Executor::Serial;
+        let chain = Chain::new(100, 100)
+            .unwrap()
+            .rotate(90.0, None, false)
+            .unwrap();
+        let out = chain
+            .apply_boxes(&[[10.0, 20.0, 30.0, 25.5], [200.0, 0.0, 300.0, 5.0]], e)
+            .unwrap();
+        // Quarter turn CCW about (49.5, 49.5): (x, y) -> (y, 99 - x).
+        assert_eq!(out[0], Some([20.0, 69.0, 25.0, 89.0]));
+        assert_eq!(out[1], None);
+        assert!(chain.apply_boxes(&[[5.0, 0.0, 4.0, 1.0]], e).is_err());
+        assert!(chain.apply_boxes(&[[0.0, 0.0, f64::NAN, 1.0]], e).is_err());
+    }
+}
