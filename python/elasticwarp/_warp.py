@@ -159,7 +159,8 @@ class Warp:
         for kind, *args in self._stages:
             if kind == "elastic":
                 field = args[0]
-                parts.append(f"elastic(seed={field.seed}, alpha={field.alpha}, sigma={field.sigma})")
+                described = f"seed={field.seed}, alpha={field.alpha}, sigma={field.sigma}"
+                parts.append(f"elastic({described})")
             else:
                 parts.append(f"{kind}({', '.join(repr(a) for a in args)})")
         return ".".join(parts)

@@ -26,13 +26,23 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
     ) from exc
 
 __all__ = [
+    "ChainPoints",
+    "ChainStage",
     "ReferenceWarpResult",
+    "chain_source_map",
+    "chain_sources",
+    "chain_stages",
     "field_from_impulses",
     "min_residual",
     "peak_displacement",
+    "rotation",
+    "sample",
     "source_points",
     "visibility",
     "warp",
+    "warp_chain_boxes",
+    "warp_chain_image",
+    "warp_chain_points",
     "warp_image",
     "warp_landmarks_exact",
     "warp_landmarks_paper",
@@ -490,3 +500,216 @@ def warp(
     else:
         moved, flags = warp_landmarks_exact(dx, dy, landmarks, visible, max_residual)
     return ReferenceWarpResult(warped, moved, flags, dx, dy)
+
+
+# ---------------------------------------------------------------------------------------------
+# Chains of stages (SPEC §3.1): composed backward map, one map_coordinates call
+
+
+class ChainStage(NamedTuple):
+    """One stage of a reference chain: ``kind`` "affine" (``forward`` the 2x3 map of its input
+    (x, y, 1) to its output) or "elastic" (``dx``/``dy`` on the current grid); ``shape`` is the
+    stage's output (H, W)."""
+
+    kind: str
+    shape: tuple[int, int]
+    forward: np.ndarray | None = None
+    dx: np.ndarray | None = None
+    dy: np.ndarray | None = None
+
+
+def rotation(
+    height: int, width: int, angle_deg: float, center=None, expand: bool = True
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """The forward 2x3 matrix and output (H, W) of a rotation by ``angle_deg`` counter-clockwise
+    on screen (cv2.getRotationMatrix2D's sign) about ``center`` (default the image centre);
+    ``expand`` grows the canvas to the rotated pixel centres' hull, content centred (SPEC §1.4)."""
+    if center is None:
+        center = ((width - 1) / 2.0, (height - 1) / 2.0)
+    theta = math.radians(angle_deg)
+    c, s = math.cos(theta), math.sin(theta)
+    cx, cy = center
+    forward = np.array([[c, s, (1 - c) * cx - s * cy], [-s, c, s * cx + (1 - c) * cy]])
+    if not expand:
+        return forward, (height, width)
+    corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]], float)
+    moved = corners @ forward[:, :2].T + forward[:, 2]
+    low, high = moved.min(axis=0), moved.max(axis=0)
+    sides = np.maximum(np.ceil(high - low + 1 - 1e-6), 1).astype(int)
+    forward[:, 2] += (sides - 1 - (high - low)) / 2 - low
+    return forward, (int(sides[1]), int(sides[0]))
+
+
+def chain_stages(height: int, width: int, operations) -> list[ChainStage]:
+    """Reference stages of a chain written as operations on an H x W input, each one of
+    ("affine", matrix 2x3, out_shape or None), ("rotate", angle_deg, center or None, expand),
+    ("crop", x, y, width, height), ("resize", height, width), ("elastic", dx, dy)."""
+    stages, shape = [], (height, width)
+    for kind, *args in operations:
+        if kind == "affine":
+            matrix, out_shape = args
+            forward, shape = np.asarray(matrix, float), tuple(out_shape or shape)
+        elif kind == "rotate":
+            forward, shape = rotation(*shape, *args)
+        elif kind == "crop":
+            x, y, crop_width, crop_height = args
+            forward, shape = np.array([[1.0, 0, -x], [0, 1.0, -y]]), (crop_height, crop_width)
+        elif kind == "resize":
+            out_height, out_width = args
+            sx, sy = out_width / shape[1], out_height / shape[0]
+            forward = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5]])
+            shape = (out_height, out_width)
+        elif kind == "elastic":
+            dx, dy = (np.asarray(a, np.float64) for a in args)
+            if dx.shape != shape or dy.shape != shape:
+                raise ValueError(f"elastic field {dx.shape} does not match the shape {shape}")
+            stages.append(ChainStage("elastic", shape, dx=dx, dy=dy))
+            continue
+        else:
+            raise ValueError(f"unknown operation {kind!r}")
+        stages.append(ChainStage("affine", tuple(shape), forward=forward))
+    return stages
+
+
+def _inverse(forward: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(np.vstack([forward, [0.0, 0.0, 1.0]]))[:2]
+
+
+def _displaced(stage: ChainStage, points: np.ndarray) -> np.ndarray:
+    """q + d(q) with d bilinear in the stage's grid, replicated beyond its edge."""
+    coordinates = [points[..., 1], points[..., 0]]
+    shift = [
+        ndimage.map_coordinates(d, coordinates, order=1, mode="nearest")
+        for d in (stage.dx, stage.dy)
+    ]
+    return points + np.stack(shift, axis=-1)
+
+
+def chain_source_map(stages: list[ChainStage], input_shape: tuple[int, int]) -> np.ndarray:
+    """S(p) = B_1(B_2(...B_n(p))) as an (H, W, 2) float64 array of (x, y), for every pixel of
+    the last stage's output (the input's shape for no stage)."""
+    height, width = stages[-1].shape if stages else input_shape
+    rows, cols = np.indices((height, width), dtype=np.float64)
+    return chain_sources(stages, np.stack([cols, rows], axis=-1))
+
+
+def chain_sources(stages: list[ChainStage], points: np.ndarray) -> np.ndarray:
+    """S at any output points (..., 2) as (x, y): every stage's backward map, the last first."""
+    points = np.asarray(points, dtype=np.float64)
+    for stage in reversed(stages):
+        if stage.kind == "affine":
+            inverse = _inverse(stage.forward)
+            points = points @ inverse[:, :2].T + inverse[:, 2]
+        else:
+            points = _displaced(stage, points)
+    return points
+
+
+def sample(
+    image: np.ndarray,
+    sources: np.ndarray,
+    border: str = "constant",
+    fill: float = 0,
+    interpolation: str = "bilinear",
+) -> np.ndarray:
+    """``image`` read at (H', W', 2) sources (x, y) with ONE map_coordinates call per channel:
+    order 1 ("bilinear") or 0 ("nearest"), the border of SPEC §1.1; integers rounded."""
+    order = {"bilinear": 1, "nearest": 0}[interpolation]
+    planes = image[..., np.newaxis] if image.ndim == 2 else image
+    coordinates = [sources[..., 1], sources[..., 0]]
+    out = np.stack(
+        [
+            ndimage.map_coordinates(
+                planes[..., c].astype(np.float64), coordinates, order=order,
+                mode=SCIPY_MODES[border], cval=float(fill),
+            )
+            for c in range(planes.shape[2])
+        ],
+        axis=-1,
+    )  # fmt: skip
+    if np.issubdtype(image.dtype, np.integer):
+        info = np.iinfo(image.dtype)
+        out = np.clip(np.rint(out), info.min, info.max)
+    out = out.astype(image.dtype)
+    return out[..., 0] if image.ndim == 2 else out
+
+
+def warp_chain_image(image, stages, border="constant", fill=0, interpolation="bilinear"):
+    """The chain's image: out(p) = image(S(p)), resampled once (no antialiasing)."""
+    image = np.asarray(image)
+    return sample(image, chain_source_map(stages, image.shape[:2]), border, fill, interpolation)
+
+
+class ChainPoints(NamedTuple):
+    """Result of :func:`warp_chain_points`: output points (K, 2), visibility (K,), the worst
+    residual over the elastic stages (0 without any) and the smallest distance to a stage's
+    frame edge (how close visibility came to flipping), both (K,) in pixels."""
+
+    points: np.ndarray
+    visible: np.ndarray
+    residual: np.ndarray
+    edge: np.ndarray
+
+
+def warp_chain_points(
+    stages: list[ChainStage],
+    points: np.ndarray,
+    visible: np.ndarray | None = None,
+    input_shape: tuple[int, int] | None = None,
+    max_residual: float = 1.0,
+) -> ChainPoints:
+    """Points forward through the stages: affine ones exactly, elastic ones by the exact inverse
+    (the solver of :func:`warp_landmarks_exact`); visibility follows SPEC §1.2 at every stage
+    (NaN, no preimage within ``max_residual``, outside that stage's frame)."""
+    points = np.array(points, dtype=np.float64).reshape(-1, 2)
+    if visible is None:
+        visible = np.ones(len(points), dtype=bool)
+    visible = np.asarray(visible, dtype=bool) & np.all(np.isfinite(points), axis=1)
+    residuals = np.zeros(len(points))
+    edge = np.full(len(points), np.inf)
+    for stage in stages:
+        height, width = stage.shape
+        if stage.kind == "affine":
+            points = points @ stage.forward[:, :2].T + stage.forward[:, 2]
+        else:
+            moved = np.full(points.shape, np.nan)
+            for k, point in enumerate(points):
+                if np.all(np.isfinite(point)):
+                    moved[k], residual = _solve_exact(stage.dx, stage.dy, point)
+                    residuals[k] = max(residuals[k], residual)
+                    visible[k] &= residual <= max_residual
+            points = moved
+        with np.errstate(invalid="ignore"):
+            inside = (points[:, 0] >= 0) & (points[:, 0] <= width - 1)
+            inside &= (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
+            distances = np.abs([points[:, 0], points[:, 0] - (width - 1)] + [
+                points[:, 1], points[:, 1] - (height - 1)
+            ])  # fmt: skip
+        edge = np.fmin(edge, np.nanmin(np.where(np.isnan(distances), np.inf, distances), axis=0))
+        visible &= inside
+    if not stages and input_shape is not None:
+        height, width = input_shape
+        with np.errstate(invalid="ignore"):
+            visible &= (points[:, 0] >= 0) & (points[:, 0] <= width - 1)
+            visible &= (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
+    return ChainPoints(points, visible, residuals, edge)
+
+
+def warp_chain_boxes(
+    stages: list[ChainStage], boxes: np.ndarray, input_shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each box's image: the hull of the output pixel centres p whose S(p) lies in the closed box
+    (x1, y1, x2, y2); (boxes (N, 4) with NaN where invalid, valid (N,))."""
+    sources = chain_source_map(stages, input_shape)
+    rows, cols = np.indices(sources.shape[:2])
+    out, valid = [], []
+    for x1, y1, x2, y2 in np.asarray(boxes, dtype=np.float64).reshape(-1, 4):
+        sx, sy = sources[..., 0], sources[..., 1]
+        inside = (sx >= x1) & (sx <= x2) & (sy >= y1) & (sy <= y2)
+        valid.append(bool(inside.any()))
+        if inside.any():
+            xs, ys = cols[inside], rows[inside]
+            out.append([xs.min(), ys.min(), xs.max(), ys.max()])
+        else:
+            out.append([np.nan] * 4)
+    return np.array(out, dtype=np.float64).reshape(-1, 4), np.array(valid, dtype=bool)
