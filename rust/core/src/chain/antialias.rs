@@ -70,30 +70,30 @@ pub fn needs_prefilter(scale: [f64; 2]) -> bool {
 }
 
 /// `[x_min, x_max, y_min, y_max]` of the non-NaN coordinates of `points` (infinities when
-/// none), in lanes so that it vectorises.
+/// none), in lanes over the flat coordinates so that it vectorises.
 fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
-    const LANES: usize = 4;
-    let mut lo = [[f64::INFINITY; 2]; LANES];
-    let mut hi = [[f64::NEG_INFINITY; 2]; LANES];
-    let chunks = points.chunks_exact(LANES);
+    const LANES: usize = 8;
+    let flat = points.as_flattened();
+    let mut lo = [f64::INFINITY; LANES];
+    let mut hi = [f64::NEG_INFINITY; LANES];
+    let chunks = flat.chunks_exact(LANES);
     let rest = chunks.remainder();
     for chunk in chunks.chain([rest]) {
-        for ((p, l), h) in chunk.iter().zip(&mut lo).zip(&mut hi) {
-            for k in 0..2 {
-                // Comparisons with NaN are false: NaN never enters.
-                l[k] = if p[k] < l[k] { p[k] } else { l[k] };
-                h[k] = if p[k] > h[k] { p[k] } else { h[k] };
-            }
+        for ((&v, l), h) in chunk.iter().zip(&mut lo).zip(&mut hi) {
+            // Comparisons with NaN are false: NaN never enters.
+            *l = if v < *l { v } else { *l };
+            *h = if v > *h { v } else { *h };
         }
     }
-    let fold = |v: &[[f64; 2]; LANES], k: usize, pick: fn(f64, f64) -> f64| {
-        v.iter().map(|x| x[k]).reduce(pick).unwrap_or(f64::NAN)
+    // Even lanes hold x, odd ones y (LANES is even).
+    let fold = |v: &[f64; LANES], k: usize, pick: fn(f64, f64) -> f64, init: f64| {
+        v.iter().skip(k).step_by(2).copied().fold(init, pick)
     };
     [
-        fold(&lo, 0, f64::min),
-        fold(&hi, 0, f64::max),
-        fold(&lo, 1, f64::min),
-        fold(&hi, 1, f64::max),
+        fold(&lo, 0, f64::min, f64::INFINITY),
+        fold(&hi, 0, f64::max, f64::NEG_INFINITY),
+        fold(&lo, 1, f64::min, f64::INFINITY),
+        fold(&hi, 1, f64::max, f64::NEG_INFINITY),
     ]
 }
 
@@ -172,7 +172,12 @@ impl Plan {
             // sources is the mapped box; its taps reach one pixel beyond.
             let lo = apply_affine(&to, [b[0], b[2]]);
             let hi = apply_affine(&to, [b[1], b[3]]);
-            let index = |v: f64, last: f64| v.floor().clamp(0.0, last) as usize;
+            // floor without a libm call (baseline x86-64 has no rounding instruction); the
+            // truncation saturates, so the clamp handles any value.
+            let index = |v: f64, last: f64| {
+                let t = v as i64 as f64;
+                (if t > v { t - 1.0 } else { t }).clamp(0.0, last) as usize
+            };
             let (first, end) = (
                 index(lo[0], last_column),
                 index(hi[0] + 1.0, last_column) + 1,
@@ -215,13 +220,43 @@ impl Plan {
         executor: &Executor,
     ) -> Result<Vec<T>> {
         let c = image.channels();
-        let fill: Vec<T::Sum> = expand_fill::<T>(fill, c)?
-            .into_iter()
-            .map(T::sum_of_fill)
-            .collect();
+        let fill = expand_fill::<T>(fill, c)?;
+        let (rows, columns) = self.shape();
+        let zero = T::from_sum(T::Sum::default(), &Divisor::new(1));
+        let mut out = try_filled(rows * columns * c, zero, "reduced image")?;
+        let n = self.factors[0] * self.factors[1];
+        match (T::bytes(image.data()), T::bytes_mut(&mut out)) {
+            // uint8 boxes of up to 257 samples: u16 sums (twice the lanes of u32).
+            (Some(data), Some(bytes)) if n * 255 <= u16::MAX as usize => {
+                self.reduce_with::<Narrow>(data, &image, border, &fill, executor, bytes)
+            }
+            _ => self.reduce_with::<Native<T>>(
+                image.data(),
+                &image,
+                border,
+                &fill,
+                executor,
+                &mut out,
+            ),
+        }
+        Ok(out)
+    }
+
+    /// [`Self::reduce`] with the sums of `A` into `out`.
+    fn reduce_with<A: Sums>(
+        &self,
+        data: &[A::Value],
+        image: &Image<'_, impl Sample>,
+        border: Border,
+        fill: &[f64],
+        executor: &Executor,
+        out: &mut [A::Value],
+    ) {
+        let c = image.channels();
+        let fill: Vec<A::Sum> = fill.iter().map(|&v| A::fill(v)).collect();
         let (rows, columns) = self.shape();
         let [kx, ky] = self.factors;
-        let [ox, _] = self.origin;
+        let ox = self.origin[0];
         let width = image.width();
         let span = columns * kx;
         // Columns of the region inside the image: the contiguous run [inside.0, inside.1).
@@ -233,11 +268,10 @@ impl Plan {
             .chain(inside.1.max(inside.0)..span)
             .map(|i| (i, border_index(ox + i as i64, width, border)))
             .collect();
-        let zero = T::from_sum(T::Sum::default(), &Divisor::new(1));
-        let mut out = try_filled(rows * columns * c, zero, "reduced image")?;
-        let job = Rows {
+        let job = Rows::<A> {
             plan: self,
-            image,
+            data,
+            shape: (image.height(), width, c),
             border,
             fill: &fill,
             inside,
@@ -246,22 +280,75 @@ impl Plan {
         };
         let work_ns = (rows * ky * span * c) as f64 * NS_PER_VALUE;
         let scratch = || Scratch {
-            sums: vec![T::Sum::default(); span * c],
-            blocks: vec![T::Sum::default(); columns * c],
+            sums: vec![A::Sum::default(); span * c],
+            blocks: vec![A::Sum::default(); columns * c],
         };
-        executor.for_each_row_with(&mut out, columns * c, work_ns, scratch, |s, r, reduced| {
+        executor.for_each_row_with(out, columns * c, work_ns, scratch, |s, r, reduced| {
             reduce_row(&job, s, r, reduced)
         });
-        Ok(out)
+    }
+}
+
+/// How box sums of samples are accumulated and turned back into samples.
+trait Sums: Sync {
+    /// The sample type.
+    type Value: Copy + Send + Sync;
+    /// The sums.
+    type Sum: BoxSum;
+    /// A sample as a sum term.
+    fn of(value: Self::Value) -> Self::Sum;
+    /// A fill value (checked against the dtype) as a sum term.
+    fn fill(value: f64) -> Self::Sum;
+    /// `total / n` as a sample.
+    fn mean(total: Self::Sum, n: &Divisor) -> Self::Value;
+}
+
+/// The sums of [`Sample::Sum`].
+struct Native<T>(std::marker::PhantomData<T>);
+
+impl<T: Sample> Sums for Native<T> {
+    type Value = T;
+    type Sum = T::Sum;
+    #[inline(always)]
+    fn of(value: T) -> T::Sum {
+        value.to_sum()
+    }
+    fn fill(value: f64) -> T::Sum {
+        T::sum_of_fill(value)
+    }
+    #[inline(always)]
+    fn mean(total: T::Sum, n: &Divisor) -> T {
+        T::from_sum(total, n)
+    }
+}
+
+/// uint8 samples summed in u16 (boxes of at most 257 samples).
+struct Narrow;
+
+impl Sums for Narrow {
+    type Value = u8;
+    type Sum = u16;
+    #[inline(always)]
+    fn of(value: u8) -> u16 {
+        value as u16
+    }
+    fn fill(value: f64) -> u16 {
+        u8::sum_of_fill(value) as u16
+    }
+    #[inline(always)]
+    fn mean(total: u16, n: &Divisor) -> u8 {
+        u8::from_sum(total as u32, n)
     }
 }
 
 /// What every reduced row needs (see [`Plan::reduce`]).
-struct Rows<'a, T: Sample> {
+struct Rows<'a, A: Sums> {
     plan: &'a Plan,
-    image: Image<'a, T>,
+    data: &'a [A::Value],
+    /// Input (height, width, channels).
+    shape: (usize, usize, usize),
     border: Border,
-    fill: &'a [T::Sum],
+    fill: &'a [A::Sum],
     /// The region's columns inside the image, `[inside.0, inside.1)`.
     inside: (usize, usize),
     /// The others, with the image column the border mode reads (None: the fill).
@@ -277,17 +364,17 @@ struct Scratch<S> {
 
 /// `target[i] (+)= values[i]` (assigned for the block's first row, added for the others).
 #[inline(always)]
-fn accumulate<T: Sample>(target: &mut [T::Sum], values: &[T], first: bool) {
+fn accumulate<A: Sums>(target: &mut [A::Sum], values: &[A::Value], first: bool) {
     if first {
         target
             .iter_mut()
             .zip(values)
-            .for_each(|(s, &v)| *s = v.to_sum());
+            .for_each(|(s, &v)| *s = A::of(v));
     } else {
         target
             .iter_mut()
             .zip(values)
-            .for_each(|(s, &v)| *s += v.to_sum());
+            .for_each(|(s, &v)| *s += A::of(v));
     }
 }
 
@@ -308,16 +395,15 @@ fn accumulate_fill<S: BoxSum>(target: &mut [S], fill: &[S], first: bool) {
 /// Reduced row `r` into `reduced` (compiled for AVX2 as well, picked at run time; integer sums
 /// and the same float operations in every version, so the same values).
 #[multiversion(targets("x86_64+avx2"))]
-fn reduce_row<T: Sample>(
-    job: &Rows<'_, T>,
-    scratch: &mut Scratch<T::Sum>,
+fn reduce_row<A: Sums>(
+    job: &Rows<'_, A>,
+    scratch: &mut Scratch<A::Sum>,
     r: usize,
-    reduced: &mut [T],
+    reduced: &mut [A::Value],
 ) {
-    let c = job.image.channels();
+    let (height, width, c) = job.shape;
     let [kx, ky] = job.plan.factors;
     let [ox, oy] = job.plan.origin;
-    let (width, height) = (job.image.width(), job.image.height());
     let (start, end) = job.plan.spans[r];
     if start >= end {
         return;
@@ -326,7 +412,6 @@ fn reduce_row<T: Sample>(
     let (first_column, end_column) = (start * kx, end * kx);
     let inside_lo = job.inside.0.clamp(first_column, end_column);
     let inside_hi = job.inside.1.clamp(inside_lo, end_column);
-    let data = job.image.data();
     // Every column of the span is written by the block's first row: no clearing needed.
     let sums = &mut scratch.sums[first_column * c..end_column * c];
     for m in 0..ky {
@@ -335,19 +420,19 @@ fn reduce_row<T: Sample>(
             accumulate_fill(sums, job.fill, first);
             continue;
         };
-        let row = &data[y * width * c..(y + 1) * width * c];
+        let row = &job.data[y * width * c..(y + 1) * width * c];
         if inside_hi > inside_lo {
             let at = (ox + inside_lo as i64) as usize * c;
             let run = &row[at..at + (inside_hi - inside_lo) * c];
             let target = &mut sums[(inside_lo - first_column) * c..(inside_hi - first_column) * c];
-            accumulate(target, run, first);
+            accumulate::<A>(target, run, first);
         }
         let in_span = |&&(i, _): &&(usize, Option<usize>)| (first_column..end_column).contains(&i);
         for &(i, column) in job.outside.iter().filter(in_span) {
             let i = i - first_column;
             let target = &mut sums[i * c..(i + 1) * c];
             match column {
-                Some(x) => accumulate(target, &row[x * c..(x + 1) * c], first),
+                Some(x) => accumulate::<A>(target, &row[x * c..(x + 1) * c], first),
                 None => accumulate_fill(target, job.fill, first),
             }
         }
@@ -355,7 +440,7 @@ fn reduce_row<T: Sample>(
     let blocks = &mut scratch.blocks[..(end - start) * c];
     sum_blocks(sums, kx, c, blocks);
     for (value, &total) in reduced[start * c..end * c].iter_mut().zip(blocks.iter()) {
-        *value = T::from_sum(total, &job.divisor);
+        *value = A::mean(total, &job.divisor);
     }
 }
 

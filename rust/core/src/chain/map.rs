@@ -9,6 +9,8 @@
 //! (the uint8 AVX2 kernel included); a chain of a single elastic stage takes the kernel's
 //! direct displacement reads instead, exactly as `warp_image`.
 
+use multiversion::multiversion;
+
 use crate::error::Result;
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
@@ -60,6 +62,24 @@ fn displace(field: &DisplacementField, q: [f64; 2]) -> [f64; 2] {
         (1.0 - t) * top + t * bottom
     };
     [q[0] + lerp(0), q[1] + lerp(1)]
+}
+
+/// `p = m (p, 1)` over a run (also built for AVX2, picked at run time; no fused operations, so
+/// the same bits in every version).
+#[multiversion(targets("x86_64+avx2"))]
+pub(crate) fn affine_run(m: &[f64; 6], points: &mut [[f64; 2]]) {
+    for p in points {
+        *p = apply_affine(m, *p);
+    }
+}
+
+/// `out[i] = (x_start + i, y) + row[i]` in f64 (as [`DisplacementField::source`]).
+#[multiversion(targets("x86_64+avx2"))]
+fn displaced_run(row: &[[f32; 2]], x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+    let yf = y as f64;
+    for (i, (p, d)) in out.iter_mut().zip(row).enumerate() {
+        *p = [(x_start + i) as f64 + d[0] as f64, yf + d[1] as f64];
+    }
 }
 
 impl Step<'_> {
@@ -115,21 +135,24 @@ impl<'a> ComposedMap<'a> {
             }
             Some(Step::Affine(m)) => {
                 for (i, p) in out.iter_mut().enumerate() {
-                    *p = apply_affine(m, [(x_start + i) as f64, yf]);
+                    *p = [(x_start + i) as f64, yf];
                 }
+                affine_run(m, out);
             }
             Some(Step::Elastic(field)) => {
                 // field.source(x, y) of the run's pixels, from the row's displacements.
                 let start = y * field.width() + x_start;
-                let row = &field.displacements()[start..start + out.len()];
-                for (i, (p, d)) in out.iter_mut().zip(row).enumerate() {
-                    *p = [(x_start + i) as f64 + d[0] as f64, yf + d[1] as f64];
-                }
+                displaced_run(
+                    &field.displacements()[start..start + out.len()],
+                    x_start,
+                    y,
+                    out,
+                );
             }
         }
         for step in self.steps.iter().skip(1) {
             match step {
-                Step::Affine(m) => out.iter_mut().for_each(|p| *p = apply_affine(m, *p)),
+                Step::Affine(m) => affine_run(m, out),
                 Step::Elastic(field) => out.iter_mut().for_each(|p| *p = displace(field, *p)),
             }
         }

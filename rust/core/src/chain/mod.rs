@@ -311,7 +311,7 @@ impl Chain {
                 let (rh, rw) = plan.shape();
                 let small = Image::new(&reduced, rh, rw, image.channels())?;
                 let to = plan.to_reduced();
-                sources.iter_mut().for_each(|s| *s = apply_affine(&to, *s));
+                map::affine_run(&to, &mut sources);
                 let table = TableMap {
                     width: out_w,
                     sources: &sources,

@@ -52,6 +52,13 @@ pub trait BoxSum: Copy + Default + Send + Sync + AddAssign {
     fn to_f64(self) -> f64;
 }
 
+impl BoxSum for u16 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
 impl BoxSum for u32 {
     #[inline(always)]
     fn to_f64(self) -> f64 {
@@ -225,8 +232,11 @@ impl Sample for u8 {
     #[inline(always)]
     fn from_sum(total: u32, n: &Divisor) -> Self {
         // In float32 (eight lanes): boxes of at most 2^22 samples keep total < 2^31, and the
-        // mean is off by at most 255 * 2^-23 before rounding.
-        round_to!(u8, total as i32 as f32 * n.inverse32)
+        // mean is off by at most 255 * 2^-23 before rounding (half up).
+        let v = (total as i32 as f32 * n.inverse32 + 0.5).min(255.0);
+        // SAFETY: 0.5 <= v <= 255 (finite): the plain truncation (which vectorises, unlike
+        // the saturating `as`) is in range.
+        unsafe { v.to_int_unchecked::<i32>() as u8 }
     }
     const MIN: f64 = 0.0;
     const MAX: f64 = u8::MAX as f64;
