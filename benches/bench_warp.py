@@ -4,8 +4,11 @@
 
 Prints Markdown tables: the machine; the median time per image (single thread everywhere) of
 field sampling + image warp + 8 landmarks at three sizes, with the speed ratio against the
-scipy reference; how far the paper's pixel recovery lands from the exact sub-pixel one; and how
-4 Python threads scale (the Rust calls release the GIL). Not a test: nothing is asserted.
+scipy reference; how far the paper's pixel recovery lands from the exact sub-pixel one; how
+4 Python threads scale (the Rust calls release the GIL); a whole augmentation chain (rotate +
+crop + resize + elastic of 960x720 to 224 with landmarks) as one Warp vs today's two-step path
+and other libraries; warp_batch vs the per-sample loop; the default thread count vs one
+thread. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -268,12 +271,226 @@ def _timed(call) -> float:
     return time.perf_counter() - start
 
 
+# ---------------------------------------------------------------------------------- chain
+
+#: The chain benchmark: a 960x720 camera frame, the garment box of the first in-lab photograph,
+#: rotated about its centre, cropped to the rotated box's hull, resized to the network input.
+CHAIN_FRAME = (720, 960)
+CHAIN_BOX = (377.0, 151.0, 701.0, 654.0)
+CHAIN_OUT = 224
+
+
+def chain_geometry(seed: int):
+    """(angle, centre, crop window (x0, y0, width, height)) of sample ``seed``."""
+    import cv2
+
+    angle = float(np.random.default_rng(seed).uniform(-180.0, 180.0))
+    x1, y1, x2, y2 = CHAIN_BOX
+    centre = ((x1 + x2) / 2.0, (y1 + y2) / 2.0)
+    rotation = cv2.getRotationMatrix2D(centre, angle, 1.0)
+    corners = np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]) @ rotation[:, :2].T
+    corners += rotation[:, 2]
+    low, high = corners.min(axis=0), corners.max(axis=0)
+    width, height = (round(v) + 1 for v in high - low)
+    return angle, centre, (float(low[0]), float(low[1]), int(width), int(height)), rotation
+
+
+def chain_calls(image, landmarks):
+    """The four ways of the issue, each a call(seed) doing one sample (image + landmarks)."""
+    import cv2
+
+    def one_warp(seed, antialias=True):
+        angle, centre, (x0, y0, width, height), _ = chain_geometry(seed)
+        warp = (
+            ew.Warp(*CHAIN_FRAME).rotate(angle, centre, expand=False).crop(x0, y0, width, height)
+            .resize(CHAIN_OUT, CHAIN_OUT).elastic(alpha=ALPHA, sigma=SIGMA, seed=seed)
+        )  # fmt: skip
+        warp.apply_image(image, border="replicate", antialias=antialias)
+        warp.apply_points(landmarks)
+
+    def two_steps(seed):
+        angle, _, (x0, y0, width, height), rotation = chain_geometry(seed)
+        sx, sy = CHAIN_OUT / width, CHAIN_OUT / height
+        scale = np.array([[sx, 0.0, 0.5 * sx - 0.5 - sx * x0], [0.0, sy, 0.5 * sy - 0.5 - sy * y0]])
+        matrix = scale[:, :2] @ rotation
+        matrix[:, 2] += scale[:, 2]
+        out = cv2.warpAffine(
+            image, matrix, (CHAIN_OUT, CHAIN_OUT), flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )  # fmt: skip
+        moved = landmarks @ matrix[:, :2].T + matrix[:, 2]
+        ew.warp(out, moved, alpha=ALPHA, sigma=SIGMA, seed=seed, border="replicate")
+
+    calls = {
+        "(a) one elasticwarp.Warp, antialias on": one_warp,
+        "(a') one elasticwarp.Warp, antialias off": lambda seed: one_warp(seed, False),
+        "(b) cv2.warpAffine + elasticwarp.warp (fashionnet today)": two_steps,
+        "(c) albumentations Affine + Crop + Resize + ElasticTransform": None,
+        "(d) torchvision v2 rotate + crop + resize + ElasticTransform": None,
+    }
+    try:
+        import albumentations as A
+
+        # Built once (building per sample costs ~3 ms): the rotation about the frame centre
+        # drawn by the transform, the crop window of the widest rotated box.
+        _, _, window, _ = chain_geometry(0)
+        x0, y0, width, height = (max(0, int(v)) for v in window)
+        pipeline = A.Compose(
+            [
+                A.Affine(rotate=(-180, 180), border_mode=cv2.BORDER_REPLICATE, p=1.0),
+                A.Crop(x0, y0, min(x0 + width, CHAIN_FRAME[1]), min(y0 + height, CHAIN_FRAME[0])),
+                A.Resize(CHAIN_OUT, CHAIN_OUT),
+                A.ElasticTransform(alpha=ALPHA, sigma=SIGMA, p=1.0),
+            ],
+            keypoint_params=A.KeypointParams(format="xy", remove_invisible=False),
+        )
+
+        def albumentations_chain(seed):
+            pipeline.set_random_seed(seed)
+            pipeline(image=image, keypoints=landmarks)
+
+        calls["(c) albumentations Affine + Crop + Resize + ElasticTransform"] = albumentations_chain
+    except ImportError:
+        pass
+    try:
+        import torch
+        from torchvision import tv_tensors
+        from torchvision.transforms import v2
+        from torchvision.transforms.v2 import functional as F
+
+        torch.set_num_threads(1)
+        tensor = tv_tensors.Image(torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))))
+        points = tv_tensors.KeyPoints(torch.from_numpy(landmarks), canvas_size=CHAIN_FRAME)
+        elastic = v2.ElasticTransform(alpha=ALPHA, sigma=SIGMA)
+
+        def torchvision_chain(seed):
+            torch.manual_seed(seed)
+            angle, centre, (x0, y0, width, height), _ = chain_geometry(seed)
+            out, moved = (
+                F.rotate(tensor, angle, center=list(centre)),
+                F.rotate(points, angle, center=list(centre)),
+            )
+            box = (round(y0), round(x0), height, width)
+            out, moved = F.crop(out, *box), F.crop(moved, *box)
+            size = [CHAIN_OUT, CHAIN_OUT]
+            out, moved = F.resize(out, size), F.resize(moved, size)
+            elastic(out, moved)
+
+        calls["(d) torchvision v2 rotate + crop + resize + ElasticTransform"] = torchvision_chain
+    except ImportError:
+        pass
+    return calls
+
+
+def cpu_and_wall(call, repeats: int) -> tuple[float, float, int]:
+    """Medians over ``repeats`` runs of >= MIN_RUN_S of the wall and process CPU time per call
+    (each call with a new seed), after a warm-up; a single call when the warm-up alone takes
+    more than SLOW_S. Returns (wall s, CPU s, runs)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    call(0)
+    if time.perf_counter() - wall > SLOW_S:
+        return time.perf_counter() - wall, time.process_time() - cpu, 1
+    start = time.perf_counter()
+    call(1)
+    per_run = max(1, math.ceil(MIN_RUN_S / max(time.perf_counter() - start, 1e-6)))
+    walls, cpus = [], []
+    for repeat in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        for k in range(per_run):
+            call(2 + repeat * per_run + k)
+        walls.append((time.perf_counter() - wall) / per_run)
+        cpus.append((time.process_time() - cpu) / per_run)
+    return statistics.median(walls), statistics.median(cpus), repeats
+
+
+def chain_table(repeats: int) -> list[str]:
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (*CHAIN_FRAME, CHANNELS), dtype=np.uint8)
+    x1, y1, x2, y2 = CHAIN_BOX
+    landmarks = rng.uniform([x1, y1], [x2, y2], (N_LANDMARKS, 2))
+    rows = [
+        "| method | median ms / sample (wall) | median CPU ms / sample | CPU time vs (a) |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    baseline = None
+    for name, call in chain_calls(image, landmarks).items():
+        if call is None:
+            rows.append(f"| {name} | not installed | | |")
+            continue
+        wall, cpu, runs = cpu_and_wall(call, repeats)
+        baseline = baseline or cpu
+        note = "" if runs == repeats else f" ({runs} run)"
+        rows.append(
+            f"| {name} | {wall * 1e3:.3f}{note} | {cpu * 1e3:.3f} | {cpu / baseline:.2f}x |"
+        )
+    return rows
+
+
+# ---------------------------------------------------------------------------- batch, threads
+
+
+def batch_rows(repeats: int) -> list[str]:
+    """warp_batch of 64 images at 224 on 2 threads vs the per-sample loop on 1 thread."""
+    rng = np.random.default_rng(0)
+    count = 64
+    images = rng.integers(0, 256, (count, 224, 224, CHANNELS), dtype=np.uint8)
+    landmarks = rng.uniform(0, 223, (count, N_LANDMARKS, 2))
+    seeds = list(range(count))
+
+    def loop():
+        for b in range(count):
+            ew.warp(images[b], landmarks[b], seed=seeds[b])
+
+    def batch():
+        ew.warp_batch(images, landmarks, seeds=seeds)
+
+    rows = ["| call (64 x 224x224x3 + 8 landmarks) | threads | median ms | vs loop |",
+            "| --- | ---: | ---: | ---: |"]  # fmt: skip
+    ew.set_num_threads(1)
+    loop_s = statistics.median(_timed(loop) for _ in range(repeats))
+    rows.append(f"| per-sample warp loop | 1 | {loop_s * 1e3:.1f} | 1.00x |")
+    for threads in (1, 2):
+        ew.set_num_threads(threads)
+        batch_s = statistics.median(_timed(batch) for _ in range(repeats))
+        rows.append(f"| warp_batch | {threads} | {batch_s * 1e3:.1f} | {loop_s / batch_s:.2f}x |")
+    ew.set_num_threads(1)
+    return rows
+
+
+def thread_rows(repeats: int, default_threads: int) -> list[str]:
+    """ew.warp (field + image + 8 landmarks) with the default thread count vs one thread."""
+    rows = [
+        f"| size | 1 thread ms | default ({default_threads} threads) ms | default vs 1 |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for side in (64, 224, 960, 2048):
+        image, landmarks = make_inputs(side, side)
+
+        def call(seed, image=image, landmarks=landmarks):
+            ew.warp(image, landmarks, seed=seed)
+
+        times = {}
+        # Interleaved, twice, so that load changes hit both settings alike.
+        for threads in (1, default_threads, 1, default_threads):
+            ew.set_num_threads(threads)
+            seconds, _ = median_seconds(call, repeats)
+            times[threads] = min(times.get(threads, math.inf), seconds)
+        one, default = times[1], times[default_threads]
+        rows.append(
+            f"| {side}x{side}x{CHANNELS} | {one * 1e3:.3f} | {default * 1e3:.3f} | "
+            f"{one / default:.2f}x |"
+        )
+    ew.set_num_threads(1)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="few repeats and fields")
     args = parser.parse_args()
     repeats, n_fields = (3, 20) if args.quick else (9, 200)
 
+    default_threads = ew.get_num_threads()
     ew.set_num_threads(1)
     try:
         import cv2
@@ -283,7 +500,8 @@ def main() -> None:
         pass
 
     print("## Machine\n")
-    print(f"- CPU: {cpu_model()} ({os.cpu_count()} logical cores)")
+    print(f"- CPU: {cpu_model()} ({os.cpu_count()} logical cores), load average "
+          f"{os.getloadavg()[0]:.1f} at the start")  # fmt: skip
     print(
         f"- Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
         f"opencv {optional_version('cv2')}, albumentations {optional_version('albumentations')}, "
@@ -299,6 +517,31 @@ def main() -> None:
     print("\n".join(landmark_error_table(n_fields)))
     print("\n## Python threads (GIL released during the Rust calls)\n")
     print("\n".join(scaling_rows(max(repeats // 3, 1))))
+    print(
+        f"\n## One resampling for a whole chain: {CHAIN_FRAME[1]}x{CHAIN_FRAME[0]}x{CHANNELS} "
+        f"uint8 -> {CHAIN_OUT}x{CHAIN_OUT}, rotate + crop + resize + elastic, "
+        f"{N_LANDMARKS} landmarks\n"
+    )
+    print("\n".join(chain_table(repeats)))
+    print(
+        "\nSingle thread everywhere; each sample draws an angle in [-180, 180) about the centre "
+        f"of the box {CHAIN_BOX}, crops its rotated hull (about {chain_geometry(0)[2][2]} x "
+        f"{chain_geometry(0)[2][3]} px for sample 0: a 2.4-2.7x shrink, so (a) prefilters) "
+        "and warps with alpha / sigma as above. (c) draws its rotation about the frame centre "
+        "and crops one fixed window (building an albumentations pipeline per sample costs "
+        "~3 ms); (c) and (d) warp with their own dense random fields (see the note above). "
+        "CPU time is the process's (less sensitive to other load than wall time on a shared "
+        "machine)."
+    )
+    print("\n## warp_batch vs the per-sample loop\n")
+    print("\n".join(batch_rows(max(repeats // 3, 2))))
+    print("\n## Default thread count vs one thread (elasticwarp.warp, 8 landmarks)\n")
+    print("\n".join(thread_rows(max(repeats // 3, 2), default_threads)))
+    print(
+        f"\nBelow {ew.MIN_PARALLEL_NS / 1e6:g} ms of estimated single-thread work a kernel runs "
+        "in the calling thread (elasticwarp.MIN_PARALLEL_NS): small images never pay the "
+        "pool's hand-off."
+    )
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ origin top-left. Images are H x W or H x W x C numpy arrays (uint8, uint16, floa
 * :data:`BORDERS` / :data:`METHODS` / :data:`INTERPOLATIONS` — the accepted ``border``,
   landmark ``method`` and ``interpolation`` names.
 * :func:`set_num_threads` / :func:`get_num_threads` — worker threads of the kernels
-  (1 = serial); results never depend on it. Forked children (DataLoader workers) get a fresh
+  (1 = serial; jobs under :data:`MIN_PARALLEL_NS` of work run serially anyway); results never
+  depend on it. Forked children (DataLoader workers) get a fresh
   pool of their own.
 * :mod:`elasticwarp.reference` — the numpy/scipy oracle (needs scipy; not imported here).
 """
@@ -32,6 +33,9 @@ from ._warp import ANTIALIAS_SHRINK, Warp
 
 #: Largest accepted thread count.
 MAX_THREADS = 1024
+#: Estimated single-thread work (ns) below which a kernel runs in the calling thread even with
+#: several threads configured (the hand-off to the pool would cost more than it saves).
+MIN_PARALLEL_NS: float = _core.MIN_PARALLEL_NS
 
 try:
     __version__ = metadata.version("elasticwarp")
@@ -58,6 +62,7 @@ __all__ = [
     "BORDERS",
     "INTERPOLATIONS",
     "METHODS",
+    "MIN_PARALLEL_NS",
     "ElasticField",
     "RotateResult",
     "Warp",

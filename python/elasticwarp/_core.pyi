@@ -81,6 +81,7 @@ class Chain:
     def source_map(self) -> npt.NDArray[np.float64]: ...
 
 ANTIALIAS_SHRINK: float
+MIN_PARALLEL_NS: float
 
 def warp_batch(
     images: list[np.ndarray],

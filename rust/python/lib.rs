@@ -20,6 +20,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "ANTIALIAS_SHRINK",
         elasticwarp_core::chain::antialias::ANTIALIAS_SHRINK,
     )?;
+    m.add(
+        "MIN_PARALLEL_NS",
+        elasticwarp_core::parallel::MIN_PARALLEL_NS,
+    )?;
     m.add_function(wrap_pyfunction!(batch::warp_batch, m)?)?;
     m.add_function(wrap_pyfunction!(rotate::rotate_image, m)?)?;
     m.add_function(wrap_pyfunction!(threads::set_num_threads, m)?)?;
