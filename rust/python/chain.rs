@@ -1,7 +1,7 @@
 //! `_core.Chain`: an immutable chain of affine and elastic stages (SPEC §3.1) with its image,
 //! point, box and source-map evaluation.
 
-use elasticwarp_core::chain::{Chain, Stage};
+use elasticwarp_core::chain::Chain;
 use elasticwarp_core::{Border, Interpolation, Method};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
@@ -62,25 +62,6 @@ impl PyChain {
     #[getter]
     fn n_stages(&self) -> usize {
         self.chain.stages().len()
-    }
-
-    /// The 2 x 3 forward matrices of the affine stages and None for elastic ones, in order.
-    fn forward_matrices<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> PyResult<Vec<Option<Bound<'py, PyArray2<f64>>>>> {
-        self.chain
-            .stages()
-            .iter()
-            .map(|stage| match stage {
-                Stage::Affine(a) => {
-                    numpy::ndarray::Array2::from_shape_vec((2, 3), a.forward.to_vec())
-                        .map(|m| Some(m.into_pyarray(py)))
-                        .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))
-                }
-                Stage::Elastic(_) => Ok(None),
-            })
-            .collect()
     }
 
     /// Appends a forward affine map (6 values, row-major 2 x 3) onto `out_shape` (or the
