@@ -78,12 +78,19 @@ fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
     let mut hi = [f64::NEG_INFINITY; LANES];
     let chunks = flat.chunks_exact(LANES);
     let rest = chunks.remainder();
-    for chunk in chunks.chain([rest]) {
-        for ((&v, l), h) in chunk.iter().zip(&mut lo).zip(&mut hi) {
-            // Comparisons with NaN are false: NaN never enters.
-            *l = if v < *l { v } else { *l };
-            *h = if v > *h { v } else { *h };
+    // Comparisons with NaN are false: NaN never enters.
+    let take = |v: f64, l: &mut f64, h: &mut f64| {
+        *l = if v < *l { v } else { *l };
+        *h = if v > *h { v } else { *h };
+    };
+    for chunk in chunks {
+        let chunk: &[f64; LANES] = chunk.try_into().expect("exact chunk");
+        for k in 0..LANES {
+            take(chunk[k], &mut lo[k], &mut hi[k]);
         }
+    }
+    for (k, &v) in rest.iter().enumerate() {
+        take(v, &mut lo[k], &mut hi[k]);
     }
     // Even lanes hold x, odd ones y (LANES is even).
     let fold = |v: &[f64; LANES], k: usize, pick: fn(f64, f64) -> f64, init: f64| {
@@ -108,11 +115,15 @@ impl Plan {
         in_shape: (usize, usize),
         border: Border,
     ) -> Option<Self> {
-        let boxes: Vec<[f64; 4]> = sources
-            .chunks(out_width)
-            .flat_map(|row| row.chunks(BOX_RUN).map(bounding_box))
-            .filter(|b| b[0] <= b[1] && b[2] <= b[3])
-            .collect();
+        let mut boxes: Vec<[f64; 4]> = Vec::with_capacity(sources.len() / BOX_RUN + 1);
+        for row in sources.chunks(out_width) {
+            for run in row.chunks(BOX_RUN) {
+                let b = bounding_box(run);
+                if b[0] <= b[1] && b[2] <= b[3] {
+                    boxes.push(b);
+                }
+            }
+        }
         let bounds = boxes.iter().fold(
             [
                 f64::INFINITY,
