@@ -6,8 +6,11 @@ from pathlib import Path
 
 from .ctu import read_ctu
 from .deepfashion import read_deepfashion
+from .errors import DataFormatError, Problems
+from .images import image_size, read_image
 from .inlab import read_inlab
-from .sample import DataFormatError, Problems, read_image
+from .limits import MAX_PROBLEMS
+from .sample import check_geometry
 
 CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inlab}
 
@@ -15,8 +18,10 @@ CHECKERS = {"deepfashion": read_deepfashion, "ctu": read_ctu, "inlab": read_inla
 def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[int, Problems]:
     """(number of good records, problems) of the dataset at ``root`` in format ``fmt``.
 
-    Every malformed row, unknown category and missing image is recorded as a DataFormatError
-    (file:line: message); ``decode`` also decodes every image (slow on big datasets).
+    Every malformed row, unknown category, missing image, image over the pixel limit and box
+    or landmark outside its image is recorded as a DataFormatError (file:line: message); image
+    sizes come from the headers. ``decode`` also decodes every image and refuses truncated
+    PNG / JPEG files (slow on big datasets).
     """
     if fmt not in CHECKERS:
         raise ValueError(f"fmt must be one of {tuple(CHECKERS)}, got {fmt!r}")
@@ -24,12 +29,15 @@ def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[
     records = CHECKERS[fmt](root, None, problems=problems)
     good = 0
     for record in records:
-        if decode:
-            try:
-                read_image(record["path"])
-            except DataFormatError as error:
-                problems.add(error)
-                continue
+        try:
+            if decode:
+                height, width = read_image(record["path"], verify=True).shape[:2]
+            else:
+                width, height = image_size(record["path"])
+            check_geometry(record, width, height)
+        except DataFormatError as error:
+            problems.add(error)
+            continue
         good += 1
     return good, problems
 
@@ -37,6 +45,8 @@ def check_dataset(root: str | Path, fmt: str, *, decode: bool = False) -> tuple[
 def format_report(root: str | Path, fmt: str, good: int, problems: Problems) -> str:
     """Problem lines then a one-line summary."""
     lines = [str(error) for error in problems]
+    if problems.dropped:
+        lines.append(f"... and {problems.dropped} more (set {MAX_PROBLEMS.env} to see them)")
     verdict = "OK" if not len(problems) else f"{len(problems)} problem(s)"
     lines.append(f"{root} ({fmt}): {good} good sample(s), {verdict}")
     return "\n".join(lines)
