@@ -438,8 +438,8 @@ def batch_rows(repeats: int) -> list[str]:
     seeds = list(range(count))
 
     def loop():
-        for b in range(count):
-            ew.warp(images[b], landmarks[b], seed=seeds[b])
+        # Results kept, as warp_batch keeps them (64 fresh outputs and fields cost page faults).
+        return [ew.warp(images[b], landmarks[b], seed=seeds[b]) for b in range(count)]
 
     def batch():
         ew.warp_batch(images, landmarks, seeds=seeds)
