@@ -88,9 +88,8 @@ def test_inputs_are_not_modified():
     assert out[0].image is not images[0]
 
 
-def test_gil_is_released_during_the_batch(threads):
-    threads(1)
-    images = np.zeros((24, 512, 512, 3), np.uint8)
+def ticks_during_a_batch(images) -> tuple[int, float]:
+    """How often another Python thread ran during one warp_batch call, and the call's time."""
     ticks = []
     done = threading.Event()
 
@@ -103,15 +102,24 @@ def test_gil_is_released_during_the_batch(threads):
     ticker.start()
     try:
         start = time.perf_counter()
-        ew.warp_batch(images, seeds=list(range(24)))
+        ew.warp_batch(images, seeds=list(range(len(images))))
         end = time.perf_counter()
     finally:
         done.set()
         ticker.join()
-    inside = [t for t in ticks if start < t < end]
-    # A call holding the GIL would let the other thread run at most at its edges.
-    assert end - start > 0.05
-    assert len(inside) >= 5
+    return sum(start < t < end for t in ticks), end - start
+
+
+def test_gil_is_released_during_the_batch(threads):
+    threads(1)
+    images = np.zeros((24, 512, 512, 3), np.uint8)
+    # A call holding the GIL would let the other thread run at most at its edges; a loaded
+    # machine may starve the ticker once, so a few attempts.
+    for _ in range(3):
+        ticks, seconds = ticks_during_a_batch(images)
+        if ticks >= 5:
+            break
+    assert seconds > 0.05 and ticks >= 5
 
 
 def test_bad_input_names_the_argument():

@@ -195,6 +195,16 @@ def test_single_stages_are_todays_warp_and_rotate():
             assert np.array_equal(moved, rotated.landmarks)
 
 
+def test_affine_takes_a_forward_matrix_and_shape():
+    image = make_image((30, 40), 3, np.uint8, 6)
+    # Forward: output = input shifted by (+3, -2): output (x, y) reads input (x - 3, y + 2).
+    warp = ew.Warp(30, 40).affine([[1, 0, 3], [0, 1, -2]], out_shape=np.array([20, 25]))
+    assert warp.shape == (20, 25)
+    out = warp.apply_image(image)
+    assert np.array_equal(out[:18, 3:], image[2:20, :22])
+    assert np.array_equal(warp.apply_points([[0.0, 2.0]])[0], [[3.0, 0.0]])
+
+
 def test_crop_and_resize_follow_their_conventions():
     image = make_image((40, 60), None, np.float64, 2)
     crop = ew.Warp(40, 60).crop(10, 5, 20, 15)
@@ -412,6 +422,7 @@ def test_bad_stage_arguments_name_the_argument():
         (lambda: warp.affine([[1, 0, 0], [0, 1]]), ValueError, "matrix"),
         (lambda: warp.affine(np.eye(2, 3), out_shape=(0, 4)), ValueError, "out_shape"),
         (lambda: warp.affine(np.eye(2, 3), out_shape=5), TypeError, "out_shape"),
+        (lambda: warp.affine(np.eye(2, 3), out_shape=(4.0, 4)), TypeError, "out_shape"),
         (lambda: warp.rotate(np.inf), ValueError, "angle_deg"),
         (lambda: warp.rotate(10, center=(1,)), ValueError, "center"),
         (lambda: warp.rotate(10, expand="yes"), TypeError, "expand"),

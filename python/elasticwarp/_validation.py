@@ -184,7 +184,9 @@ def boolean(value: object, name: str) -> bool:
 
 
 def shape(value: object, name: str) -> tuple[int, int]:
-    """A pair (height, width) of ints >= 1."""
+    """A pair (height, width) of ints >= 1 (a sequence or a 1-D array)."""
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        value = value.tolist()
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
         raise TypeError(f"{name} must be a pair (height, width) of ints, got {_describe(value)}")
     return (integer(value[0], f"{name}[0]", 1), integer(value[1], f"{name}[1]", 1))
