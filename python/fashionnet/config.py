@@ -17,23 +17,23 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fashionnet.vocab import (
+    BACKBONES,
+    DATA_FORMATS,
+    DEFAULT_HEATMAP_SIGMA,
+    DEVICES,
+    MODEL_KINDS,
+    PRESETS,
+    SYNTHETIC_SOURCE,
+    SYNTHETIC_STYLES,
+)
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 BUNDLED_CONFIGS = ("paper", "small")
-DATA_FORMATS = ("deepfashion", "ctu", "inlab")
-MODEL_KINDS = ("paper", "baseline")
-#: Networks under FashionNet's branches: the paper's VGG-16 and the ImageNet-pretrained
-#: EfficientNet-Lite0 (fashionnet.backbones).
-BACKBONES = ("vgg16", "efficientnet-lite0")
-#: model.backbone_weights value that starts the EfficientNet-Lite0 backbone untrained.
-NO_WEIGHTS = "none"
-AUG_PRESETS = ("none", "R", "EW", "R+EW")
-DEVICES = ("auto", "cpu", "cuda")
-SYNTHETIC_STYLES = ("upright", "robotic")
-SYNTHETIC_SOURCE = "synthetic"
 #: Keys that only change how a run executes, not what it computes; they may differ on --resume.
 RUNTIME_KEYS = frozenset({"train.workers", "train.device", "data.cache_dir"})
 
@@ -44,7 +44,7 @@ class DataConfig:
 
     ``source`` is "synthetic" (garments generated into ``cache_dir``) or a dataset root folder
     read with ``format``. ``synthetic_size`` is the side in pixels of the generated pictures.
-    An empty ``cache_dir`` means the per-user cache (see ``fashionnet.train.default_cache_dir``).
+    An empty ``cache_dir`` means the per-user cache (see ``fashionnet.inputs.default_cache_dir``).
     """
 
     source: str = SYNTHETIC_SOURCE
@@ -97,7 +97,7 @@ class TrainConfig:
     attribute loss in stage 2; ``deterministic`` asks torch for deterministic kernels."""
 
     seed: int = 0
-    heatmap_sigma: float = 5.0
+    heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA
     batch_size: int = 32
     val_batch_size: int = 64
     lr: float = 2e-4
@@ -140,7 +140,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "data.synthetic_style": SYNTHETIC_STYLES,
     "model.kind": MODEL_KINDS,
     "model.backbone": BACKBONES,
-    "augment.preset": AUG_PRESETS,
+    "augment.preset": PRESETS,
     "train.device": DEVICES,
 }
 _POSITIVE = {
@@ -172,8 +172,10 @@ def _field_types(section: str) -> dict[str, type]:
     return {f.name: type(f.default) for f in dataclasses.fields(_SECTIONS[section])}
 
 
-def _coerce(key: str, value: Any, expected: type, where: str) -> Any:
-    """Check one value's type (ints are accepted where floats are expected)."""
+def coerce(key: str, value: Any, expected: type, where: str) -> Any:
+    """``value`` of setting ``key`` checked to be of type ``expected`` (ints are accepted, as
+    floats, where floats are expected; bools are not ints); ValueError naming ``where``, the
+    key and the value otherwise."""
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     ok = isinstance(value, expected) and not (expected is int and isinstance(value, bool))
@@ -226,7 +228,7 @@ def from_dict(raw: dict[str, Any], where: str = "config") -> Config:
                 raise ValueError(
                     f"{where}: unknown key {section}.{key} (known: {', '.join(types)})"
                 )
-            value = _coerce(f"{section}.{key}", value, types[key], where)
+            value = coerce(f"{section}.{key}", value, types[key], where)
             _check_value(f"{section}.{key}", value, where)
             setattr(target, key, value)
     _check_model(config.model, where)
@@ -250,10 +252,23 @@ def _check_model(model: ModelConfig, where: str) -> None:
         )
 
 
+def bundled_path(name: str) -> Path:
+    """The path of ``configs/<name>.toml`` shipped inside the package."""
+    return Path(str(resources.files("fashionnet") / "configs" / f"{name}.toml"))
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The table of a TOML file; ValueError naming the file when it is not valid TOML."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not valid TOML: {error}") from error
+
+
 def resolve_path(name_or_path: str | Path) -> Path:
     """The bundled config's path for "paper"/"small", else the given path."""
     if str(name_or_path) in BUNDLED_CONFIGS:
-        return Path(str(resources.files("fashionnet") / "configs" / f"{name_or_path}.toml"))
+        return bundled_path(str(name_or_path))
     return Path(name_or_path)
 
 
@@ -264,11 +279,7 @@ def load(name_or_path: str | Path) -> Config:
         raise FileNotFoundError(
             f"config {str(name_or_path)!r} is neither a file nor one of {list(BUNDLED_CONFIGS)}"
         )
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from error
-    return from_dict(raw, where=str(path))
+    return from_dict(read_toml(path), where=str(path))
 
 
 def with_overrides(config: Config, overrides: dict[str, Any]) -> Config:

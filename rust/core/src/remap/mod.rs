@@ -1,0 +1,837 @@
+//! Bilinear backward remapping: `out(p) = in(source(p))`, pixel centres at integers.
+//!
+//! One sampler serves the elastic field and the affine maps of rotation. Borders follow
+//! scipy.ndimage.map_coordinates(order=1): `Constant` = "grid-constant" (taps outside the
+//! image read the fill value, so edges blend into it), `Replicate` = "nearest" (clamp),
+//! `Reflect` = "mirror" (cv2 BORDER_REFLECT_101). Integer outputs are rounded to nearest
+//! and clamped to the dtype's range.
+//!
+//! Rows are processed in chunks: the chunk's source coordinates first, then the taps. A pixel
+//! whose four taps lie inside the image takes the interior kernel (`Sample::blend`; integer
+//! fixed-point for uint8), any other pixel the border path.
+//!
+//! Modules: `pixel` (sample types, their arithmetic, the uint8 fixed-point format) and
+//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step); this file drives
+//! them row by row. Imports run one way: mod -> avx2 -> pixel.
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+mod pixel;
+
+pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
+
+use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
+
+use crate::error::{try_filled, Error, Result};
+use crate::field::DisplacementField;
+use crate::parallel::Executor;
+
+/// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
+pub(crate) const CHUNK: usize = 256;
+/// Estimated single-thread time (ns) per output value (pixel x channel) of the AVX2 kernel
+/// and of the portable one (for [`Executor::for_each_row`]'s choice of serial or parallel).
+const VECTOR_NS_PER_VALUE: f64 = 1.0;
+const PORTABLE_NS_PER_VALUE: f64 = 4.0;
+
+/// How taps outside the image are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Border {
+    /// The fill value.
+    Constant,
+    /// The nearest edge pixel.
+    Replicate,
+    /// Mirrored about the edge pixel (edge not repeated).
+    Reflect,
+}
+
+impl Border {
+    /// Parses "constant", "replicate" or "reflect".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "constant" => Ok(Border::Constant),
+            "replicate" => Ok(Border::Replicate),
+            "reflect" => Ok(Border::Reflect),
+            other => Err(Error::invalid(
+                "border",
+                format!("must be one of 'constant', 'replicate', 'reflect', got {other:?}"),
+            )),
+        }
+    }
+}
+
+/// The source coordinates of a run of output pixels of one row, as a vector kernel reads them.
+#[derive(Debug, Clone, Copy)]
+pub enum Coordinates<'a> {
+    /// `(x, y)` per pixel.
+    Sources(&'a [[f64; 2]]),
+    /// Pixels `(x_start + i, y)` displaced by `row[i]`, in a field of at most
+    /// [`DISPLACED_EXTENT`] rows and columns.
+    Displaced {
+        row: &'a [[f32; 2]],
+        x_start: usize,
+        y: usize,
+    },
+}
+
+/// Whether the AVX2 kernel can serve an image of this size on this CPU (it needs two rows and
+/// columns and i32 byte offsets).
+fn vector_kernel_fits(height: usize, width: usize, len: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if height >= 2 && width >= 2 && len < i32::MAX as usize {
+        return avx2::available();
+    }
+    let _ = (height, width, len);
+    false
+}
+
+/// The AVX2 kernel on the leading whole groups of `coordinates` where it serves the image
+/// (uint8, three channels, see [`Image`]): writes their pixels into `out` except those with a
+/// tap outside the image, whose indices it lists in `border` for the border path; returns
+/// (pixels covered, border pixels listed). Elsewhere it covers none.
+#[inline(always)]
+fn vector_groups<T: Sample, const C: usize>(
+    image: &Image<'_, T>,
+    coordinates: Coordinates<'_>,
+    out: &mut [T],
+    border: &mut [u16],
+) -> (usize, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if C == 3 && image.vector {
+        if let (Some(data), Some(out)) = (T::bytes(image.data), T::bytes_mut(out)) {
+            let (height, width) = (image.height, image.width);
+            // SAFETY: `image.vector` was set only after checking AVX2 and the kernel's size
+            // conditions (Image::new); the row loop passes runs of at most CHUNK pixels, C
+            // values per pixel in `out` and CHUNK border slots.
+            return unsafe {
+                match coordinates {
+                    Coordinates::Sources(sources) => {
+                        avx2::source_groups(data, height, width, sources, out, border)
+                    }
+                    Coordinates::Displaced { row, x_start, y } => {
+                        avx2::displaced_groups(data, height, width, row, x_start, y, out, border)
+                    }
+                }
+            };
+        }
+    }
+    let _ = (image, coordinates, out, border);
+    (0, 0)
+}
+
+/// A borrowed row-major `height x width x channels` image.
+#[derive(Debug, Clone, Copy)]
+pub struct Image<'a, T> {
+    data: &'a [T],
+    height: usize,
+    width: usize,
+    channels: usize,
+    /// The AVX2 kernel may run: it exists for this sample type and channel count, the CPU
+    /// has it and the image meets its size conditions.
+    vector: bool,
+}
+
+impl<'a, T: Sample> Image<'a, T> {
+    /// Checks the buffer length against the shape.
+    pub fn new(data: &'a [T], height: usize, width: usize, channels: usize) -> Result<Self> {
+        if height == 0 || width == 0 || channels == 0 {
+            return Err(Error::invalid(
+                "image",
+                format!("must not be empty, got shape {height} x {width} x {channels}"),
+            ));
+        }
+        let expected = height
+            .checked_mul(width)
+            .and_then(|n| n.checked_mul(channels));
+        if expected != Some(data.len()) {
+            return Err(Error::invalid(
+                "image",
+                format!(
+                    "buffer of {} values does not match {height} x {width} x {channels}",
+                    data.len()
+                ),
+            ));
+        }
+        Ok(Image {
+            data,
+            height,
+            width,
+            channels,
+            vector: T::bytes(data).is_some()
+                && channels == 3
+                && vector_kernel_fits(height, width, data.len()),
+        })
+    }
+    /// Rows.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// Columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// Channels.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+    /// The values, row-major.
+    pub fn data(&self) -> &'a [T] {
+        self.data
+    }
+}
+
+/// Checks a fill value (one number, or one per channel) against the image and the dtype and
+/// expands it to one value per channel.
+pub fn expand_fill<T: Sample>(fill: &[f64], channels: usize) -> Result<Vec<f64>> {
+    let values = match fill.len() {
+        1 => vec![fill[0]; channels],
+        n if n == channels => fill.to_vec(),
+        n => {
+            return Err(Error::invalid(
+                "fill",
+                format!("needs 1 or {channels} values (one per channel), got {n}"),
+            ))
+        }
+    };
+    if let Some(bad) = values
+        .iter()
+        .find(|v| !v.is_finite() || **v < T::MIN || **v > T::MAX)
+    {
+        return Err(Error::invalid(
+            "fill",
+            format!(
+                "must be finite and within [{}, {}] for this dtype, got {bad}",
+                T::MIN,
+                T::MAX
+            ),
+        ));
+    }
+    Ok(values)
+}
+
+/// Maps output pixels to their source coordinates.
+pub trait SourceMap: Sync {
+    /// Source `(x, y)` of output pixel `(x, y)`.
+    fn source(&self, x: usize, y: usize) -> [f64; 2];
+    /// `kernel` applied to the coordinates of the output pixels `(x_start + i, y)`,
+    /// `i in 0..n` (n <= CHUNK).
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        with_sources(self, x_start, y, n, kernel)
+    }
+}
+
+/// [`SourceMap::with_coordinates`] through explicit sources (computed on the stack).
+fn with_sources<M: SourceMap + ?Sized, R>(
+    map: &M,
+    x_start: usize,
+    y: usize,
+    n: usize,
+    kernel: impl FnOnce(Coordinates<'_>) -> R,
+) -> R {
+    let mut sources = [[0.0f64; 2]; CHUNK];
+    let sources = &mut sources[..n];
+    for (i, s) in sources.iter_mut().enumerate() {
+        *s = map.source(x_start + i, y);
+    }
+    kernel(Coordinates::Sources(sources))
+}
+
+/// `p + d(p)` for a displacement field.
+pub struct ElasticMap<'a>(pub &'a DisplacementField);
+
+impl SourceMap for ElasticMap<'_> {
+    #[inline]
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        self.0.source(x, y)
+    }
+    #[inline]
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        let field = self.0;
+        if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
+            return with_sources(self, x_start, y, n, kernel);
+        }
+        let start = y * field.width() + x_start;
+        let row = &field.displacements()[start..start + n];
+        kernel(Coordinates::Displaced { row, x_start, y })
+    }
+}
+
+/// Explicit sources per output pixel, row-major, `width` per row (a source map computed
+/// beforehand; runs are handed to the kernels as slices of it).
+pub struct TableMap<'a> {
+    /// Output columns.
+    pub width: usize,
+    /// `(x, y)` per output pixel.
+    pub sources: &'a [[f64; 2]],
+}
+
+impl SourceMap for TableMap<'_> {
+    #[inline]
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        self.sources[y * self.width + x]
+    }
+    #[inline]
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        let start = y * self.width + x_start;
+        kernel(Coordinates::Sources(&self.sources[start..start + n]))
+    }
+}
+
+/// `A (x, y, 1)` for a 2 x 3 affine matrix (row-major).
+pub struct AffineMap(pub [f64; 6]);
+
+impl SourceMap for AffineMap {
+    #[inline]
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        let m = &self.0;
+        let (x, y) = (x as i64 as f64, y as i64 as f64);
+        [m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]]
+    }
+}
+
+/// Index of tap `i` (any integer) inside `0..n`, or `None` for a constant border.
+#[inline]
+pub(crate) fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
+    let last = n as i64 - 1;
+    if (0..=last).contains(&i) {
+        return Some(i as usize);
+    }
+    match border {
+        Border::Constant => None,
+        Border::Replicate => Some(i.clamp(0, last) as usize),
+        Border::Reflect => {
+            if last == 0 {
+                return Some(0);
+            }
+            let period = 2 * last;
+            let r = i.rem_euclid(period);
+            Some(if r > last { period - r } else { r } as usize)
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Sampler<'a, T: Sample> {
+    image: Image<'a, T>,
+    border: Border,
+    fill: &'a [T::Acc],
+}
+
+impl<T: Sample> Sampler<'_, T> {
+    /// Writes the bilinear sample at (x, y) into `out` (one value per channel; `C` is the
+    /// channel count, or 0 for "read it from the image").
+    #[inline(always)]
+    fn sample<const C: usize>(&self, x: f64, y: f64, out: &mut [T]) {
+        let channels = if C == 0 { self.image.channels } else { C };
+        let out = &mut out[..channels];
+        let (x0, fx) = T::split(clamp_coordinate(x));
+        let (y0, fy) = T::split(clamp_coordinate(y));
+        let width = self.image.width;
+        // One unsigned compare per axis also rejects negative taps.
+        if (x0 as u64) < (width - 1) as u64 && (y0 as u64) < (self.image.height - 1) as u64 {
+            let i00 = (y0 as usize * width + x0 as usize) * channels;
+            let top = &self.image.data[i00..i00 + 2 * channels];
+            let bottom = &self.image.data[i00 + width * channels..][..2 * channels];
+            for (c, out) in out.iter_mut().enumerate() {
+                let (t00, t10) = (top[c], top[channels + c]);
+                *out = T::blend(fx, fy, t00, t10, bottom[c], bottom[channels + c]);
+            }
+            return;
+        }
+        let weights = float_weights(T::frac(fx), T::frac(fy));
+        self.sample_border(x0, y0, weights, out);
+    }
+
+    /// The border path of [`Self::sample`]: taps outside the image follow the border mode.
+    #[inline(never)]
+    fn sample_border(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
+        let channels = self.image.channels;
+        let data = self.image.data;
+        let xs = [
+            border_index(x0, self.image.width, self.border),
+            border_index(x0 + 1, self.image.width, self.border),
+        ];
+        let ys = [
+            border_index(y0, self.image.height, self.border),
+            border_index(y0 + 1, self.image.height, self.border),
+        ];
+        let taps = [
+            (ys[0], xs[0]),
+            (ys[0], xs[1]),
+            (ys[1], xs[0]),
+            (ys[1], xs[1]),
+        ];
+        for (c, out) in out[..channels].iter_mut().enumerate() {
+            let mut v = T::Acc::ZERO;
+            for (k, (ty, tx)) in taps.iter().enumerate() {
+                let value = match (ty, tx) {
+                    (Some(ty), Some(tx)) => {
+                        data[(ty * self.image.width + tx) * channels + c].widen()
+                    }
+                    _ => self.fill[c],
+                };
+                v = v + weights[k] * value;
+            }
+            *out = T::narrow(v);
+        }
+    }
+}
+
+/// Remaps `image` onto an `out_height x out_width` canvas: output pixel p reads
+/// `image(source(p))` (see [`SourceMap`]). `fill` is one value or one per channel (constant border).
+pub fn remap<T: Sample, M: SourceMap>(
+    image: Image<'_, T>,
+    out_height: usize,
+    out_width: usize,
+    map: &M,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    crate::field::check_size(out_height, out_width)?;
+    let channels = image.channels;
+    let fill: Vec<T::Acc> = expand_fill::<T>(fill, channels)?
+        .into_iter()
+        .map(T::Acc::from_f64)
+        .collect();
+    let len = out_height
+        .checked_mul(out_width)
+        .and_then(|n| n.checked_mul(channels))
+        .ok_or_else(|| Error::invalid("image", "output too large"))?;
+    let zero = T::narrow(T::Acc::ZERO);
+    let mut out = try_filled(len, zero, "output image")?;
+    let sampler = Sampler {
+        image,
+        border,
+        fill: &fill,
+    };
+    fn run<T: Sample, M: SourceMap, const C: usize>(
+        sampler: &Sampler<'_, T>,
+        out: &mut [T],
+        out_width: usize,
+        map: &M,
+        executor: &Executor,
+    ) {
+        let channels = if C == 0 { sampler.image.channels } else { C };
+        let per_value = if sampler.image.vector {
+            VECTOR_NS_PER_VALUE
+        } else {
+            PORTABLE_NS_PER_VALUE
+        };
+        let work_ns = out.len() as f64 * per_value;
+        executor.for_each_row(out, out_width * channels, work_ns, |y, row| {
+            // A local copy keeps the image's pointer and sizes in registers.
+            let sampler = *sampler;
+            let mut border = [0u16; CHUNK];
+            for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
+                let (x_start, n) = (k * CHUNK, pixels.len() / channels);
+                let (done, listed) = if sampler.image.vector {
+                    map.with_coordinates(x_start, y, n, |coordinates| {
+                        vector_groups::<T, C>(&sampler.image, coordinates, pixels, &mut border)
+                    })
+                } else {
+                    (0, 0)
+                };
+                let listed = border[..listed].iter().map(|&i| usize::from(i));
+                for i in listed.chain(done..n) {
+                    let [sx, sy] = map.source(x_start + i, y);
+                    sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
+                }
+            }
+        });
+    }
+    match channels {
+        1 => run::<T, M, 1>(&sampler, &mut out, out_width, map, executor),
+        3 => run::<T, M, 3>(&sampler, &mut out, out_width, map, executor),
+        4 => run::<T, M, 4>(&sampler, &mut out, out_width, map, executor),
+        _ => run::<T, M, 0>(&sampler, &mut out, out_width, map, executor),
+    }
+    Ok(out)
+}
+
+/// How a source coordinate between pixel centres is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Interpolation {
+    /// The bilinear blend of the four surrounding pixels ([`remap`]).
+    Bilinear,
+    /// The nearest pixel, `floor(x + 0.5)` per axis ([`remap_nearest`]): the output holds only
+    /// input values (and the fill), as label maps and masks need.
+    Nearest,
+}
+
+impl Interpolation {
+    /// Parses "bilinear" or "nearest".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "bilinear" => Ok(Interpolation::Bilinear),
+            "nearest" => Ok(Interpolation::Nearest),
+            other => Err(Error::invalid(
+                "interpolation",
+                format!("must be one of 'bilinear', 'nearest', got {other:?}"),
+            )),
+        }
+    }
+}
+
+/// Estimated single-thread time (ns) per output value of [`remap_nearest`].
+const NEAREST_NS_PER_VALUE: f64 = 2.0;
+
+/// [`remap`] with nearest-neighbour sampling: output pixel p copies the pixel nearest to
+/// `source(p)` (`floor(x + 0.5)`, `floor(y + 0.5)`); outside the image the border mode picks
+/// the pixel (`Constant`: the fill value, with no blending).
+pub fn remap_nearest<T: Sample, M: SourceMap>(
+    image: Image<'_, T>,
+    out_height: usize,
+    out_width: usize,
+    map: &M,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    crate::field::check_size(out_height, out_width)?;
+    let channels = image.channels;
+    let fill: Vec<T> = expand_fill::<T>(fill, channels)?
+        .into_iter()
+        .map(|v| T::narrow(T::Acc::from_f64(v)))
+        .collect();
+    let len = out_height
+        .checked_mul(out_width)
+        .and_then(|n| n.checked_mul(channels))
+        .ok_or_else(|| Error::invalid("image", "output too large"))?;
+    let mut out = try_filled(len, fill[0], "output image")?;
+    let work_ns = len as f64 * NEAREST_NS_PER_VALUE;
+    let (width, height) = (image.width, image.height);
+    let nearest = |v: f64| pixel::floor_i64(clamp_coordinate(v) + 0.5);
+    executor.for_each_row(&mut out, out_width * channels, work_ns, |y, row| {
+        for (x, pixel) in row.chunks_exact_mut(channels).enumerate() {
+            let [sx, sy] = map.source(x, y);
+            let tap = border_index(nearest(sx), width, border).zip(border_index(
+                nearest(sy),
+                height,
+                border,
+            ));
+            match tap {
+                Some((tx, ty)) => {
+                    let start = (ty * width + tx) * channels;
+                    pixel.copy_from_slice(&image.data[start..start + channels]);
+                }
+                None => pixel.copy_from_slice(&fill),
+            }
+        }
+    });
+    Ok(out)
+}
+
+/// Warps `image` (same size as the field) through the field: `out(p) = in(p + d(p))`.
+pub fn warp_image<T: Sample>(
+    image: Image<'_, T>,
+    field: &DisplacementField,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    if image.height != field.height() || image.width != field.width() {
+        return Err(Error::invalid(
+            "image",
+            format!(
+                "shape {} x {} does not match the field's {} x {}",
+                image.height,
+                image.width,
+                field.height(),
+                field.width()
+            ),
+        ));
+    }
+    remap(
+        image,
+        field.height(),
+        field.width(),
+        &ElasticMap(field),
+        border,
+        fill,
+        executor,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pixel::{floor_i64, COORDINATE_LIMIT, DISPLACED_SHIFT_LIMIT, WEIGHT_ONE};
+    use super::*;
+
+    #[test]
+    fn zero_field_is_identity_for_all_dtypes() {
+        let (h, w, c) = (5, 7, 3);
+        let data: Vec<u8> = (0..h * w * c).map(|i| (i * 37 % 256) as u8).collect();
+        let field = DisplacementField::uniform(h, w, 0.0, 0.0);
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            let img = Image::new(&data, h, w, c).unwrap();
+            let out = warp_image(img, &field, border, &[0.0], &Executor::Serial).unwrap();
+            assert_eq!(out, data);
+        }
+        let floats: Vec<f32> = data.iter().map(|&v| v as f32 * 0.37).collect();
+        let img = Image::new(&floats, h, w, c).unwrap();
+        let out = warp_image(img, &field, Border::Constant, &[0.0], &Executor::Serial).unwrap();
+        assert_eq!(out, floats);
+        let wide: Vec<u16> = data.iter().map(|&v| v as u16 * 250).collect();
+        let img = Image::new(&wide, h, w, c).unwrap();
+        let out = warp_image(img, &field, Border::Reflect, &[0.0], &Executor::Serial).unwrap();
+        assert_eq!(out, wide);
+    }
+
+    #[test]
+    fn integer_shift_is_exact() {
+        let (h, w) = (6, 9);
+        let data: Vec<u16> = (0..h * w).map(|i| (i * 1000) as u16).collect();
+        let field = DisplacementField::uniform(h, w, 2.0, -1.0);
+        let img = Image::new(&data, h, w, 1).unwrap();
+        let out = warp_image(img, &field, Border::Constant, &[7.0], &Executor::Serial).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let (sx, sy) = (x as i64 + 2, y as i64 - 1);
+                let expected = if sx < w as i64 && sy >= 0 {
+                    data[sy as usize * w + sx as usize]
+                } else {
+                    7
+                };
+                assert_eq!(out[y * w + x], expected, "pixel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn borders_on_a_hand_checked_row() {
+        // One row [10, 20, 30]; sample at x = -1.5, -0.5, 2.5, 3.5 (y = 0).
+        let data = [10.0f64, 20.0, 30.0];
+        let img = Image::new(&data, 1, 3, 1).unwrap();
+        let cases = [
+            (Border::Constant, [0.0, 5.0, 15.0, 0.0]),
+            (Border::Replicate, [10.0, 10.0, 30.0, 30.0]),
+            // mirror: -1.5 -> 1.5 (25), -0.5 -> 0.5 (15), 2.5 -> 1.5 (25), 3.5 -> 0.5 (15)
+            (Border::Reflect, [25.0, 15.0, 25.0, 15.0]),
+        ];
+        for (border, expected) in cases {
+            let xs = [-1.5, -0.5, 2.5, 3.5];
+            let sampler = Sampler::<f64> {
+                image: img,
+                border,
+                fill: &[0.0],
+            };
+            for (x, e) in xs.iter().zip(expected) {
+                let mut out = [0.0f64];
+                sampler.sample::<1>(*x, 0.0, &mut out);
+                assert!((out[0] - e).abs() < 1e-12, "{border:?} at {x}: {}", out[0]);
+            }
+        }
+    }
+
+    #[test]
+    fn floor_matches_std() {
+        for v in [
+            -2.5,
+            -2.0,
+            -1e-300,
+            0.0,
+            0.3,
+            1.0,
+            7.999,
+            -COORDINATE_LIMIT,
+            1e12 + 0.5,
+        ] {
+            assert_eq!(floor_i64(v), v.floor() as i64, "{v}");
+        }
+    }
+
+    #[test]
+    fn integer_outputs_round_to_nearest() {
+        let data = [0u8, 255, 1, 2];
+        let img = Image::new(&data, 1, 4, 1).unwrap();
+        let field = DisplacementField::uniform(1, 4, 0.5, 0.0);
+        let out = warp_image(img, &field, Border::Replicate, &[0.0], &Executor::Serial).unwrap();
+        assert_eq!(out, vec![128, 128, 2, 2]);
+    }
+
+    /// Bilinear value at (x, y) in f64 with a constant-0 border (taps outside read 0).
+    fn exact_bilinear(data: &[u8], h: usize, w: usize, c: usize, x: f64, y: f64, k: usize) -> f64 {
+        let (x0, y0) = (x.floor(), y.floor());
+        let (ax, ay) = (x - x0, y - y0);
+        let tap = |tx: f64, ty: f64| {
+            if tx < 0.0 || ty < 0.0 || tx >= w as f64 || ty >= h as f64 {
+                0.0
+            } else {
+                data[(ty as usize * w + tx as usize) * c + k] as f64
+            }
+        };
+        (1.0 - ax) * (1.0 - ay) * tap(x0, y0)
+            + ax * (1.0 - ay) * tap(x0 + 1.0, y0)
+            + (1.0 - ax) * ay * tap(x0, y0 + 1.0)
+            + ax * ay * tap(x0 + 1.0, y0 + 1.0)
+    }
+
+    #[test]
+    fn uint8_fixed_point_is_within_rounding_of_exact_bilinear() {
+        let (h, w, c) = (60, 70, 3);
+        let mut rng = crate::rng::PortableRng::new(5);
+        let data: Vec<u8> = (0..h * w * c)
+            .map(|_| (rng.next_f64() * 256.0) as u8)
+            .collect();
+        let imp = crate::rng::sample_impulses(h, w, 4, 80.0, 2).unwrap();
+        let field =
+            DisplacementField::from_impulses(h, w, &imp, 80.0, 9.0, &Executor::Serial).unwrap();
+        let img = Image::new(&data, h, w, c).unwrap();
+        let out = warp_image(img, &field, Border::Constant, &[0.0], &Executor::Serial).unwrap();
+        let mut worst = 0.0f64;
+        for y in 0..h {
+            for x in 0..w {
+                let [sx, sy] = field.source(x, y);
+                for k in 0..c {
+                    let exact = exact_bilinear(&data, h, w, c, sx, sy, k);
+                    worst = worst.max((out[(y * w + x) * c + k] as f64 - exact).abs());
+                }
+            }
+        }
+        // Rounding (0.5) plus the fixed-point error (< 0.13).
+        assert!(worst < 0.63, "worst deviation {worst}");
+    }
+
+    #[test]
+    fn vector_kernel_is_bit_identical_to_the_portable_one() {
+        let (h, w, c) = (37, 53, 3);
+        let mut rng = crate::rng::PortableRng::new(17);
+        let data: Vec<u8> = (0..h * w * c)
+            .map(|_| (rng.next_f64() * 256.0) as u8)
+            .collect();
+        // Mostly interior sources (long vector runs), some outside (scattered, and whole
+        // rows), some on exact grid and half-step positions, a few extreme or NaN.
+        let (out_h, out_w) = (41, 67);
+        let table: Vec<[f64; 2]> = (0..out_h * out_w)
+            .map(|i| {
+                let u = rng.next_f64();
+                let (x, y) = (rng.next_f64(), rng.next_f64());
+                match i % 29 {
+                    // Whole rows outside: groups with no interior pixel at all.
+                    _ if (i / out_w) % 9 == 4 => [-3.0 - x * 10.0, y * (h - 1) as f64],
+                    0 => [f64::NAN, y],
+                    1 => [1e300, -1e300],
+                    2 => [(x * w as f64).floor(), (y * h as f64).floor() + 0.5],
+                    _ if u < 0.1 => [x * (w as f64 + 8.0) - 4.0, y * (h as f64 + 8.0) - 4.0],
+                    _ => [x * (w - 1) as f64, y * (h - 1) as f64],
+                }
+            })
+            .collect();
+        let map = TableMap {
+            width: out_w,
+            sources: &table,
+        };
+        let mut image = Image::new(&data, h, w, c).unwrap();
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            let run = |image: Image<'_, u8>| {
+                remap(image, out_h, out_w, &map, border, &[7.0], &Executor::Serial).unwrap()
+            };
+            image.vector = vector_kernel_fits(h, w, data.len());
+            let fast = run(image);
+            image.vector = false;
+            let portable = run(image);
+            assert_eq!(fast, portable, "{border:?}");
+        }
+    }
+
+    /// A float32 shift whose 2^11-scaled value is `k + 0.5` nudged by `ulps` (the rounding
+    /// boundaries of the fixed-point coordinates).
+    fn near_half_step(k: i32, ulps: i32) -> f32 {
+        let boundary = (k as f32 + 0.5) / WEIGHT_ONE as f32;
+        f32::from_bits((boundary.to_bits() as i32 + ulps) as u32)
+    }
+
+    #[test]
+    fn vector_kernel_reads_displacements_bit_identically() {
+        let (h, w, c) = (29, 45, 3);
+        let mut rng = crate::rng::PortableRng::new(23);
+        let data: Vec<u8> = (0..h * w * c)
+            .map(|_| (rng.next_f64() * 256.0) as u8)
+            .collect();
+        // Shifts at and next to every rounding boundary (both signs, small and large), tiny
+        // and signed-zero shifts, ones at and beyond the kernel's limit, and plain ones.
+        let mut shift = |i: usize| -> f32 {
+            let k = (rng.below(64) as i32) - 32;
+            match i % 11 {
+                0 => near_half_step(k, (rng.below(5) as i32) - 2),
+                1 => near_half_step(k * 4099, (rng.below(3) as i32) - 1),
+                2 => [1e-30, -1e-30, 0.0, -0.0, f32::MIN_POSITIVE][rng.below(5) as usize],
+                3 => {
+                    let big = DISPLACED_SHIFT_LIMIT;
+                    [big, -big, big * 2.0, f32::MAX, next_down(big)][rng.below(5) as usize]
+                }
+                4 => -(rng.below(4) as f32) / WEIGHT_ONE as f32,
+                _ => ((rng.next_f64() - 0.5) * 12.0) as f32,
+            }
+        };
+        let dx: Vec<f32> = (0..h * w).map(&mut shift).collect();
+        let dy: Vec<f32> = (0..h * w).map(|i| shift(i + 5)).collect();
+        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+        let mut image = Image::new(&data, h, w, c).unwrap();
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            image.vector = vector_kernel_fits(h, w, data.len());
+            let fast = warp_image(image, &field, border, &[3.0], &Executor::Serial).unwrap();
+            image.vector = false;
+            let portable = warp_image(image, &field, border, &[3.0], &Executor::Serial).unwrap();
+            assert_eq!(fast, portable, "{border:?}");
+        }
+    }
+
+    fn next_down(v: f32) -> f32 {
+        f32::from_bits(v.to_bits() - 1)
+    }
+
+    #[test]
+    fn parallel_equals_serial_any_channels() {
+        let (h, w, c) = (200, 150, 5);
+        let data: Vec<f32> = (0..h * w * c).map(|i| ((i * 7919) % 1000) as f32).collect();
+        let imp = crate::rng::sample_impulses(h, w, 4, 60.0, 5).unwrap();
+        let field =
+            DisplacementField::from_impulses(h, w, &imp, 60.0, 10.0, &Executor::Serial).unwrap();
+        let img = Image::new(&data, h, w, c).unwrap();
+        let a = warp_image(img, &field, Border::Reflect, &[0.0], &Executor::Serial).unwrap();
+        let pool = Executor::with_threads(4).unwrap().with_min_work(0.0);
+        let b = warp_image(img, &field, Border::Reflect, &[0.0], &pool).unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn rejects_bad_fill_and_shapes() {
+        let data = [0u8; 12];
+        assert!(Image::new(&data, 2, 2, 2).is_err());
+        assert!(Image::new(&data, 0, 2, 2).is_err());
+        let img = Image::new(&data, 2, 2, 3).unwrap();
+        let field = DisplacementField::uniform(2, 2, 0.0, 0.0);
+        let e = &Executor::Serial;
+        assert!(warp_image(img, &field, Border::Constant, &[1.0, 2.0], e).is_err());
+        assert!(warp_image(img, &field, Border::Constant, &[300.0], e).is_err());
+        assert!(warp_image(img, &field, Border::Constant, &[f64::NAN], e).is_err());
+        assert!(warp_image(
+            img,
+            &DisplacementField::uniform(3, 2, 0.0, 0.0),
+            Border::Constant,
+            &[0.0],
+            e
+        )
+        .is_err());
+        assert!(Border::parse("wrap").is_err());
+    }
+}

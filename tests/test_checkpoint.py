@@ -1,0 +1,121 @@
+"""Checkpoints (fashionnet.checkpoint): atomic writes, safe loading (no code from the file),
+clear errors, RNG capture."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from fashionnet import checkpoint as ckpt
+from fashionnet import cli
+
+
+def _state(model: nn.Module) -> dict:
+    return {
+        "model_hparams": {"width": 0.125},
+        "model": model.state_dict(),
+        "config": {"train": {"seed": 0}},
+        "stage": 1,
+        "epoch": 3,
+        "history": [{"stage": 1, "epoch": 1, "loss": 0.5, "val": None}],
+    }
+
+
+class _Payload:
+    """Unpickling this would create the marker file: the attack a checkpoint must not run."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_round_trip(tmp_path):
+    model = nn.Linear(3, 2)
+    path = ckpt.save(_state(model), tmp_path / "last.pt")
+    state = ckpt.load(path)
+    assert state["format"] == ckpt.FORMAT and state["version"] == ckpt.VERSION
+    assert state["epoch"] == 3 and state["history"][0]["loss"] == 0.5
+    assert torch.equal(state["model"]["weight"], model.weight.detach())
+    assert sorted(os.listdir(tmp_path)) == ["last.pt"]
+
+
+def test_interrupted_write_leaves_the_previous_checkpoint_intact(tmp_path, monkeypatch):
+    path = ckpt.save(_state(nn.Linear(3, 2)), tmp_path / "last.pt")
+    before = path.read_bytes()
+
+    def dying_save(obj, stream):
+        stream.write(b"PK\x03\x04 half a checkpoint")
+        raise KeyboardInterrupt  # as if the process were stopped mid-write
+
+    monkeypatch.setattr(ckpt.torch, "save", dying_save)
+    with pytest.raises(KeyboardInterrupt):
+        ckpt.save(_state(nn.Linear(3, 2)), path)
+    assert path.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["last.pt"]  # no temp file left behind
+    monkeypatch.undo()
+    assert ckpt.load(path)["epoch"] == 3
+
+
+def test_a_pickle_that_would_run_code_is_refused(tmp_path):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": ckpt.FORMAT, "version": 1, "model": _Payload(marker)}, evil)
+    with pytest.raises(ckpt.CheckpointError, match="refused") as error:
+        ckpt.load(evil)
+    assert str(evil) in str(error.value)
+    assert not marker.exists()
+    # the same file given to the CLI
+    assert cli.main(["evaluate", str(evil), "--out", str(tmp_path / "eval")]) == cli.EXIT_ERROR
+    assert not marker.exists()
+    # a raw pickle (not torch's zip format) is refused too
+    raw = tmp_path / "raw.pt"
+    raw.write_bytes(pickle.dumps(_Payload(marker), protocol=2))
+    with pytest.raises(ckpt.CheckpointError):
+        ckpt.load(raw)
+    assert not marker.exists()
+
+
+def test_truncated_foreign_and_missing_files(tmp_path):
+    good = ckpt.save(_state(nn.Linear(3, 2)), tmp_path / "good.pt")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ckpt.CheckpointError, match="truncated") as error:
+        ckpt.load(truncated)
+    assert str(truncated) in str(error.value)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weight": torch.zeros(2)}, foreign)
+    with pytest.raises(ckpt.CheckpointError, match="not a fashionnet checkpoint"):
+        ckpt.load(foreign)
+    future = tmp_path / "future.pt"
+    torch.save({"format": ckpt.FORMAT, "version": 99}, future)
+    with pytest.raises(ckpt.CheckpointError, match="version 99"):
+        ckpt.load(future)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        ckpt.load(tmp_path / "absent.pt")
+
+
+def test_weights_of_another_shape_are_a_clear_error(tmp_path):
+    path = ckpt.save(_state(nn.Linear(3, 2)), tmp_path / "last.pt")
+    with pytest.raises(ckpt.CheckpointError, match="do not fit this model") as error:
+        ckpt.load_model_state(nn.Linear(4, 2), ckpt.load(path), path)
+    assert str(path) in str(error.value)
+
+
+def test_rng_capture_and_restore_survive_a_weights_only_round_trip(tmp_path):
+    random.seed(1)
+    np.random.seed(1)  # noqa: NPY002 - the global stream is what is captured
+    torch.manual_seed(1)
+    path = ckpt.save({"rng": ckpt.capture_rng()}, tmp_path / "rng.pt")
+    first = (random.random(), np.random.rand(), torch.rand(1).item())  # noqa: NPY002
+    ckpt.restore_rng(torch.load(path, weights_only=True)["rng"])
+    again = (random.random(), np.random.rand(), torch.rand(1).item())  # noqa: NPY002
+    assert first == again

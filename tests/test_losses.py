@@ -1,0 +1,150 @@
+"""Losses (fashionnet.losses): masked heatmap MSE, category cross-entropy, positive-weighted
+attribute BCE, and their terms with the counts the trainer reduces over processes."""
+
+import math
+
+import pytest
+import torch
+
+from fashionnet.heatmaps import gaussian_heatmaps_torch
+from fashionnet.losses import (
+    IGNORE_CATEGORY,
+    TERMS,
+    FashionNetLoss,
+    attribute_loss,
+    attribute_pos_weight,
+    category_loss,
+    heatmap_loss,
+)
+
+
+def test_heatmap_loss_ignores_invisible_landmarks():
+    target = torch.zeros(2, 3, 4, 4)
+    pred = torch.zeros(2, 3, 4, 4)
+    pred[0, 1] = 1.0  # wildly wrong, but invisible
+    visible = torch.tensor([[True, False, True], [True, True, False]])
+    assert heatmap_loss(pred, target, visible).item() == 0.0
+    pred[1, 1] = 0.5  # visible: squared error 0.25 on one of four visible maps
+    assert heatmap_loss(pred, target, visible).item() == pytest.approx(0.25 / 4)
+
+
+def test_heatmap_loss_all_invisible_is_zero_with_finite_gradient():
+    pred = torch.rand(2, 8, 4, 4, requires_grad=True)
+    target = torch.full((2, 8, 4, 4), float("nan"))
+    loss = heatmap_loss(pred, target, torch.zeros(2, 8, dtype=torch.bool))
+    loss.backward()
+    assert loss.item() == 0.0
+    assert torch.isfinite(pred.grad).all() and not pred.grad.any()
+
+
+def test_category_loss_matches_cross_entropy_and_ignores_minus_one():
+    logits = torch.randn(3, 5)
+    target = torch.tensor([2, -1, 4])
+    expected = torch.nn.functional.cross_entropy(logits[[0, 2]], target[[0, 2]])
+    torch.testing.assert_close(category_loss(logits, target), expected)
+    none = category_loss(logits.requires_grad_(), torch.full((3,), -1))
+    none.backward()
+    assert none.item() == 0.0 and torch.isfinite(logits.grad).all()
+
+
+def test_attribute_loss_weights_positives_and_skips_unlabelled_rows():
+    logits = torch.zeros(2, 3)
+    target = torch.tensor([[1.0, 0.0, 0.0], [-1.0, -1.0, -1.0]])
+    log2 = math.log(2.0)
+    assert attribute_loss(logits, target, pos_weight=1.0).item() == pytest.approx(log2)
+    # one positive of three labelled entries, weighted 10
+    assert attribute_loss(logits, target, pos_weight=10.0).item() == pytest.approx(
+        (10 * log2 + 2 * log2) / 3
+    )
+    unlabelled = attribute_loss(logits, torch.full((2, 3), -1.0))
+    assert unlabelled.item() == 0.0
+
+
+def test_attribute_pos_weight_from_frequencies():
+    labels = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [-1, -1, -1]])
+    weight = attribute_pos_weight(labels, max_weight=50.0)
+    torch.testing.assert_close(weight, torch.tensor([1.0, 2.0, 50.0]))
+
+
+def batch_of(size, visible):
+    landmarks = torch.rand(size, 8, 2) * 15
+    return {
+        "landmarks": landmarks,
+        "visible": visible,
+        "heatmaps": gaussian_heatmaps_torch(landmarks, visible, 16, 16, 2.0),
+        "category": torch.randint(0, 50, (size,)),
+        "attributes": (torch.rand(size, 1000) > 0.9).float(),
+    }
+
+
+def model_outputs(size):
+    return {
+        "heatmaps": torch.rand(size, 8, 16, 16, requires_grad=True),
+        "category": torch.randn(size, 50, requires_grad=True),
+        "attributes": torch.randn(size, 1000, requires_grad=True),
+    }
+
+
+@pytest.mark.parametrize("size", [1, 3])
+@pytest.mark.parametrize("any_visible", [True, False])
+def test_total_loss_is_finite_on_edge_cases(size, any_visible):
+    visible = torch.full((size, 8), any_visible)
+    outputs = model_outputs(size)
+    parts = FashionNetLoss(heatmap_weight=2.0, attribute_weight=0.5)(
+        outputs, batch_of(size, visible)
+    )
+    assert set(parts) == {"total", "heatmap", "category", "attributes"}
+    expected = 2.0 * parts["heatmap"] + parts["category"] + 0.5 * parts["attributes"]
+    torch.testing.assert_close(parts["total"], expected)
+    parts["total"].backward()
+    for value in outputs.values():
+        assert torch.isfinite(value.grad).all()
+    assert (parts["heatmap"].item() == 0.0) is (not any_visible)
+
+
+def test_targets_are_rendered_when_the_batch_has_no_heatmaps():
+    visible = torch.ones(2, 8, dtype=torch.bool)
+    batch = batch_of(2, visible)
+    outputs = model_outputs(2)
+    with_maps = FashionNetLoss(heatmap_sigma=2.0)(outputs, batch)
+    del batch["heatmaps"]
+    rendered = FashionNetLoss(heatmap_sigma=2.0)(outputs, batch)
+    torch.testing.assert_close(rendered["heatmap"], with_maps["heatmap"])
+
+
+def test_terms_are_the_parts_with_their_counts_and_combine_across_shards():
+    torch.manual_seed(0)
+    visible = torch.rand(6, 8) > 0.4
+    batch = batch_of(6, visible)
+    batch["category"][1] = IGNORE_CATEGORY
+    batch["attributes"][2] = -1.0
+    outputs = model_outputs(6)
+    criterion = FashionNetLoss()
+    losses, counts = criterion.terms(outputs, batch)
+    parts = criterion(outputs, batch)
+    torch.testing.assert_close(losses, torch.stack([parts[name] for name in TERMS]))
+    assert counts.tolist() == [visible.sum().item(), 5, 5 * 1000]
+    # what the trainer does over processes: sum of (loss x count) / global count
+    halves = [slice(0, 2), slice(2, 6)]
+    shard_terms = [
+        criterion.terms({k: v[h] for k, v in outputs.items()}, {k: v[h] for k, v in batch.items()})
+        for h in halves
+    ]
+    total_counts = sum(c for _, c in shard_terms)
+    combined = sum(loss * c for loss, c in shard_terms) / total_counts
+    torch.testing.assert_close(combined, losses)
+    only_heatmap, heatmap_counts = criterion.terms(outputs, batch, ("heatmap",))
+    assert only_heatmap[1:].tolist() == [0.0, 0.0] and heatmap_counts[1:].tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="names"):
+        criterion.terms(outputs, batch, ("landmarks",))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="category_weight"):
+        FashionNetLoss(category_weight=-1.0)
+    with pytest.raises(ValueError, match="heatmap_sigma"):
+        FashionNetLoss(heatmap_sigma=0.0)
+    with pytest.raises(ValueError, match="visible"):
+        heatmap_loss(torch.zeros(1, 2, 3, 3), torch.zeros(1, 2, 3, 3), torch.ones(1, 3))
+    with pytest.raises(TypeError, match="logits"):
+        category_loss([0.0], torch.zeros(1))
