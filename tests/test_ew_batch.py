@@ -113,13 +113,17 @@ def ticks_during_a_batch(images) -> tuple[int, float]:
 def test_gil_is_released_during_the_batch(threads):
     threads(1)
     images = np.zeros((24, 512, 512, 3), np.uint8)
-    # A call holding the GIL would let the other thread run at most at its edges; a loaded
-    # machine may starve the ticker once, so a few attempts.
-    for _ in range(3):
+    # A call holding the GIL would let the other thread run at most at its edges, however long
+    # it takes. The batch grows until one call lasts long enough to count ticks in (a fast or
+    # idle machine finishes 24 images in under 50 ms), and a loaded machine may starve the
+    # ticker once, so a few attempts.
+    for _ in range(6):
         ticks, seconds = ticks_during_a_batch(images)
-        if ticks >= 5:
+        if seconds < 0.1 and len(images) < 400:
+            images = np.concatenate([images, images])
+        elif ticks >= 5:
             break
-    assert seconds > 0.05 and ticks >= 5
+    assert seconds >= 0.05 and ticks >= 5, f"{ticks} ticks in {seconds * 1e3:.0f} ms"
 
 
 def test_bad_input_names_the_argument():
