@@ -56,7 +56,7 @@ def test_a_missing_dataset_folder_and_an_empty_split_are_clear_errors(tmp_path, 
         cfg.DataConfig(synthetic_n=10, synthetic_size=32, cache_dir=str(tmp_path)), ctx
     )
     assert Path(root).parent == tmp_path
-    assert len(inputs.open_split(root, "deepfashion", None, None)) == 10
+    assert len(inputs.open_split(root, "deepfashion", None)) == 10
     monkeypatch.setattr(inputs, "open_dataset", lambda *args, **kwargs: [])
     with pytest.raises(ValueError, match="split 'val' of deepfashion dataset .* has no images"):
-        inputs.open_split(root, "deepfashion", "val", None)
+        inputs.open_split(root, "deepfashion", "val")

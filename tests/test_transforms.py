@@ -1,4 +1,5 @@
-"""Transforms: landmarks follow the content, fused == unfused, replayable draws, batch layout.
+"""Transforms: landmarks follow the content, one Warp = one resampling per sample, replayable
+draws, no global RNG, batch layout.
 
 Landmarks-follow-content: a dark image with one bright Gaussian dot (sigma 1.2 px) at one
 landmark at a time; after a transform the intensity centroid of the dot must lie within 1 px
@@ -115,20 +116,92 @@ def test_rotation_angle_sign_is_counter_clockwise():
     np.testing.assert_allclose(after, [before[1], -before[0]], atol=1e-6)
 
 
-def test_fused_rotation_crop_resize_equals_unfused():
+def _smooth_sample() -> dict:
     ys, xs = np.mgrid[0:H, 0:W]
     smooth = np.stack([xs * 2, ys * 2, 128 + 60 * np.sin(xs / 9.0) * np.cos(ys / 7.0)], -1)
-    sample = make_sample(image=np.clip(smooth, 0, 255).astype(np.uint8))
+    return make_sample(image=np.clip(smooth, 0, 255).astype(np.uint8))
+
+
+def _pixels(tensor: torch.Tensor) -> np.ndarray:
+    """ToTensor's (3, H, W) float image back to H x W x 3 uint8 (exact: k / 255 round-trips)."""
+    return (tensor.permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)
+
+
+def test_none_image_is_the_single_resample_warp_of_crop_and_resize():
+    sample = _smooth_sample()
+    out = preset("none", 40, heatmap_sigma=None, normalize=False)(sample)
+    x0, y0, width, height = BBoxCrop().window(BBOX)
+    warp = elasticwarp.Warp(H, W).crop(x0, y0, width, height).resize(40, 40)
+    np.testing.assert_array_equal(
+        _pixels(out["image"]), warp.apply_image(sample["image"], border="replicate")
+    )
+    points, _ = warp.apply_points(POINTS)
+    np.testing.assert_array_equal(out["landmarks"].numpy(), points.astype(np.float32))
+
+
+class _CountingWarp:
+    """Counts Warp.apply_image calls (a second interpolation would be a second call or a
+    different image)."""
+
+    def __init__(self, monkeypatch):
+        self.calls = 0
+        original = elasticwarp.Warp.apply_image
+
+        def counted(warp, image, **options):
+            self.calls += 1
+            return original(warp, image, **options)
+
+        monkeypatch.setattr(elasticwarp.Warp, "apply_image", counted)
+
+
+@pytest.mark.parametrize("name", ["R", "EW", "R+EW"])
+def test_augmented_images_come_from_one_resample(name, monkeypatch):
+    sample = _smooth_sample()
+    transform = preset(name, 48, rotation_p=1.0, elastic_p=1.0, heatmap_sigma=None,
+                       normalize=False, **ELASTIC)  # fmt: skip
+    counter = _CountingWarp(monkeypatch)
+    for seed in range(3):
+        params = transform.get_params(sample, np.random.default_rng(seed))
+        calls = counter.calls
+        out = transform.apply(sample, params)
+        assert counter.calls == calls + 1
+        # the same draw as ONE Warp from the decoded image, resampled once: bit-identical
+        stages = dict(zip(map(type, transform.transforms), params["stages"], strict=False))
+        warp = elasticwarp.Warp(H, W)
+        if RandomRotation in stages:
+            centre = ((BBOX[0] + BBOX[2]) / 2, (BBOX[1] + BBOX[3]) / 2)
+            warp = warp.rotate(stages[RandomRotation]["angle"], center=centre, expand=True)
+        x1, y1, x2, y2 = BBOX
+        corners, _ = warp.apply_points(np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]))
+        hull = np.concatenate([corners.min(0), corners.max(0)])
+        warp = warp.crop(*BBoxCrop().window(hull)).resize(48, 48)
+        if ElasticWarp in stages:
+            seed_drawn = stages[ElasticWarp]["seed"]
+            warp = warp.elastic(n_points=3, alpha=ELASTIC["alpha"], sigma=ELASTIC["sigma"],
+                                seed=seed_drawn)  # fmt: skip
+        expected = warp.apply_image(sample["image"], border="replicate")
+        np.testing.assert_array_equal(_pixels(out["image"]), expected)
+
+
+def test_one_chain_matches_the_stages_one_by_one():
+    """The chain's single resampling equals applying the stages one after another (three
+    resamplings) within interpolation error, and moves landmarks and bbox the same. One by
+    one, the crop follows the rotated bbox as ``apply_boxes`` hands it on (the hull of the
+    region at pixel-centre resolution, up to 0.5 px from the corner hull the chain crops
+    around), hence the 1 px tolerance."""
+    sample = _smooth_sample()
     stages = [RandomRotation(180, p=1.0), BBoxCrop(0.05), Resize(64)]
     for seed in range(4):
-        fused = Compose(stages, fuse=True)(sample, np.random.default_rng(seed))
-        plain = Compose(stages, fuse=False)(sample, np.random.default_rng(seed))
-        assert type(Compose(stages).transforms[0]).__name__ == "RotateCropResize"
-        np.testing.assert_allclose(fused["landmarks"], plain["landmarks"], atol=1e-6)
-        np.testing.assert_allclose(fused["bbox"], plain["bbox"], atol=1e-6)
-        np.testing.assert_array_equal(fused["visible"], plain["visible"])
-        diff = np.abs(fused["image"].astype(int) - plain["image"].astype(int))
-        assert fused["image"].shape == plain["image"].shape == (64, 64, 3)
+        params = Compose(stages).get_params(sample, np.random.default_rng(seed))
+        chained = Compose(stages).apply(sample, params)
+        step = sample
+        for t, p in zip(stages, params["stages"], strict=True):
+            step = t.apply(step, p)
+        np.testing.assert_allclose(chained["landmarks"], step["landmarks"], atol=1.0)
+        np.testing.assert_allclose(chained["bbox"], step["bbox"], atol=3.0)
+        np.testing.assert_array_equal(chained["visible"], step["visible"])
+        diff = np.abs(chained["image"].astype(int) - step["image"].astype(int))
+        assert chained["image"].shape == step["image"].shape == (64, 64, 3)
         assert diff.mean() < 1.5 and np.percentile(diff, 99) <= 6, (diff.mean(), diff.max())
 
 
@@ -202,13 +275,19 @@ def test_preset_batch_layout_and_heatmaps():
     torch.testing.assert_close(normalized[0], expected)
 
 
-def test_works_in_a_torchvision_compose():
-    np.random.seed(0)  # noqa: NPY002 (the global RNG is what torchvision pipelines use)
+def test_works_in_a_torchvision_compose_and_never_draws_from_the_global_rng():
     pipeline = torchvision.transforms.Compose(
-        [RandomRotation(p=1.0), BBoxCrop(), Resize(32), HeatmapTargets(2.0), ToTensor()]
+        [BBoxCrop(), Resize(32), HeatmapTargets(2.0), ToTensor()]
     )
     out = pipeline(make_sample())
     assert out["image"].shape == (3, 32, 32) and out["heatmaps"].shape == (8, 32, 32)
+    for drawing in (RandomRotation(p=1.0), ElasticWarp(p=1.0), preset("R", 32), Resize(8)):
+        if drawing.draws:
+            with pytest.raises(TypeError, match="rng"):
+                drawing(make_sample())
+    with pytest.raises(TypeError, match="rng must be a numpy.random.Generator"):
+        Resize(8)(make_sample(), rng=3)
+    assert not preset("none", 32).draws and preset("EW", 32).draws
 
 
 @pytest.mark.parametrize(
@@ -228,17 +307,26 @@ def test_bad_arguments(factory, message):
 
 
 def test_elastic_warp_is_elasticwarp_warp_with_the_drawn_seed():
-    ys, xs = np.mgrid[0:H, 0:W]
-    smooth = np.stack([xs * 2, ys * 2, 128 + 60 * np.sin(xs / 9.0) * np.cos(ys / 7.0)], -1)
-    sample = make_sample(image=np.clip(smooth, 0, 255).astype(np.uint8))
-    for border in ("constant", "replicate", "reflect"):
-        transform = ElasticWarp(p=1.0, border=border, fill=30, **ELASTIC)
-        params = transform.get_params(sample, np.random.default_rng(4))
-        out = transform.apply(sample, params)
-        expected = elasticwarp.warp(
-            sample["image"], sample["landmarks"], seed=params["seed"], border=border, fill=30,
-            n_points=transform.n_points, alpha=transform.alpha, sigma=transform.sigma,
-        )  # fmt: skip
-        np.testing.assert_array_equal(out["image"], expected.image)
-        np.testing.assert_array_equal(out["landmarks"], expected.landmarks)
-        assert not np.array_equal(out["image"], sample["image"])
+    sample = _smooth_sample()
+    transform = ElasticWarp(p=1.0, **ELASTIC)
+    params = transform.get_params(sample, np.random.default_rng(4))
+    out = transform.apply(sample, params)
+    warp = elasticwarp.Warp(H, W).elastic(
+        n_points=transform.n_points, alpha=transform.alpha, sigma=transform.sigma,
+        seed=params["seed"],
+    )  # fmt: skip
+    np.testing.assert_array_equal(
+        out["image"], warp.apply_image(sample["image"], border="replicate")
+    )
+    field = elasticwarp.ElasticField.sample(
+        H, W, n_points=3, alpha=ELASTIC["alpha"], sigma=ELASTIC["sigma"], seed=params["seed"]
+    )
+    expected = elasticwarp.warp(sample["image"], sample["landmarks"], seed=params["seed"],
+                                border="replicate", n_points=3, alpha=ELASTIC["alpha"],
+                                sigma=ELASTIC["sigma"])  # fmt: skip
+    np.testing.assert_array_equal(
+        out["image"], field.warp_image(sample["image"], border="replicate")
+    )
+    np.testing.assert_allclose(out["landmarks"][expected.visible],
+                               expected.landmarks[expected.visible], atol=1e-9)  # fmt: skip
+    assert not np.array_equal(out["image"], sample["image"])

@@ -24,7 +24,7 @@ from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet._checks import check_choice
 from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
-from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
+from fashionnet.inputs import data_format, evaluation_set, open_split, resolve_data_root
 from fashionnet.loader import make_loader
 from fashionnet.metrics import EvaluationAccumulator, report
 from fashionnet.runtime import Precision, model_from_checkpoint, to_device
@@ -166,7 +166,8 @@ def evaluate_checkpoint(
     root = resolve_data_root(data_cfg, ctx)
     reader_fmt = data_format(data_cfg)
     reader_split = None if split == ALL_SPLITS else split
-    dataset = open_split(root, reader_fmt, reader_split, make_transform("none", model.input_size))
+    samples = open_split(root, reader_fmt, reader_split)
+    dataset = evaluation_set(samples, model.input_size)
     loader = make_loader(
         dataset,
         batch_size=batch_size or saved.train.val_batch_size,
@@ -175,7 +176,7 @@ def evaluate_checkpoint(
         num_workers=workers,
         pin_memory=ctx.device.type == "cuda",
     )
-    allowed = allowed_classes(mask, reader_fmt, dataset.records)
+    allowed = allowed_classes(mask, reader_fmt, samples.records)
     metrics = run_evaluation(
         model, loader, ctx.device, precision=precision, allowed=allowed, symmetric=symmetric
     )

@@ -1,23 +1,33 @@
 """What a run reads: the dataset root (generated synthetic garments in the cache, or a
-folder), its reader format, a split opened as a dataset, and the augmentation preset at the
-network's input size with the paper's elastic warp rescaled to it.
+folder), its reader format, a split opened as a dataset, the augmentation preset at the
+network's input size with the paper's elastic warp rescaled to it, and the one way every
+sample reaches the network: :func:`training_set` and :func:`evaluation_set` (validation,
+test, ``fashionnet evaluate``, the experiment's test sets and ``fashionnet predict``) are
+both an ``AugmentedDataset``, so each sample draws from its own seeded rng and goes through
+one ``elasticwarp.Warp`` (fashionnet.transforms).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet import transforms
 from fashionnet.data import open_dataset
+from fashionnet.data.labels import LANDMARK_NAMES
 from fashionnet.data.synthetic import ensure_synthetic
+from fashionnet.loader import AugmentedDataset
 from fashionnet.vocab import PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE, SYNTHETIC_SOURCE
 
 CACHE_ENV = "FASHIONNET_CACHE"
 EW_ALPHA_EXPONENT = 1.5  # see warp_parameters
+#: Seed of every evaluation's AugmentedDataset (preset "none" draws nothing; the seed makes
+#: the stream explicit all the same).
+EVAL_SEED = 0
 
 
 def default_cache_dir() -> Path:
@@ -56,10 +66,10 @@ def data_format(data: cfg.DataConfig) -> str:
     return "deepfashion" if data.source == SYNTHETIC_SOURCE else data.format
 
 
-def open_split(root: Path, fmt: str, split: str | None, transform: Callable | None):
-    """The samples of one split (None: all images); an empty one is an error naming root
-    and split."""
-    dataset = open_dataset(root, fmt, split, transform=transform)
+def open_split(root: Path, fmt: str, split: str | None):
+    """The untransformed samples of one split (None: all images); an empty one is an error
+    naming root and split."""
+    dataset = open_dataset(root, fmt, split)
     if len(dataset) == 0:
         raise ValueError(f"split {split!r} of {fmt} dataset {str(root)!r} has no images")
     return dataset
@@ -81,3 +91,30 @@ def make_transform(aug: str, size: int, heatmap_sigma: float | None = None):
     none)."""
     alpha, sigma = warp_parameters(size)
     return transforms.preset(aug, size, alpha=alpha, sigma=sigma, heatmap_sigma=heatmap_sigma)
+
+
+def training_set(dataset, aug: str, size: int, heatmap_sigma: float, seed: int):
+    """``dataset``'s samples augmented by preset ``aug`` at ``size`` px with heatmap targets;
+    sample i of epoch e draws from ``np.random.default_rng([seed, e, i])``."""
+    return AugmentedDataset(dataset, make_transform(aug, size, heatmap_sigma), seed=seed)
+
+
+def evaluation_set(dataset, size: int):
+    """``dataset``'s samples as every evaluation sees them: preset "none" at ``size`` px (crop
+    to the bbox and resize, one resampling), no heatmap targets, each sample with its own
+    rng seeded from :data:`EVAL_SEED`."""
+    return AugmentedDataset(dataset, make_transform("none", size), seed=EVAL_SEED)
+
+
+def whole_image_sample(image: np.ndarray) -> dict:
+    """A sample of a picture without annotations, as ``fashionnet predict`` feeds it to
+    :func:`evaluation_set`: the bbox is the full frame, no landmark is in the picture."""
+    height, width = image.shape[:2]
+    count = len(LANDMARK_NAMES)
+    return {
+        "image": image,
+        "bbox": np.array([0.0, 0.0, width - 1.0, height - 1.0]),
+        "landmarks": np.zeros((count, 2)),
+        "visible": np.zeros(count, dtype=bool),
+        "in_picture": np.zeros(count, dtype=bool),
+    }

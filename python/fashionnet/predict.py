@@ -1,8 +1,10 @@
 """Landmarks and categories for image files: ``fashionnet predict CHECKPOINT IMAGE...``.
 
 Each picture is taken as the garment's crop (crop to the garment first for best results): it
-is resized to the network input (S x S, OpenCV's pixel-centre convention), normalised as in
-training, and the predictions are mapped back to the picture's pixels with
+goes through the evaluation path (``fashionnet.inputs.evaluation_set``) as a sample whose
+bbox is the full frame, i.e. one ``elasticwarp.Warp`` resizes it to the network input (S x S,
+OpenCV's pixel-centre convention, antialiased when it shrinks) and it is normalised as in
+evaluation; the predictions are mapped back to the picture's pixels with
 ``x = (x_in + 0.5) * W / S - 0.5`` (likewise y with H). The JSON (``predictions.json``) lists,
 per image: the path, image size, 8 landmarks (name, x, y in image pixels, score = heatmap
 maximum in [0, 1], visible = score >= ``threshold``), the top-k categories with probabilities
@@ -15,7 +17,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
@@ -25,8 +26,8 @@ from fashionnet._checks import check_int
 from fashionnet.data import read_image
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
 from fashionnet.figures import prediction_overlay
+from fashionnet.inputs import evaluation_set, whole_image_sample
 from fashionnet.runtime import model_from_checkpoint
-from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 PREDICTIONS_JSON = "predictions.json"
 DEFAULT_TOPK = 3
@@ -34,15 +35,9 @@ VISIBLE_THRESHOLD = 0.5
 
 
 def preprocess(image: np.ndarray, size: int) -> torch.Tensor:
-    """(H, W, 3) uint8 RGB -> (3, size, size) float32, ImageNet-normalised."""
-    height, width = image.shape[:2]
-    shrink = size < min(height, width)
-    interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    resized = cv2.resize(image, (size, size), interpolation=interpolation)
-    pixels = torch.from_numpy(resized).permute(2, 0, 1).float() / 255.0
-    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
-    return (pixels - mean) / std
+    """(H, W, 3) uint8 RGB -> (3, size, size) float32, ImageNet-normalised: the image as
+    evaluation sees a sample whose bbox is the full frame."""
+    return evaluation_set([whole_image_sample(image)], size)[0]["image"]
 
 
 def to_image_pixels(points: np.ndarray, size: int, width: int, height: int) -> np.ndarray:

@@ -39,8 +39,14 @@ from fashionnet import distributed as dist
 from fashionnet import figures as figs
 from fashionnet import rundir
 from fashionnet.evaluate import run_evaluation, write_report
-from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
-from fashionnet.loader import AugmentedDataset, make_loader
+from fashionnet.inputs import (
+    data_format,
+    evaluation_set,
+    open_split,
+    resolve_data_root,
+    training_set,
+)
+from fashionnet.loader import make_loader
 from fashionnet.losses import TERMS, FashionNetLoss
 from fashionnet.model import FashionNet
 from fashionnet.rundir import BEST_NAME, CONFIG_NAME, FIGURES_DIR, LAST_NAME, RunFolderError
@@ -182,12 +188,14 @@ class Trainer:
         root = resolve_data_root(config.data, ctx)
         fmt = data_format(config.data)
         size = config.model.input_size
-        self.train_set = AugmentedDataset(
-            open_split(root, fmt, "train", None),
-            make_transform(config.augment.preset, size, train_cfg.heatmap_sigma),
-            seed=train_cfg.seed,
+        self.train_set = training_set(
+            open_split(root, fmt, "train"),
+            config.augment.preset,
+            size,
+            train_cfg.heatmap_sigma,
+            train_cfg.seed,
         )
-        self.val_set = open_split(root, fmt, "val", make_transform("none", size))
+        self.val_set = evaluation_set(open_split(root, fmt, "val"), size)
         self.data_root, self.data_fmt = root, fmt
         pin = self.device.type == "cuda"
         self.train_loader = make_loader(
@@ -507,10 +515,9 @@ def _finish(trainer: Trainer, figures: bool) -> TrainResult:
     best = ckpt.load(run_dir / BEST_NAME) if ctx.is_main else None
     best = dist.broadcast_object(best)
     ckpt.load_model_state(trainer.model, best, run_dir / BEST_NAME)
-    test_set = open_split(
-        trainer.data_root, trainer.data_fmt, "test", make_transform("none", config.model.input_size)
+    test_set = evaluation_set(
+        open_split(trainer.data_root, trainer.data_fmt, "test"), config.model.input_size
     )
-
     loader = make_loader(
         shard(test_set, ctx),
         batch_size=config.train.val_batch_size,

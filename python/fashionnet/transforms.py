@@ -2,22 +2,26 @@
 
 Every transform has ``get_params(sample, rng)`` (draws everything random, including whether it
 applies at all, so a draw can be replayed), ``apply(sample, params)`` and
-``__call__(sample, rng=None)``. Without ``rng`` the draw comes from numpy's global RNG (which
-``fashionnet.loader`` seeds per worker), so the transforms also work inside a plain
-``torchvision.transforms.Compose``. Inputs are never mutated: a new dict is returned.
+``__call__(sample, rng)``. The rng is a ``numpy.random.Generator`` and nothing here ever
+draws from numpy's global RNG: a transform that draws refuses to run without one
+(``fashionnet.loader.AugmentedDataset`` hands every sample its own seeded rng, in training
+and evaluation alike). Transforms that draw nothing also run without an rng, e.g. inside a
+plain ``torchvision.transforms.Compose``. Inputs are never mutated: a new dict is returned.
 
-Geometry: (x, y) pixels, pixel centres at integer coordinates. Landmarks and the bbox move
-with the image; a landmark that leaves the frame loses ``visible`` and ``in_picture``.
-Paper order (SPEC §2.2): RandomRotation -> BBoxCrop -> Resize -> ElasticWarp ->
-HeatmapTargets -> ToTensor -> Normalize; ``Compose`` fuses the first three into one affine
-warp (same result within interpolation error, much cheaper).
+Geometry: (x, y) pixels, pixel centres at integer coordinates. The geometric transforms
+(:class:`GeometricTransform`: RandomRotation, BBoxCrop, Resize, ElasticWarp) resample nothing
+themselves: each appends its stages to an ``elasticwarp.Warp`` (SPEC §3.1), and the base class
+applies that Warp ONCE to the image, the landmarks and the bbox (the visible / in_picture /
+bbox bookkeeping lives there only). ``Compose`` builds one Warp per sample for every run of
+consecutive geometric transforms, so the paper's RandomRotation -> BBoxCrop -> Resize ->
+ElasticWarp (SPEC §2.2) is one resampling of the decoded image. The image border is
+"replicate" (SPEC §1.4): content beyond the picture's edge repeats its edge pixels.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 import torch
 
@@ -46,103 +50,158 @@ from fashionnet.vocab import (
 )
 
 SEED_BITS = 63
-
-
-def _global_rng() -> np.random.Generator:
-    """A Generator drawn from numpy's global RNG (seeded per DataLoader worker)."""
-    return np.random.default_rng(np.random.randint(0, 2**32, size=4))  # noqa: NPY002
+#: Border mode of the one resampling (SPEC §1.4: the paper's rotation replicates the edge).
+BORDER = "replicate"
 
 
 def _copy(sample: dict) -> dict:
     return dict(sample)
 
 
-def _inside(points: np.ndarray, width: int, height: int) -> np.ndarray:
-    x, y = points[:, 0], points[:, 1]
-    finite = np.isfinite(points).all(axis=1)
-    with np.errstate(invalid="ignore"):
-        return finite & (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
-
-
-def _move(sample: dict, matrix: np.ndarray, image: np.ndarray) -> dict:
-    """New sample with ``image`` and landmarks/bbox (hull, clipped to the frame) mapped by the
-    2x3 forward ``matrix``."""
-    out = _copy(sample)
-    height, width = image.shape[:2]
-    points = sample["landmarks"] @ matrix[:, :2].T + matrix[:, 2]
-    inside = _inside(points, width, height)
-    out["image"] = image
-    out["landmarks"] = points
-    out["visible"] = sample["visible"] & inside
-    out["in_picture"] = sample["in_picture"] & inside
-    x1, y1, x2, y2 = sample["bbox"]
-    corners = np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]) @ matrix[:, :2].T + matrix[:, 2]
-    box = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
-    out["bbox"] = np.clip(box, 0, [width - 1, height - 1, width - 1, height - 1])
-    return out
+def _check_sample(sample: object) -> None:
+    if not isinstance(sample, dict):
+        raise TypeError(f"sample must be a dict, got {type(sample).__name__}")
 
 
 class Transform:
-    """Base class: ``p`` is the probability of applying; see the module docstring."""
+    """Base class: ``p`` is the probability of applying; see the module docstring.
+
+    ``draws`` says whether ``get_params`` uses the rng (then ``__call__`` needs one)."""
 
     p: float = 1.0
 
-    def get_params(self, sample: dict, rng: np.random.Generator) -> dict:
+    @property
+    def draws(self) -> bool:
+        return self.p < 1.0
+
+    def get_params(self, sample: dict, rng: np.random.Generator | None) -> dict:
         """Random parameters of one draw; ``{"apply": bool}`` plus transform-specific keys."""
         return {"apply": bool(rng.random() < self.p)} if self.p < 1.0 else {"apply": True}
 
     def apply(self, sample: dict, params: dict) -> dict:
         """The transformed sample for a draw ``params`` (a copy when it does not apply)."""
-        if not isinstance(sample, dict):
-            raise TypeError(f"sample must be a dict, got {type(sample).__name__}")
+        _check_sample(sample)
         return self._apply(sample, params) if params.get("apply", True) else _copy(sample)
 
     def _apply(self, sample: dict, params: dict) -> dict:
         raise TypeError(f"{type(self).__name__} must define _apply(sample, params)")
 
     def __call__(self, sample: dict, rng: np.random.Generator | None = None) -> dict:
-        if not isinstance(sample, dict):
-            raise TypeError(f"sample must be a dict, got {type(sample).__name__}")
-        return self.apply(sample, self.get_params(sample, _global_rng() if rng is None else rng))
+        _check_sample(sample)
+        if rng is None and self.draws:
+            raise TypeError(
+                f"{type(self).__name__} draws random parameters: pass rng, a seeded "
+                "numpy.random.Generator (fashionnet.loader.AugmentedDataset gives each sample "
+                "its own); fashionnet never draws from numpy's global RNG"
+            )
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        return self.apply(sample, self.get_params(sample, rng))
 
     def __repr__(self) -> str:
         fields = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_"))
         return f"{type(self).__name__}({fields})"
 
 
-class RandomRotation(Transform):
-    """Rotate by U(-degrees, degrees) (counter-clockwise on screen for positive angles) about the
-    bbox centre onto an enlarged canvas (nothing is cut), replicate border (SPEC §1.4), with
-    probability p. Uses ``elasticwarp.rotate``; the new bbox is the hull of the rotated box."""
+def current_bbox(warp: elasticwarp.Warp, bbox: np.ndarray) -> np.ndarray:
+    """The input ``bbox`` (x1, y1, x2, y2) as the stages of ``warp`` so far move it: the
+    axis-aligned hull of its moved corners, clipped to the current frame (SPEC §1.4). Used
+    to place a stage (the crop window, the rotation centre); the sample's final bbox comes
+    from ``Warp.apply_boxes``."""
+    if len(warp) == 0:
+        return np.asarray(bbox, dtype=np.float64)
+    x1, y1, x2, y2 = (float(v) for v in bbox)
+    corners, _ = warp.apply_points(np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]))
+    height, width = warp.shape
+    box = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
+    return np.clip(box, 0, [width - 1, height - 1, width - 1, height - 1])
+
+
+class GeometricTransform(Transform):
+    """A transform that moves content: subclasses provide the geometry, ``extend(warp,
+    sample, params)``, which appends their stages for one draw to ``warp`` (an
+    ``elasticwarp.Warp`` on the sample's input image, holding the stages of the transforms
+    before it; ``sample`` is that input sample). This class applies the Warp once
+    (:meth:`warp_sample`), as albumentations' DualTransform applies one draw to every
+    target."""
+
+    #: Landmark recovery through elastic stages (``Warp.apply_points``'s method).
+    method: str = "exact"
+
+    def extend(self, warp: elasticwarp.Warp, sample: dict, params: dict) -> elasticwarp.Warp:
+        raise TypeError(f"{type(self).__name__} must define extend(warp, sample, params)")
+
+    def _apply(self, sample, params):
+        warp = self.extend(identity_warp(sample), sample, params)
+        return self.warp_sample(sample, warp, self.method)
+
+    @staticmethod
+    def warp_sample(sample: dict, warp: elasticwarp.Warp, method: str = "exact") -> dict:
+        """A new sample: the image resampled once through ``warp`` (bilinear, antialiased
+        when it shrinks more than 2x, replicate border), landmarks by ``Warp.apply_points``
+        (the in-picture ones tracked, occluded included: a landmark whose content leaves a
+        stage's frame or is lost by an elastic stage loses ``in_picture`` and ``visible``),
+        the bbox by ``Warp.apply_boxes`` (the hull of the warped box region, clipped to the
+        frame; NaN when nothing of it is left). An empty Warp returns a copy."""
+        if len(warp) == 0:
+            return _copy(sample)
+        out = _copy(sample)
+        out["image"] = warp.apply_image(sample["image"], border=BORDER)
+        points, kept = warp.apply_points(sample["landmarks"], sample["in_picture"], method=method)
+        out["landmarks"] = points
+        out["in_picture"] = sample["in_picture"] & kept
+        out["visible"] = sample["visible"] & kept
+        boxes, _ = warp.apply_boxes(np.asarray(sample["bbox"], dtype=np.float64)[None])
+        out["bbox"] = boxes[0]
+        return out
+
+
+def identity_warp(sample: dict) -> elasticwarp.Warp:
+    """The identity ``elasticwarp.Warp`` on the sample's image."""
+    height, width = sample["image"].shape[:2]
+    return elasticwarp.Warp(height, width)
+
+
+class RandomRotation(GeometricTransform):
+    """With probability p, rotate by an angle drawn from U(-degrees, degrees) (positive =
+    counter-clockwise on screen) about the centre of the bbox (SPEC §1.4).
+
+    What runs: ``extend`` appends ``Warp.rotate(angle, center=bbox centre, expand=True)``,
+    i.e. the content is rotated onto a canvas enlarged so nothing is cut; no pixels are
+    touched there. The image is resampled once, after the whole chain of geometric
+    transforms (alone: at once), with the replicate border, so in the paper's pipeline the
+    enlarged canvas never exists as an image: the following BBoxCrop reads the rotated bbox
+    (the hull of its rotated corners) from the chain and crops around it. Landmarks move
+    exactly with the rotation; the sample's bbox becomes the warped box region's hull.
+    Params: {"apply": bool, "angle": degrees} (the angle is drawn even when it does not
+    apply, so draws stay aligned)."""
 
     def __init__(self, degrees: float = PAPER_ROTATION_DEGREES, p: float = PAPER_ROTATION_P):
         self.degrees = check_positive("degrees", degrees)
         self.p = check_probability("p", p)
 
+    @property
+    def draws(self) -> bool:
+        return True
+
     def get_params(self, sample, rng):
         applied = bool(rng.random() < self.p)
         return {"apply": applied, "angle": float(rng.uniform(-self.degrees, self.degrees))}
 
-    def _apply(self, sample, params):
-        result = elasticwarp.rotate(
-            sample["image"],
-            sample["landmarks"],
-            sample["bbox"],
-            angle_deg=params["angle"],
-            expand=True,
-            border="replicate",
-        )
-        out = _move(sample, np.asarray(result.matrix, dtype=np.float64), result.image)
-        out["bbox"] = np.asarray(result.bbox, dtype=np.float64)
-        return out
+    def extend(self, warp, sample, params):
+        if not params["apply"]:
+            return warp
+        x1, y1, x2, y2 = current_bbox(warp, sample["bbox"])
+        return warp.rotate(params["angle"], center=((x1 + x2) / 2, (y1 + y2) / 2), expand=True)
 
 
-class BBoxCrop(Transform):
+class BBoxCrop(GeometricTransform):
     """Crop to the bbox grown by ``margin`` (a fraction of its width / height on each side).
 
     The window starts at (x1 - margin*(x2-x1), y1 - margin*(y2-y1)) (sub-pixel allowed) and
     is round((x2 - x1)*(1 + 2*margin)) + 1 px wide (same for the height); parts outside the
-    image replicate its border. Integer windows inside the image are a plain slice.
+    image replicate its border. The bbox is the one the chain so far has moved
+    (:func:`current_bbox`): after a rotation, the hull of the rotated box.
     """
 
     def __init__(self, margin: float = 0.0):
@@ -155,28 +214,13 @@ class BBoxCrop(Transform):
         height = max(1, round((y2 - y1) * (1 + 2 * self.margin)) + 1)
         return x1 - self.margin * (x2 - x1), y1 - self.margin * (y2 - y1), width, height
 
-    def matrix(self, bbox: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
-        x0, y0, width, height = self.window(bbox)
-        return np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0]]), (width, height)
-
-    def _apply(self, sample, params):
-        image = sample["image"]
-        matrix, (width, height) = self.matrix(sample["bbox"])
-        x0, y0 = -matrix[0, 2], -matrix[1, 2]
-        h, w = image.shape[:2]
-        whole = x0 == int(x0) and y0 == int(y0) and x0 >= 0 and y0 >= 0
-        if whole and x0 + width <= w and y0 + height <= h:
-            cropped = image[int(y0) : int(y0) + height, int(x0) : int(x0) + width].copy()
-        else:
-            cropped = cv2.warpAffine(
-                image, matrix, (width, height), flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_REPLICATE,
-            )  # fmt: skip
-        return _move(sample, matrix, cropped)
+    def extend(self, warp, sample, params):
+        return warp.crop(*self.window(current_bbox(warp, sample["bbox"])))
 
 
-class Resize(Transform):
-    """Resize to ``size`` x ``size`` px (or (width, height)), bilinear; aspect not kept."""
+class Resize(GeometricTransform):
+    """Resize to ``size`` x ``size`` px (or (width, height)); aspect not kept; cv2.resize's
+    pixel-centre convention (``Warp.resize``)."""
 
     def __init__(self, size: int | tuple[int, int] = 224):
         pair = (size, size) if not isinstance(size, tuple | list) else tuple(size)
@@ -184,68 +228,20 @@ class Resize(Transform):
             raise ValueError(f"size must be an int or (width, height), got {size!r}")
         self.size = tuple(check_int("size", s, 1) for s in pair)
 
-    def matrix(self, width: int, height: int) -> np.ndarray:
-        """Forward map of cv2.resize: x' = (x + 0.5) * out/in - 0.5."""
-        sx, sy = self.size[0] / width, self.size[1] / height
-        return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5]])
-
-    def _apply(self, sample, params):
-        image = sample["image"]
-        height, width = image.shape[:2]
-        resized = cv2.resize(image, self.size, interpolation=cv2.INTER_LINEAR)
-        return _move(sample, self.matrix(width, height), resized)
+    def extend(self, warp, sample, params):
+        return warp.resize(self.size[1], self.size[0])
 
 
-class RotateCropResize(Transform):
-    """RandomRotation -> BBoxCrop -> Resize as ONE affine warp from the input image.
+class ElasticWarp(GeometricTransform):
+    """The paper's elastic warp (SPEC §1.1-1.2) with probability p: ``extend`` appends
+    ``Warp.elastic(n_points, alpha, sigma, seed)`` with a seed drawn from the rng (the field
+    of ``elasticwarp.ElasticField.sample`` with that seed) on the current grid.
 
-    Same semantics as the three in sequence (the crop is taken around the hull of the rotated
-    bbox, replicate border), one bilinear interpolation instead of two, and no enlarged canvas.
-    It draws exactly what ``rotation`` draws, so a fused and an unfused Compose given the same
-    rng produce the same augmentation. Params: {"apply": True, "rotate": bool, "angle": deg}.
-    """
-
-    def __init__(self, rotation: RandomRotation, crop: BBoxCrop, resize: Resize):
-        self.rotation, self.crop, self.resize = rotation, crop, resize
-
-    def get_params(self, sample, rng):
-        drawn = self.rotation.get_params(sample, rng)
-        return {"apply": True, "rotate": drawn["apply"], "angle": drawn["angle"]}
-
-    def _apply(self, sample, params):
-        if not params["rotate"]:
-            return self.resize._apply(self.crop._apply(sample, {}), {})
-        x1, y1, x2, y2 = (float(v) for v in sample["bbox"])
-        centre = ((x1 + x2) / 2.0, (y1 + y2) / 2.0)
-        rotation = cv2.getRotationMatrix2D(centre, params["angle"], 1.0)
-        corners = np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]])
-        corners = corners @ rotation[:, :2].T + rotation[:, 2]
-        hull = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
-        crop, (width, height) = self.crop.matrix(hull)
-        matrix = _compose(self.resize.matrix(width, height), _compose(crop, rotation))
-        image = cv2.warpAffine(
-            sample["image"], matrix, self.resize.size, flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )  # fmt: skip
-        return _move(sample, matrix, image)
-
-
-def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
-    """2x3 affine of outer(inner(p))."""
-    full = np.vstack([inner, [0.0, 0.0, 1.0]])
-    return (np.vstack([outer, [0.0, 0.0, 1.0]]) @ full)[:2]
-
-
-class ElasticWarp(Transform):
-    """The paper's elastic warp (SPEC §1.1-1.2) via elasticwarp, with probability p.
-
-    ``alpha`` and ``sigma`` are in pixels of the image the warp is applied to (224 px after
-    the paper's crop/resize). The field comes from ``elasticwarp.ElasticField.sample`` with a
-    seed drawn from the rng (the same field as ``elasticwarp.warp(seed=...)``) and landmarks
-    from ``field.warp_landmarks(method=...)``; occluded (in-picture but not visible)
-    landmarks are tracked too, and a landmark whose content leaves the frame loses visible and
-    in_picture. The image is remapped by ``field.warp_image`` (the same image as
-    ``elasticwarp.warp``). The bbox is left as it is.
+    ``alpha`` and ``sigma`` are in pixels of the grid the warp acts on (224 px after the
+    paper's crop/resize). Landmarks go through the field's inverse (``method`` "exact" or
+    "paper"); one whose content leaves the frame loses visible and in_picture. Pixels the
+    field pulls from beyond the crop come from the decoded image (one resampling), beyond
+    the picture from the replicate border.
     """
 
     def __init__(
@@ -255,40 +251,27 @@ class ElasticWarp(Transform):
         alpha: float = PAPER_EW_ALPHA,
         sigma: float = PAPER_EW_SIGMA,
         method: str = "exact",
-        border: str = "constant",
-        fill: float = 0,
     ):
         self.p = check_probability("p", p)
         self.n_points = check_int("n_points", n_points, 0)
         self.alpha = check_number("alpha", alpha)
         self.sigma = check_positive("sigma", sigma)
         self.method = check_choice("method", method, elasticwarp.METHODS)
-        self.border = check_choice("border", border, elasticwarp.BORDERS)
-        self.fill = fill
+
+    @property
+    def draws(self) -> bool:
+        return True
 
     def get_params(self, sample, rng):
         applied = bool(rng.random() < self.p)
         return {"apply": applied, "seed": int(rng.integers(0, 2**SEED_BITS))}
 
-    def _apply(self, sample, params):
-        image = sample["image"]
-        height, width = image.shape[:2]
-        field = elasticwarp.ElasticField.sample(
-            height, width, n_points=self.n_points, alpha=self.alpha, sigma=self.sigma,
-            seed=params["seed"],
-        )  # fmt: skip
-        warped = field.warp_image(image, border=self.border, fill=self.fill)
-        points, ok = field.warp_landmarks(
-            sample["landmarks"], sample["in_picture"], method=self.method
+    def extend(self, warp, sample, params):
+        if not params["apply"]:
+            return warp
+        return warp.elastic(
+            n_points=self.n_points, alpha=self.alpha, sigma=self.sigma, seed=params["seed"]
         )
-        out = _copy(sample)
-        kept = np.asarray(ok, dtype=bool) & sample["in_picture"]
-        points = np.asarray(points, dtype=np.float64)
-        out["image"] = warped
-        out["landmarks"] = np.where(np.isfinite(points), points, sample["landmarks"])
-        out["in_picture"] = kept
-        out["visible"] = sample["visible"] & kept
-        return out
 
 
 class HeatmapTargets(Transform):
@@ -355,16 +338,22 @@ class Normalize(Transform):
 
 
 class Compose(Transform):
-    """Apply transforms in order with one shared rng; fuses RandomRotation -> BBoxCrop -> Resize
-    into a RotateCropResize when ``fuse`` (the result equals the unfused one within
-    interpolation error). Params are the list of the stages' params."""
+    """Apply transforms in order with one shared rng. Every run of consecutive
+    GeometricTransforms becomes ONE ``elasticwarp.Warp`` per sample (each stage appends to
+    it), applied once by :meth:`GeometricTransform.warp_sample`. Params are the list of the
+    stages' params (None for plain callables, which are called as ``t(sample)``)."""
 
-    def __init__(self, transforms: Sequence, fuse: bool = True):
+    def __init__(self, transforms: Sequence):
         transforms = list(transforms)
         for t in transforms:
             if not callable(t):
                 raise TypeError(f"transforms must be callables, got {t!r}")
-        self.transforms = _fuse(transforms) if fuse else transforms
+        self.transforms = transforms
+        self._runs = _geometric_runs(transforms)
+
+    @property
+    def draws(self) -> bool:
+        return any(t.draws for t in self.transforms if isinstance(t, Transform))
 
     def get_params(self, sample, rng):
         stages = [
@@ -373,23 +362,44 @@ class Compose(Transform):
         return {"apply": True, "stages": stages}
 
     def _apply(self, sample, params):
-        for t, p in zip(self.transforms, params["stages"], strict=True):
-            sample = t(sample) if p is None else t.apply(sample, p)
+        stages = params["stages"]
+        if len(stages) != len(self.transforms):
+            raise ValueError(f"params has {len(stages)} stages, the Compose {len(self)}")
+        for start, stop, method in self._runs:
+            if method is None:
+                t, p = self.transforms[start], stages[start]
+                sample = t(sample) if p is None else t.apply(sample, p)
+                continue
+            warp = identity_warp(sample)
+            for t, p in zip(self.transforms[start:stop], stages[start:stop], strict=True):
+                if p.get("apply", True):
+                    warp = t.extend(warp, sample, p)
+            sample = GeometricTransform.warp_sample(sample, warp, method)
         return sample
 
+    def __len__(self) -> int:
+        return len(self.transforms)
 
-def _fuse(transforms: list) -> list:
-    out, i = [], 0
+
+def _geometric_runs(transforms: list) -> list[tuple[int, int, str | None]]:
+    """(start, stop, method) per run of consecutive GeometricTransforms (method: their
+    landmark recovery), (i, i + 1, None) for every other transform."""
+    runs: list[tuple[int, int, str | None]] = []
+    i = 0
     while i < len(transforms):
-        a, b, c = (transforms[i : i + 3] + [None, None])[:3]
-        fusable = isinstance(a, RandomRotation) and isinstance(b, BBoxCrop)
-        if fusable and isinstance(c, Resize):
-            out.append(RotateCropResize(a, b, c))
-            i += 3
-        else:
-            out.append(transforms[i])
+        if not isinstance(transforms[i], GeometricTransform):
+            runs.append((i, i + 1, None))
             i += 1
-    return out
+            continue
+        stop = i
+        while stop < len(transforms) and isinstance(transforms[stop], GeometricTransform):
+            stop += 1
+        methods = {t.method for t in transforms[i:stop] if isinstance(t, ElasticWarp)}
+        if len(methods) > 1:
+            raise ValueError(f"elastic warps of one chain need one method, got {sorted(methods)}")
+        runs.append((i, stop, methods.pop() if methods else "exact"))
+        i = stop
+    return runs
 
 
 def preset(
@@ -406,13 +416,13 @@ def preset(
     method: str = "exact",
     heatmap_sigma: float | None = DEFAULT_HEATMAP_SIGMA,
     normalize: bool = True,
-    fuse: bool = True,
 ) -> Compose:
     """The paper's four settings: "none", "R", "EW", "R+EW" (also "R&EW").
 
-    RandomRotation (R) -> BBoxCrop(margin) -> Resize(size) -> ElasticWarp (EW) ->
-    HeatmapTargets(heatmap_sigma; None = no heatmaps) -> ToTensor -> Normalize (ImageNet).
-    Evaluation uses "none". alpha / sigma are in pixels of the ``size`` image.
+    RandomRotation (R) -> BBoxCrop(margin) -> Resize(size) -> ElasticWarp (EW) [one Warp,
+    one resampling] -> HeatmapTargets(heatmap_sigma; None = no heatmaps) -> ToTensor ->
+    Normalize (ImageNet). Evaluation and prediction use "none". alpha / sigma are in pixels
+    of the ``size`` image.
     """
     name = PRESET_ALIASES.get(name, name)
     if name not in PRESETS:
@@ -428,4 +438,4 @@ def preset(
     stages.append(ToTensor())
     if normalize:
         stages.append(Normalize())
-    return Compose(stages, fuse=fuse)
+    return Compose(stages)

@@ -17,7 +17,7 @@ from fashionnet.data.synthetic import CATEGORIES, ensure_synthetic
 from fashionnet.evaluate import run_evaluation
 from fashionnet.experiment.grid import INLAB_CLASSES
 from fashionnet.experiment.settings import EVAL_BATCH, Settings
-from fashionnet.inputs import make_transform
+from fashionnet.inputs import evaluation_set
 from fashionnet.loader import make_loader
 
 DEFAULT_INLAB = Path("..") / "shared" / "data" / "inlab-sample"
@@ -74,7 +74,6 @@ def load_test_sets(
 ) -> dict[str, TestSet]:
     """Generate (once, cached) the synthetic data and open the robotic and in-lab test sets.
     A malformed default-located in-lab folder is skipped with a printed reason."""
-    transform = make_transform("none", settings.input_size)
     ensure_synthetic(
         cache_dir, settings.synthetic_n, "upright", settings.data_seed, settings.synthetic_size
     )
@@ -85,15 +84,16 @@ def load_test_sets(
         settings.data_seed + ROBOTIC_SEED_OFFSET,
         settings.synthetic_size,
     )
-    robotic = open_dataset(robotic_root, "deepfashion", None, transform)
+    robotic = evaluation_set(open_dataset(robotic_root, "deepfashion"), settings.input_size)
     sets = {"robotic": TestSet("robotic", robotic_root, robotic, class_mask(CATEGORIES, []))}
     if inlab is not None:
         try:
-            dataset = open_dataset(inlab, "inlab", None, transform)
+            samples = open_dataset(inlab, "inlab")
         except DataFormatError as error:
             echo(f"in-lab test skipped: {error}")
         else:
-            allowed = class_mask(INLAB_CLASSES, dataset.records)
+            allowed = class_mask(INLAB_CLASSES, samples.records)
+            dataset = evaluation_set(samples, settings.input_size)
             sets["inlab"] = TestSet("inlab", inlab, dataset, allowed)
     return sets
 
