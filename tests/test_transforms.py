@@ -15,6 +15,8 @@ import torch
 import torchvision
 
 import elasticwarp
+from fashionnet.data import open_dataset
+from fashionnet.inputs import warp_parameters
 from fashionnet.transforms import (
     BBoxCrop,
     Compose,
@@ -330,3 +332,60 @@ def test_elastic_warp_is_elasticwarp_warp_with_the_drawn_seed():
     np.testing.assert_allclose(out["landmarks"][expected.visible],
                                expected.landmarks[expected.visible], atol=1e-9)  # fmt: skip
     assert not np.array_equal(out["image"], sample["image"])
+
+
+INLAB_DOT_SIGMA = 2.5  # px of the 960 x 720 photo (about 1 px at 224)
+INLAB_DOT_GAIN = 120.0
+
+
+def _dotted(image: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(background, with dot): the photo with its green channel capped at 255 - gain, and the
+    same plus a Gaussian dot at ``point`` in green (no clipping, so the difference of the two
+    pipelines' outputs is the warped dot itself)."""
+    background = image.copy()
+    background[..., 1] = np.minimum(background[..., 1], 255 - INLAB_DOT_GAIN)
+    reach = int(4 * INLAB_DOT_SIGMA) + 1
+    x0, y0 = (max(0, int(v) - reach) for v in point)
+    patch = background[y0 : y0 + 2 * reach + 1, x0 : x0 + 2 * reach + 1, 1]
+    ys, xs = np.mgrid[y0 : y0 + patch.shape[0], x0 : x0 + patch.shape[1]]
+    dot = np.exp(-((xs - point[0]) ** 2 + (ys - point[1]) ** 2) / (2 * INLAB_DOT_SIGMA**2))
+    dotted = background.copy()
+    dotted[y0 : y0 + patch.shape[0], x0 : x0 + patch.shape[1], 1] = np.round(
+        patch + INLAB_DOT_GAIN * dot
+    ).astype(np.uint8)
+    return background, dotted
+
+
+@pytest.mark.parametrize("name", ["none", "R", "EW", "R+EW"])
+def test_dots_at_inlab_landmarks_end_at_the_transformed_landmarks(name, inlab_sample):
+    """Whole pipeline at 224 px with the paper's parameters (R and EW forced on), on the real
+    in-lab photographs (a TEST set: only looked at here, never trained on): a dot drawn at
+    a visible landmark ends within 1 px of where the pipeline puts the landmark."""
+    alpha, sigma = warp_parameters(224)
+    transform = preset(name, 224, rotation_p=1.0, elastic_p=1.0, alpha=alpha, sigma=sigma,
+                       heatmap_sigma=None, normalize=False)  # fmt: skip
+    dataset = open_dataset(inlab_sample, "inlab")
+    checked = 0
+    for index in range(len(dataset)):
+        sample = dataset.load(index)
+        params = transform.get_params(sample, np.random.default_rng([index, 7]))
+        for k in np.flatnonzero(sample["visible"]):
+            background, dotted = _dotted(sample["image"], sample["landmarks"][k])
+            plain = transform.apply({**sample, "image": background}, params)
+            out = transform.apply({**sample, "image": dotted}, params)
+            if not out["visible"][k]:
+                continue
+            diff = (out["image"] - plain["image"]).abs().sum(0).numpy()
+            target = out["landmarks"][k].numpy().astype(np.float64)
+            x, y = np.round(target).astype(int)
+            radius = 5
+            if not (radius <= x < 224 - radius and radius <= y < 224 - radius):
+                continue
+            window = diff[y - radius : y + radius + 1, x - radius : x + radius + 1]
+            weights = np.where(window > 0.1 * window.max(), window, 0.0)
+            offsets = np.mgrid[-radius : radius + 1, -radius : radius + 1]
+            found = np.array([(weights * offsets[1]).sum(), (weights * offsets[0]).sum()])
+            found = found / weights.sum() + (x, y)
+            assert np.linalg.norm(found - target) <= 1.0, (name, index, k, found, target)
+            checked += 1
+    assert checked >= 20
