@@ -10,6 +10,7 @@ from pathlib import Path
 from fashionnet import checkpoint as ckpt
 from fashionnet import cli
 from fashionnet.data.labels import CATEGORY_INDEX
+from fashionnet.evaluate import evaluate_checkpoint
 
 
 def _digest(path: Path) -> str:
@@ -70,3 +71,14 @@ def test_evaluate_with_a_checkpoint_of_another_model_is_a_clear_error(tiny_run, 
     err = capsys.readouterr().err
     assert str(other) in err and "do not fit" in err
     assert not (tmp_path / "e").exists()
+
+
+def test_evaluate_twice_gives_identical_metrics_with_0_and_2_workers(tiny_run, tmp_path):
+    best = tiny_run.run_dir / "best.pt"
+    runs = [
+        evaluate_checkpoint(best, split="all", out_dir=tmp_path / f"w{workers}-{i}",
+                            workers=workers, device="cpu").metrics
+        for i, workers in enumerate((0, 0, 2))
+    ]  # fmt: skip
+    assert runs[0]["n_images"] == 30
+    assert runs[0] == runs[1] == runs[2]

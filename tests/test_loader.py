@@ -8,6 +8,7 @@ import torch
 
 from fashionnet.data import open_dataset
 from fashionnet.data.synthetic import generate
+from fashionnet.inputs import evaluation_set
 from fashionnet.loader import AugmentedDataset, EpochSampler, make_loader
 from fashionnet.transforms import preset
 
@@ -128,3 +129,33 @@ def test_bad_arguments(base):
         make_loader(base, batch_size=0, shuffle=False, seed=0)
     with pytest.raises(ValueError, match="seed"):
         AugmentedDataset(base, None, seed=-3)
+
+
+def test_evaluation_batches_are_the_same_for_any_worker_count_and_draw_from_a_seeded_rng(
+    base, monkeypatch
+):
+    def run(workers):
+        loader = make_loader(evaluation_set(base, INPUT), batch_size=4, shuffle=False, seed=0,
+                             num_workers=workers)  # fmt: skip
+        return _batches(loader)
+
+    serial = run(0)
+    _assert_same_images(serial, run(0))
+    _assert_same_images(serial, run(2))
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("numpy's global RNG was drawn from")
+
+    for name in ("random", "rand", "randint", "uniform", "normal", "randn", "random_sample"):
+        monkeypatch.setattr(np.random, name, refuse)
+    _assert_same_images(serial, run(0))
+    augmented = make_loader(_augment(base), batch_size=4, shuffle=True, seed=3)
+    assert len(_batches(augmented)) == N // 4
+
+
+def _assert_same_images(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x["path"] == y["path"]
+        for key in ("image", "landmarks", "visible", "bbox"):
+            torch.testing.assert_close(x[key], y[key], rtol=0, atol=0)

@@ -5,9 +5,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from fashionnet import cli
+import numpy as np
+import torch
+
+from fashionnet import checkpoint as ckpt
+from fashionnet import cli, predict
 from fashionnet import config as cfg
+from fashionnet.data import SampleDataset, open_dataset, read_image
 from fashionnet.data.labels import LANDMARK_NAMES
+from fashionnet.inputs import evaluation_set
+from fashionnet.loader import make_loader
+from fashionnet.runtime import model_from_checkpoint
 
 
 def test_predict_writes_json_and_overlays(tiny_run, tmp_path, capsys):
@@ -37,3 +45,33 @@ def test_predict_missing_image_is_a_clear_error(tiny_run, tmp_path, capsys):
     missing = tmp_path / "nope.jpg"
     assert cli.main(["predict", str(out / "best.pt"), str(missing)]) == cli.EXIT_ERROR
     assert str(missing) in capsys.readouterr().err
+
+
+def test_predict_equals_evaluations_prediction_on_the_same_image(tiny_run, tmp_path):
+    """An image given to predict is preprocessed exactly as evaluation preprocesses a sample
+    whose bbox is the full frame: same network input, same landmarks and probabilities."""
+    cache = Path(cfg.load(tiny_run.config).data.cache_dir)
+    images = sorted(cache.glob("*/Img/img/*/*.jpg"))
+    root = images[0].parents[3]
+    samples = open_dataset(root, "deepfashion")
+    record = dict(samples.records[0])
+    height, width = read_image(record["path"]).shape[:2]
+    record["bbox"] = np.array([0.0, 0.0, width - 1.0, height - 1.0])
+    checkpoint = tiny_run.run_dir / "best.pt"
+    model = model_from_checkpoint(ckpt.load(checkpoint), checkpoint).eval()
+    dataset = evaluation_set(SampleDataset([record]), model.input_size)
+    batch = next(iter(make_loader(dataset, batch_size=1, shuffle=False, seed=0)))
+    expected = model.predict(batch["image"])
+    torch.testing.assert_close(
+        predict.preprocess(read_image(record["path"]), model.input_size), batch["image"][0],
+        rtol=0, atol=0,
+    )  # fmt: skip
+    (found,) = predict.predict_images(checkpoint, [record["path"]], out_dir=tmp_path,
+                                      device="cpu", figures=False, topk=3)  # fmt: skip
+    points = predict.to_image_pixels(expected["landmarks"][0].numpy(), model.input_size,
+                                     width, height)  # fmt: skip
+    np.testing.assert_allclose([[lm["x"], lm["y"]] for lm in found["landmarks"]], points)
+    top = torch.topk(expected["category_probs"][0], 3)
+    assert [c["index"] for c in found["categories"]] == top.indices.tolist()
+    np.testing.assert_allclose([c["probability"] for c in found["categories"]],
+                               top.values.numpy(), rtol=1e-6)  # fmt: skip
