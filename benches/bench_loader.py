@@ -1,14 +1,18 @@
 """Loader throughput (samples/s) at 224 px on synthetic data, per augmentation setting.
 
 Rows: decode+crop+resize ("none"), + R, + EW, + R & EW (paper parameters: R p=0.9 U(-180,
-180); EW p=0.6, n=3, alpha=500, sigma=40, exact landmark recovery); "R unfused" shows what
-fusing rotation+crop+resize into one warp saves. Two pipelines: the training one (then
-heatmap targets, ToTensor, Normalize, collate into batches of 32) and the bare one the issue
-names (no heatmap targets: ToTensor, Normalize, collate only). Every library runs
-single-threaded. With 0 workers the rate is from CPU time (robust on a shared machine) and
-wall time; with 2 workers from wall time. Settings are measured interleaved, one epoch each
-per round; medians over rounds. Ratio = time per sample / that of "none" (issue 4 target:
-R & EW <= 1.15); the last column is the CPU time each setting adds per sample.
+180); EW p=0.6, n=3, alpha=500, sigma=40, exact landmark recovery). Every setting is one
+elasticwarp.Warp per sample, resampled once (fashionnet.transforms). Two pipelines: the
+training one (then heatmap targets, ToTensor, Normalize, collate into batches of 32) and the
+bare one the issue names (no heatmap targets: ToTensor, Normalize, collate only). Every
+library runs single-threaded. With 0 workers the rate is from CPU time (robust on a shared
+machine) and wall time; with 2 workers from wall time. Settings are measured interleaved, one
+epoch each per round; medians over rounds. Ratio = time per sample / that of "none" (issue 13
+target: R & EW <= 1.15 in the bare pipeline); the last column is the CPU time each setting
+adds per sample. A last table splits the bare pipeline's CPU time per sample into its steps
+(decode, building the Warp, resampling the image, landmarks, bbox, ToTensor, Normalize,
+collate; 0 workers, timers wrapped around the real functions) and what each step adds over
+"none".
 
     python benches/bench_loader.py [--quick] [--n 256] [--repeats 5] [--size 224]
 """
@@ -16,6 +20,8 @@ R & EW <= 1.15); the last column is the CPU time each setting adds per sample.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import os
 import platform
 import statistics
@@ -24,15 +30,16 @@ import time
 
 import cv2
 import torch
+from torch.utils.data import _utils as torch_data_utils
 from tqdm import tqdm
 
 import elasticwarp
-from fashionnet.data import open_dataset
+from fashionnet.data import SampleDataset, open_dataset
 from fashionnet.data.synthetic import generate
 from fashionnet.loader import AugmentedDataset, make_loader
-from fashionnet.transforms import preset
+from fashionnet.transforms import Compose, Normalize, ToTensor, preset
 
-ROWS = (("none", {}), ("R", {}), ("EW", {}), ("R+EW", {}), ("R unfused", {"fuse": False}))
+ROWS = ("none", "R", "EW", "R+EW")
 PIPELINES = (
     ("training pipeline (with heatmap targets)", {}),
     ("bare pipeline (no heatmap targets)", {"heatmap_sigma": None}),
@@ -46,6 +53,64 @@ def _epoch(loader, epoch: int) -> tuple[int, float, float]:
     wall, cpu = time.perf_counter(), time.process_time()
     count = sum(len(batch["path"]) for batch in loader)
     return count, time.perf_counter() - wall, time.process_time() - cpu
+
+
+#: Steps of the bare pipeline: label -> (owner, attribute) of the function timed.
+STEPS = {
+    "decode": (SampleDataset, "load"),
+    "chain": (Compose, "_apply"),
+    "image": (elasticwarp.Warp, "apply_image"),
+    "points": (elasticwarp.Warp, "apply_points"),
+    "bbox": (elasticwarp.Warp, "apply_boxes"),
+    "totensor": (ToTensor, "_apply"),
+    "normalize": (Normalize, "_apply"),
+    "collate": (torch_data_utils.collate, "default_collate"),
+}
+
+
+@contextlib.contextmanager
+def timed(totals: dict[str, float]):
+    """Wraps every STEPS function with a CPU-time accumulator (ms)."""
+    originals = {label: getattr(owner, attr) for label, (owner, attr) in STEPS.items()}
+
+    def wrap(label, function):
+        @functools.wraps(function)
+        def timed_call(*args, **kwargs):
+            start = time.process_time()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                totals[label] += (time.process_time() - start) * 1e3
+
+        return timed_call
+
+    try:
+        for label, (owner, attr) in STEPS.items():
+            setattr(owner, attr, wrap(label, originals[label]))
+        yield
+    finally:
+        for label, (owner, attr) in STEPS.items():
+            setattr(owner, attr, originals[label])
+
+
+def step_times(base, size: int, repeats: int) -> dict[str, dict[str, float]]:
+    """{setting: {step: CPU ms per sample}} of the bare pipeline; "warp" is what Compose's
+    geometric run costs beyond image, points and bbox (building the Warp, the bookkeeping)
+    and the other stages timed on their own."""
+    rounds: dict[str, list[dict[str, float]]] = {name: [] for name in ROWS}
+    for round_ in range(1, repeats + 1):
+        for name in ROWS:
+            dataset = AugmentedDataset(base, preset(name, size, heatmap_sigma=None), 0)
+            totals = dict.fromkeys(STEPS, 0.0)
+            with timed(totals):  # the loader takes the (timed) collate function when built
+                loader = make_loader(dataset, batch_size=BATCH, shuffle=True, seed=0)
+                count, _, _ = _epoch(loader, round_)
+            inner = ("image", "points", "bbox", "totensor", "normalize")
+            totals["chain"] -= sum(totals[k] for k in inner)
+            rounds[name].append({k: v / count for k, v in totals.items()})
+    return {
+        name: {k: statistics.median(r[k] for r in rs) for k in STEPS} for name, rs in rounds.items()
+    }
 
 
 def main() -> None:
@@ -69,8 +134,8 @@ def main() -> None:
         base = open_dataset(generate(tmp, n, "robotic", seed=0, size=256), "deepfashion")
         loaders = {}
         for pipeline, extra in PIPELINES:
-            for name, options in ROWS:
-                transform = preset(name.split()[0], args.size, **options, **extra)
+            for name in ROWS:
+                transform = preset(name, args.size, **extra)
                 dataset = AugmentedDataset(base, transform, 0)
                 loaders[pipeline, name] = [
                     make_loader(dataset, batch_size=BATCH, shuffle=True, seed=0, num_workers=w)
@@ -86,13 +151,14 @@ def main() -> None:
                 results[key][1].append(count / wall)
                 count, wall, _ = _epoch(parallel, round_)
                 results[key][2].append(count / wall)
+        steps = step_times(base, args.size, repeats)
     medians = {key: [statistics.median(r) for r in rs] for key, rs in results.items()}
     header = ("0 workers CPU/s", "0 workers wall/s", f"{args.workers} workers wall/s")
     for pipeline, _ in PIPELINES:
         print(f"\n{pipeline}")
         print(f"{'setting':<11}" + "".join(f"{h:>18}{'ratio':>7}" for h in header)
               + f"{'added CPU ms/sample':>21}")  # fmt: skip
-        for name, _ in ROWS:
+        for name in ROWS:
             line = f"{name:<11}"
             for value, ref in zip(medians[pipeline, name], medians[pipeline, "none"], strict=True):
                 line += f"{value:>18.1f}{ref / value:>7.2f}"
@@ -100,6 +166,17 @@ def main() -> None:
             print(line + f"{1e3 / cpu - 1e3 / cpu_ref:>21.3f}")
     print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15); added = "
           "CPU time per sample over 'none' with 0 workers")  # fmt: skip
+    names = list(STEPS)
+    print("\nbare pipeline, CPU ms per sample by step (0 workers; median of rounds)")
+    print(f"{'setting':<8}" + "".join(f"{n:>10}" for n in names) + f"{'total':>10}")
+    for name in ROWS:
+        row = steps[name]
+        print(f"{name:<8}" + "".join(f"{row[n]:>10.3f}" for n in names)
+              + f"{sum(row.values()):>10.3f}")  # fmt: skip
+    for name in ROWS[1:]:
+        added = {n: steps[name][n] - steps["none"][n] for n in names}
+        print(f"{'+' + name:<8}" + "".join(f"{added[n]:>+10.3f}" for n in names)
+              + f"{sum(added.values()):>+10.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":
