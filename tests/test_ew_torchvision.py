@@ -1,0 +1,330 @@
+"""elasticwarp.torchvision.ElasticWarp in torchvision v2 pipelines (SPEC §3.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import PIL.Image
+import pytest
+import torch
+from torchvision import tv_tensors
+from torchvision.transforms import v2
+
+import elasticwarp as ew
+from elasticwarp.torchvision import ElasticWarp
+
+SIZE = (160, 192)  # (H, W)
+#: Keypoints (x, y) far enough apart that their dots never merge.
+POINTS = np.array([[40.0, 40.0], [150.0, 36.0], [96.0, 80.0], [36.0, 124.0], [156.0, 120.0]])
+DOT_RADIUS = 2.5
+ELASTIC = {"alpha": 300.0, "sigma": 20.0}  # strong for the size: up to ~36 px shifts
+
+
+def dots(points: np.ndarray, size=SIZE, radius=DOT_RADIUS) -> np.ndarray:
+    """(H, W) float image: soft discs of value 1 at the points."""
+    ys, xs = np.mgrid[: size[0], : size[1]]
+    image = np.zeros(size)
+    for x, y in points:
+        distance = np.hypot(xs - x, ys - y)
+        image = np.maximum(image, np.clip(radius + 0.5 - distance, 0.0, 1.0))
+    return image
+
+
+def centroid(image: np.ndarray, point: np.ndarray, window: int = 7) -> np.ndarray:
+    """Intensity centroid (x, y) of ``image`` (H, W) within ``window`` px of ``point``."""
+    x0, y0 = np.round(point).astype(int)
+    ys, xs = np.mgrid[y0 - window : y0 + window + 1, x0 - window : x0 + window + 1]
+    weights = image[ys.clip(0, image.shape[0] - 1), xs.clip(0, image.shape[1] - 1)]
+    weights = np.where((ys >= 0) & (xs >= 0), weights, 0.0)
+    return np.array([(weights * xs).sum(), (weights * ys).sum()]) / weights.sum()
+
+
+def keypoints(points=POINTS, size=SIZE) -> tv_tensors.KeyPoints:
+    return tv_tensors.KeyPoints(torch.tensor(points, dtype=torch.float32), canvas_size=size)
+
+
+def params_for(transform: ElasticWarp, *inputs) -> dict:
+    return transform.make_params(list(inputs))
+
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
+def test_keypoints_follow_the_content_inside_a_compose(dtype):
+    plane = torch.from_numpy(dots(POINTS))
+    image = (plane * 255).round().to(torch.uint8) if dtype == torch.uint8 else plane.float()
+    image = tv_tensors.Image(image.expand(3, *SIZE).clone())
+    pipeline = v2.Compose(
+        [v2.RandomRotation(30), ElasticWarp(**ELASTIC), v2.ToDtype(torch.float32, scale=True)]
+    )
+    checked = 0
+    for seed in range(6):
+        torch.manual_seed(seed)
+        out_image, out_points, label = pipeline(image, keypoints(), 7)
+        assert type(out_image) is tv_tensors.Image and out_image.dtype == torch.float32
+        assert type(out_points) is tv_tensors.KeyPoints and out_points.canvas_size == SIZE
+        assert label == 7
+        warped = out_image[0].numpy()
+        for point in out_points.numpy():
+            inside = np.isfinite(point).all() and (point >= 8).all()
+            if inside and point[0] < SIZE[1] - 8 and point[1] < SIZE[0] - 8:
+                found = centroid(warped, point)
+                assert np.hypot(*(found - point)) <= 1.0, (seed, point, found)
+                checked += 1
+    assert checked >= 15
+
+
+def test_image_dtype_and_type_are_kept_and_values_are_the_kernels():
+    warp_t = ElasticWarp(**ELASTIC)
+    rng = np.random.default_rng(0)
+    for dtype in (torch.uint8, torch.uint16, torch.float32, torch.float64):
+        array = rng.integers(0, 200, (3, *SIZE)).astype(np.float64)
+        image = tv_tensors.Image(torch.from_numpy(array).to(dtype))
+        params = params_for(warp_t, image)
+        out = warp_t.transform(image, params)
+        assert type(out) is tv_tensors.Image and out.dtype == dtype and out.shape == image.shape
+        hwc = image.permute(1, 2, 0).numpy()
+        expected = params["warp"].apply_image(hwc).transpose(2, 0, 1)
+        np.testing.assert_array_equal(out.numpy(), expected)
+
+
+def test_channels_last_plain_and_pil_inputs_give_the_same_image():
+    rng = np.random.default_rng(1)
+    array = rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8)
+    chw = torch.from_numpy(array).permute(2, 0, 1)  # a channels-last view: read in place
+    planar = chw.contiguous()
+    transform = ElasticWarp(**ELASTIC)
+    params = params_for(transform, planar)
+    a = transform.transform(planar, params)
+    b = transform.transform(chw, params)
+    c = transform.transform(PIL.Image.fromarray(array), params)
+    assert isinstance(c, PIL.Image.Image) and c.mode == "RGB" and c.size == (SIZE[1], SIZE[0])
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    np.testing.assert_array_equal(np.asarray(c), a.permute(1, 2, 0).numpy())
+
+
+def test_masks_hold_input_labels_and_agree_with_the_image():
+    labels = np.zeros(SIZE, dtype=np.int64)
+    labels[30:90, 40:120] = 1
+    labels[70:140, 100:170] = 2
+    mask = tv_tensors.Mask(torch.from_numpy(labels))
+    image = tv_tensors.Image(torch.from_numpy(labels * 100).to(torch.uint8)[None])
+    torch.manual_seed(3)
+    out_image, out_mask = ElasticWarp(**ELASTIC)(image, mask)
+    assert type(out_mask) is tv_tensors.Mask and out_mask.dtype == torch.int64
+    assert set(torch.unique(out_mask).tolist()) <= {0, 1, 2}
+    from_image = torch.round(out_image[0].double() / 100).long()
+    agree = (from_image == out_mask).double().mean().item()
+    assert agree > 0.98, agree
+    assert not torch.equal(out_mask, mask)  # it did warp
+
+
+@pytest.mark.parametrize("dtype", [torch.bool, torch.uint8, torch.int32])
+def test_masks_of_any_dtype_keep_it(dtype):
+    mask = tv_tensors.Mask(torch.zeros(2, *SIZE, dtype=dtype))
+    mask[:, 50:100, 50:100] = 1
+    out = ElasticWarp(**ELASTIC)(mask)
+    assert out.dtype == dtype and out.shape == mask.shape
+    assert set(torch.unique(out.to(torch.int64)).tolist()) <= {0, 1}
+
+
+@pytest.mark.parametrize("fmt", ["XYXY", "XYWH", "CXCYWH", "XYWHR", "CXCYWHR", "XYXYXYXY"])
+def test_boxes_contain_the_warped_object_in_every_format(fmt):
+    x1, y1, x2, y2 = 50, 40, 120, 110
+    plane = torch.zeros(SIZE)
+    plane[y1 : y2 + 1, x1 : x2 + 1] = 1.0
+    image = tv_tensors.Image(plane[None])
+    xyxy = torch.tensor([[x1, y1, x2, y2]], dtype=torch.float64)
+    if fmt in ("XYWHR", "CXCYWHR", "XYXYXYXY"):
+        corners = torch.tensor([[x1, y1, x2, y1, x2, y2, x1, y2]], dtype=torch.float64)
+        boxes = v2.functional.convert_bounding_box_format(corners, "XYXYXYXY", fmt)
+    else:
+        boxes = v2.functional.convert_bounding_box_format(xyxy, "XYXY", fmt)
+    boxes = tv_tensors.BoundingBoxes(boxes, format=fmt, canvas_size=SIZE)
+    for seed in range(4):
+        torch.manual_seed(seed)
+        out_image, out_boxes = ElasticWarp(**ELASTIC)(image, boxes)
+        assert out_boxes.format.value == fmt and out_boxes.dtype == torch.float64
+        if fmt in ("XYWHR", "CXCYWHR", "XYXYXYXY"):
+            corners = v2.functional.convert_bounding_box_format(out_boxes, new_format="XYXYXYXY")
+            quad = corners.reshape(4, 2)
+            hull = torch.cat([quad.min(0).values, quad.max(0).values])
+        else:
+            hull = v2.functional.convert_bounding_box_format(out_boxes, new_format="XYXY")[0]
+        # pixels reading the object more than half: their sources lie within 0.5 px of it
+        ys, xs = torch.nonzero(out_image[0] > 0.5, as_tuple=True)
+        assert xs.min() >= hull[0] - 1 and xs.max() <= hull[2] + 1
+        assert ys.min() >= hull[1] - 1 and ys.max() <= hull[3] + 1
+        assert (hull[2] - hull[0]) <= (xs.max() - xs.min()) + 3  # not loose either
+
+
+def test_batches_share_one_draw_and_match_single_images():
+    rng = np.random.default_rng(2)
+    single = torch.from_numpy(rng.integers(0, 256, (3, *SIZE), dtype=np.uint8))
+    batch = torch.stack([single, single.flip(-1), single])
+    transform = ElasticWarp(**ELASTIC)
+    params = params_for(transform, batch)
+    out = transform.transform(batch, params)
+    assert out.shape == batch.shape and out.dtype == torch.uint8
+    for b in range(len(batch)):
+        torch.testing.assert_close(out[b], transform.transform(batch[b], params))
+    torch.testing.assert_close(out[0], out[2])
+    video = tv_tensors.Video(batch[None])
+    torch.testing.assert_close(transform.transform(video, params)[0], out)
+
+
+def test_dicts_and_nested_structures_share_the_draw():
+    labels = torch.zeros(SIZE, dtype=torch.uint8)
+    labels[40:120, 50:150] = 1
+    image = tv_tensors.Image(labels[None] * 200)
+    mask = tv_tensors.Mask(labels.clone())
+    sample = {"a": [image, (mask, {"points": keypoints(), "name": "x"})], "id": torch.tensor(5)}
+    torch.manual_seed(4)
+    out = ElasticWarp(**ELASTIC)(sample)
+    assert out["id"] is sample["id"] and out["a"][1][1]["name"] == "x"
+    out_image, (out_mask, inner) = out["a"]
+    assert type(out_mask) is tv_tensors.Mask and type(inner["points"]) is tv_tensors.KeyPoints
+    assert not torch.equal(out_mask, mask)
+    # one draw for all: the nearest mask and the bilinear image of it coincide
+    agree = ((out_image[0] >= 100) == (out_mask == 1)).double().mean().item()
+    assert agree > 0.99, agree
+    torch.manual_seed(4)
+    again = ElasticWarp(**ELASTIC)(sample)
+    torch.testing.assert_close(again["a"][0], out_image)
+    torch.testing.assert_close(again["a"][1][1]["points"], inner["points"], equal_nan=True)
+
+
+def test_p_zero_is_the_identity_and_seeds_replay():
+    image = tv_tensors.Image(torch.randint(0, 256, (3, *SIZE), dtype=torch.uint8))
+    points = keypoints()
+    out_image, out_points = ElasticWarp(p=0.0)(image, points)
+    assert out_image is image and out_points is points
+    transform = ElasticWarp(p=0.5, **ELASTIC)
+    torch.manual_seed(11)
+    first = [transform(image) for _ in range(8)]
+    torch.manual_seed(11)
+    second = [transform(image) for _ in range(8)]
+    for a, b in zip(first, second, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    unchanged = sum(a is image for a in first)
+    assert 0 < unchanged < 8
+
+
+@pytest.mark.parametrize("border", ["constant", "replicate", "reflect"])
+def test_the_grid_sample_route_matches_the_kernel(border):
+    rng = np.random.default_rng(5)
+    fill = (30, 60, 90) if border == "constant" else 0
+    kernel = ElasticWarp(border=border, fill=fill, **ELASTIC)
+    torch_route = ElasticWarp(border=border, fill=fill, backend="grid_sample", **ELASTIC)
+    image8 = tv_tensors.Image(torch.from_numpy(rng.integers(0, 256, (2, 3, *SIZE), dtype=np.uint8)))
+    image32 = tv_tensors.Image(image8.float() / 255)
+    labels = tv_tensors.Mask(torch.from_numpy(rng.integers(0, 5, SIZE)))
+    points, boxes = (
+        keypoints(),
+        tv_tensors.BoundingBoxes(
+            torch.tensor([[20.0, 30.0, 90.0, 120.0]]), format="XYXY", canvas_size=SIZE
+        ),
+    )
+    params = params_for(kernel, image8)
+    a8, b8 = kernel.transform(image8, params), torch_route.transform(image8, params)
+    assert b8.dtype == torch.uint8 and (a8.int() - b8.int()).abs().max() <= 1
+    fill32 = tuple(f / 255 for f in fill) if border == "constant" else 0
+    kernel = ElasticWarp(border=border, fill=fill32, **ELASTIC)
+    torch_route = ElasticWarp(border=border, fill=fill32, backend="grid_sample", **ELASTIC)
+    a32, b32 = kernel.transform(image32, params), torch_route.transform(image32, params)
+    torch.testing.assert_close(a32, b32, rtol=0, atol=1e-4)
+    same = (kernel.transform(labels, params) == torch_route.transform(labels, params)).double()
+    assert same.mean() > 0.999  # only exact .5 ties may round apart
+    for inpt in (points, boxes):
+        torch.testing.assert_close(
+            kernel.transform(inpt, params), torch_route.transform(inpt, params), equal_nan=True
+        )
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_tensors_stay_on_their_device_and_match_the_cpu():
+    rng = np.random.default_rng(6)
+    image = tv_tensors.Image(torch.from_numpy(rng.integers(0, 256, (4, 3, *SIZE), dtype=np.uint8)))
+    mask = tv_tensors.Mask(torch.from_numpy(rng.integers(0, 5, SIZE)))
+    transform = ElasticWarp(fill=(10, 20, 30), **ELASTIC)
+    params = params_for(transform, image)
+    gpu_image = transform.transform(image.cuda(), params)
+    gpu_mask = transform.transform(mask.cuda(), params)
+    gpu_points = transform.transform(keypoints().cuda(), params)
+    assert gpu_image.is_cuda and gpu_mask.is_cuda and gpu_points.is_cuda
+    assert type(gpu_image) is tv_tensors.Image and gpu_image.dtype == torch.uint8
+    cpu = transform.transform(image, params)
+    assert (gpu_image.cpu().int() - cpu.int()).abs().max() <= 1
+    assert (gpu_mask.cpu() == transform.transform(mask, params)).double().mean() > 0.999
+    torch.testing.assert_close(
+        gpu_points.cpu(), transform.transform(keypoints(), params), equal_nan=True
+    )
+
+
+def test_points_whose_content_leaves_the_frame_become_nan_for_sanitize():
+    points = keypoints(np.array([[1.0, 1.0], [96.0, 80.0], [190.0, 2.0]]))
+    image = tv_tensors.Image(torch.zeros(1, *SIZE))
+    lost = 0
+    for seed in range(20):
+        torch.manual_seed(seed)
+        _, moved = ElasticWarp(alpha=600.0, sigma=20.0)(image, points)
+        assert moved.shape == points.shape  # kept, as torchvision keeps them
+        lost += int(torch.isnan(moved).any(dim=1).sum())
+        kept = v2.SanitizeKeyPoints()(moved)
+        assert not torch.isnan(kept).any()
+    assert lost > 0
+
+
+def test_the_rust_route_reads_contiguous_tensors_in_place(monkeypatch):
+    seen = []
+    original = ew.Warp.apply_image
+
+    def spy(self, image, **kwargs):
+        seen.append(image)
+        return original(self, image, **kwargs)
+
+    monkeypatch.setattr(ew.Warp, "apply_image", spy)
+    transform = ElasticWarp(**ELASTIC)
+    planar = torch.zeros(3, *SIZE, dtype=torch.uint8)
+    channels_last = torch.zeros(*SIZE, 3, dtype=torch.uint8).permute(2, 0, 1)
+    for tensor in (planar, channels_last):
+        seen.clear()
+        transform.transform(tensor, params_for(transform, tensor))
+        for array in seen:
+            assert np.shares_memory(array, tensor.numpy() if tensor is planar else
+                                    channels_last.permute(1, 2, 0).numpy())  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "match"),
+    [
+        (lambda t: t(torch.zeros(5)), ValueError, r"image must be a \(\.\.\., C, H, W\)"),
+        (lambda t: t(torch.zeros(3, 8, 8, dtype=torch.float16)), TypeError, "image dtype"),
+        (lambda t: t(torch.zeros(3, 8, 8, dtype=torch.int32)), TypeError, "image dtype"),
+        (lambda t: t(tv_tensors.Mask(torch.zeros(4))), ValueError, "mask must be"),
+        (
+            lambda t: t(
+                tv_tensors.Image(torch.zeros(3, *SIZE)), keypoints(size=(SIZE[0], SIZE[1] + 1))
+            ),
+            ValueError,
+            "same canvas",
+        ),
+    ],
+)
+def test_bad_inputs_raise_clear_errors(call, error, match):
+    with pytest.raises(error, match=match):
+        call(ElasticWarp())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"p": 1.5}, ValueError, "p must be"),
+        ({"sigma": 0}, ValueError, "sigma must be"),
+        ({"border": "wrap"}, ValueError, "border must be"),
+        ({"method": "guess"}, ValueError, "method must be"),
+        ({"fill": "red"}, TypeError, "fill"),
+        ({"fill": {"Mask": 0}}, TypeError, "fill keys"),
+        ({"backend": "cuda"}, ValueError, "backend must be"),
+    ],
+)
+def test_bad_settings_raise_clear_errors(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        ElasticWarp(**kwargs)
