@@ -8,34 +8,10 @@ import pytest
 import torch
 from torchvision import tv_tensors
 from torchvision.transforms import v2
+from warp_fixtures import ELASTIC, POINTS, SIZE, centroid, dots
 
 import elasticwarp as ew
 from elasticwarp.torchvision import ElasticWarp
-
-SIZE = (160, 192)  # (H, W)
-#: Keypoints (x, y) far enough apart that their dots never merge.
-POINTS = np.array([[40.0, 40.0], [150.0, 36.0], [96.0, 80.0], [36.0, 124.0], [156.0, 120.0]])
-DOT_RADIUS = 2.5
-ELASTIC = {"alpha": 300.0, "sigma": 20.0}  # strong for the size: up to ~36 px shifts
-
-
-def dots(points: np.ndarray, size=SIZE, radius=DOT_RADIUS) -> np.ndarray:
-    """(H, W) float image: soft discs of value 1 at the points."""
-    ys, xs = np.mgrid[: size[0], : size[1]]
-    image = np.zeros(size)
-    for x, y in points:
-        distance = np.hypot(xs - x, ys - y)
-        image = np.maximum(image, np.clip(radius + 0.5 - distance, 0.0, 1.0))
-    return image
-
-
-def centroid(image: np.ndarray, point: np.ndarray, window: int = 7) -> np.ndarray:
-    """Intensity centroid (x, y) of ``image`` (H, W) within ``window`` px of ``point``."""
-    x0, y0 = np.round(point).astype(int)
-    ys, xs = np.mgrid[y0 - window : y0 + window + 1, x0 - window : x0 + window + 1]
-    weights = image[ys.clip(0, image.shape[0] - 1), xs.clip(0, image.shape[1] - 1)]
-    weights = np.where((ys >= 0) & (xs >= 0), weights, 0.0)
-    return np.array([(weights * xs).sum(), (weights * ys).sum()]) / weights.sum()
 
 
 def keypoints(points=POINTS, size=SIZE) -> tv_tensors.KeyPoints:
@@ -131,16 +107,21 @@ def test_boxes_contain_the_warped_object_in_every_format(fmt):
     plane = torch.zeros(SIZE)
     plane[y1 : y2 + 1, x1 : x2 + 1] = 1.0
     image = tv_tensors.Image(plane[None])
-    xyxy = torch.tensor([[x1, y1, x2, y2]], dtype=torch.float64)
+    # torchvision's boxes are continuous: pixel i spans [i, i + 1)
+    xyxy = torch.tensor([[x1, y1, x2 + 1, y2 + 1]], dtype=torch.float64)
     if fmt in ("XYWHR", "CXCYWHR", "XYXYXYXY"):
-        corners = torch.tensor([[x1, y1, x2, y1, x2, y2, x1, y2]], dtype=torch.float64)
+        corners = xyxy[:, [0, 1, 2, 1, 2, 3, 0, 3]]
         boxes = v2.functional.convert_bounding_box_format(corners, "XYXYXYXY", fmt)
     else:
         boxes = v2.functional.convert_bounding_box_format(xyxy, "XYXY", fmt)
     boxes = tv_tensors.BoundingBoxes(boxes, format=fmt, canvas_size=SIZE)
+    transform = ElasticWarp(**ELASTIC)
+    params = params_for(transform, image)
+    params["warp"] = ew.Warp(*SIZE)
+    torch.testing.assert_close(transform.transform(boxes, params), boxes)  # identity: exact
     for seed in range(4):
         torch.manual_seed(seed)
-        out_image, out_boxes = ElasticWarp(**ELASTIC)(image, boxes)
+        out_image, out_boxes = transform(image, boxes)
         assert out_boxes.format.value == fmt and out_boxes.dtype == torch.float64
         if fmt in ("XYWHR", "CXCYWHR", "XYXYXYXY"):
             corners = v2.functional.convert_bounding_box_format(out_boxes, new_format="XYXYXYXY")
@@ -150,9 +131,9 @@ def test_boxes_contain_the_warped_object_in_every_format(fmt):
             hull = v2.functional.convert_bounding_box_format(out_boxes, new_format="XYXY")[0]
         # pixels reading the object more than half: their sources lie within 0.5 px of it
         ys, xs = torch.nonzero(out_image[0] > 0.5, as_tuple=True)
-        assert xs.min() >= hull[0] - 1 and xs.max() <= hull[2] + 1
-        assert ys.min() >= hull[1] - 1 and ys.max() <= hull[3] + 1
-        assert (hull[2] - hull[0]) <= (xs.max() - xs.min()) + 3  # not loose either
+        assert xs.min() >= hull[0] - 1 and xs.max() + 1 <= hull[2] + 1
+        assert ys.min() >= hull[1] - 1 and ys.max() + 1 <= hull[3] + 1
+        assert (hull[2] - hull[0]) <= (xs.max() + 1 - xs.min()) + 3  # not loose either
 
 
 def test_batches_share_one_draw_and_match_single_images():

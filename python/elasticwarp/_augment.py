@@ -70,7 +70,27 @@ def move_points(warp: Warp, points: np.ndarray, method: str) -> np.ndarray:
 
 
 def move_boxes(warp: Warp, boxes: np.ndarray) -> np.ndarray:
-    """The §3.1 hull of (N, 4) xyxy boxes: (N, 4) float64, NaN where no output pixel maps into
-    the box."""
-    moved, _ = warp.apply_boxes(boxes)
-    return moved
+    """The §3.1 hull of (N, 4) x_min, y_min, x_max, y_max boxes in the frameworks' continuous
+    coordinates (pixel i spans [i, i + 1), as torchvision's and albumentations' boxes): the
+    box holds the pixels whose centres lie in it; the result holds every output pixel whose
+    source does, (N, 4) float64, NaN where none does (the box left the frame)."""
+    moved, _ = warp.apply_boxes(np.asarray(boxes, dtype=np.float64) - 0.5)
+    return moved + [0.0, 0.0, 1.0, 1.0]
+
+
+def move_quads(warp: Warp, quads: np.ndarray) -> np.ndarray:
+    """:func:`move_boxes` of rotated boxes given as (N, 4, 2) convex corners (x, y): the
+    axis-aligned hull (N, 4) of every output pixel whose source lies in the quadrilateral."""
+    sources = warp.source_map(np.float64).reshape(-1, 2)
+    height, width = warp.shape
+    ys, xs = np.divmod(np.arange(height * width), width)
+    hulls = np.full((len(quads), 4), np.nan)
+    for index, quad in enumerate(np.asarray(quads, dtype=np.float64) - 0.5):
+        edges = np.roll(quad, -1, axis=0) - quad
+        offsets = sources[:, None, :] - quad[None, :, :]
+        cross = edges[None, :, 0] * offsets[..., 1] - edges[None, :, 1] * offsets[..., 0]
+        inside = (cross >= -1e-9).all(axis=1) | (cross <= 1e-9).all(axis=1)
+        if inside.any():
+            hulls[index] = [xs[inside].min(), ys[inside].min(), xs[inside].max() + 1.0,
+                            ys[inside].max() + 1.0]  # fmt: skip
+    return hulls

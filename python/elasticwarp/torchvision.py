@@ -26,7 +26,7 @@ except ImportError as error:  # pragma: no cover - exercised in a venv without t
     ) from error
 
 from . import _validation as check
-from ._augment import ElasticSettings, move_boxes, move_points, warp_array
+from ._augment import ElasticSettings, move_boxes, move_points, move_quads, warp_array
 from ._warp import Warp
 
 #: The accepted ``backend`` names: "auto" (the Rust kernel for CPU tensors, PIL and numpy;
@@ -277,7 +277,7 @@ def _boxes(warp: Warp, boxes: tv_tensors.BoundingBoxes) -> tv_tensors.BoundingBo
             boxes.as_subclass(torch.Tensor), old_format=fmt, new_format="XYXYXYXY"
         )
         flat = corners.detach().reshape(-1, 4, 2).to("cpu", torch.float64).numpy()
-        moved = _rotated_hulls(warp, flat)
+        moved = move_quads(warp, flat)
         x1, y1, x2, y2 = moved.T
         rect = np.stack([x1, y1, x2, y1, x2, y2, x1, y2], axis=1)
         out = F.convert_bounding_box_format(
@@ -292,23 +292,6 @@ def _boxes(warp: Warp, boxes: tv_tensors.BoundingBoxes) -> tv_tensors.BoundingBo
         out = F.convert_bounding_box_format(moved, old_format="XYXY", new_format=fmt)
     out = out.to(device=boxes.device, dtype=_float_dtype(boxes.dtype)).reshape(boxes.shape)
     return tv_tensors.wrap(out, like=boxes, canvas_size=warp.shape)
-
-
-def _rotated_hulls(warp: Warp, corners: np.ndarray) -> np.ndarray:
-    """The §3.1 hull (N, 4) xyxy of rotated boxes given as (N, 4, 2) corners: every output
-    pixel centre whose source lies inside the (convex) quadrilateral; NaN when none does."""
-    sources = warp.source_map(np.float64).reshape(-1, 2)
-    height, width = warp.shape
-    ys, xs = np.divmod(np.arange(height * width), width)
-    hulls = np.full((len(corners), 4), np.nan)
-    for index, quad in enumerate(corners):
-        edges = np.roll(quad, -1, axis=0) - quad
-        offsets = sources[:, None, :] - quad[None, :, :]
-        cross = edges[None, :, 0] * offsets[..., 1] - edges[None, :, 1] * offsets[..., 0]
-        inside = (cross >= -1e-9).all(axis=1) | (cross <= 1e-9).all(axis=1)
-        if inside.any():
-            hulls[index] = [xs[inside].min(), ys[inside].min(), xs[inside].max(), ys[inside].max()]
-    return hulls
 
 
 def _float_dtype(dtype: torch.dtype) -> torch.dtype:
