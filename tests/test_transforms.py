@@ -160,6 +160,27 @@ def test_elastic_warp_out_of_frame_and_invisible_stay_invisible():
     assert lost > 0
 
 
+def test_elastic_warp_is_the_adapters_elastic_step():
+    """fashionnet's ElasticWarp, elasticwarp.warp and the albumentations adapter give the same
+    image and landmarks for one seed (one implementation of the elastic step)."""
+    import elasticwarp
+    from elasticwarp.albumentations import ElasticWarp as AlbumentationsWarp
+
+    sample = make_sample()
+    transform = ElasticWarp(p=1.0, **ELASTIC)
+    params = transform.get_params(sample, np.random.default_rng(3))
+    out = transform.apply(sample, params)
+    reference = elasticwarp.warp(
+        sample["image"], sample["landmarks"], seed=params["seed"], **ELASTIC
+    )
+    np.testing.assert_array_equal(out["image"], reference.image)
+    np.testing.assert_array_equal(out["landmarks"][reference.visible],
+                                  reference.landmarks[reference.visible])  # fmt: skip
+    adapter = AlbumentationsWarp(p=1.0, **ELASTIC)
+    warp = adapter._settings.warp(H, W, params["seed"])
+    np.testing.assert_array_equal(adapter.apply(sample["image"], warp), out["image"])
+
+
 def test_params_replay_and_probability():
     sample = make_sample()
     for transform in (RandomRotation(p=0.5), ElasticWarp(p=0.5, **ELASTIC), preset("R+EW", 64)):

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 import elasticwarp
+from elasticwarp._augment import ElasticSettings, warp_array
 from fashionnet._checks import (
     check_choice,
     check_int,
@@ -240,12 +241,12 @@ class ElasticWarp(Transform):
     """The paper's elastic warp (SPEC §1.1-1.2) via elasticwarp, with probability p.
 
     ``alpha`` and ``sigma`` are in pixels of the image the warp is applied to (224 px after
-    the paper's crop/resize). The field comes from ``elasticwarp.ElasticField.sample`` with a
-    seed drawn from the rng (the same field as ``elasticwarp.warp(seed=...)``) and landmarks
-    from ``field.warp_landmarks(method=...)``; occluded (in-picture but not visible)
+    the paper's crop/resize). Built on the elastic step of elasticwarp's torchvision and
+    albumentations adapters: one ``elasticwarp.Warp`` per draw, its field sampled with a seed
+    drawn from the rng (the same field and image as ``elasticwarp.warp(seed=...)``), landmarks
+    moved by ``Warp.apply_points(method=...)``; occluded (in-picture but not visible)
     landmarks are tracked too, and a landmark whose content leaves the frame loses visible and
-    in_picture. The image is remapped by ``field.warp_image`` (the same image as
-    ``elasticwarp.warp``). The bbox is left as it is.
+    in_picture. The bbox is left as it is.
     """
 
     def __init__(
@@ -265,6 +266,11 @@ class ElasticWarp(Transform):
         self.method = check_choice("method", method, elasticwarp.METHODS)
         self.border = check_choice("border", border, elasticwarp.BORDERS)
         self.fill = fill
+        # The elastic step of elasticwarp's torchvision / albumentations adapters.
+        self._settings = ElasticSettings(
+            alpha=self.alpha, sigma=self.sigma, n_points=self.n_points, p=self.p,
+            border=self.border, method=self.method,
+        )  # fmt: skip
 
     def get_params(self, sample, rng):
         applied = bool(rng.random() < self.p)
@@ -272,13 +278,9 @@ class ElasticWarp(Transform):
 
     def _apply(self, sample, params):
         image = sample["image"]
-        height, width = image.shape[:2]
-        field = elasticwarp.ElasticField.sample(
-            height, width, n_points=self.n_points, alpha=self.alpha, sigma=self.sigma,
-            seed=params["seed"],
-        )  # fmt: skip
-        warped = field.warp_image(image, border=self.border, fill=self.fill)
-        points, ok = field.warp_landmarks(
+        warp = self._settings.warp(*image.shape[:2], params["seed"])
+        warped = warp_array(warp, image, nearest=False, border=self.border, fill=self.fill)
+        points, ok = warp.apply_points(
             sample["landmarks"], sample["in_picture"], method=self.method
         )
         out = _copy(sample)
