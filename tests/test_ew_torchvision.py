@@ -253,7 +253,7 @@ def test_points_whose_content_leaves_the_frame_become_nan_for_sanitize():
     assert lost > 0
 
 
-def test_the_rust_route_reads_contiguous_tensors_in_place(monkeypatch):
+def test_the_rust_route_reads_channels_last_and_single_planes_in_place(monkeypatch):
     seen = []
     original = ew.Warp.apply_image
 
@@ -263,14 +263,17 @@ def test_the_rust_route_reads_contiguous_tensors_in_place(monkeypatch):
 
     monkeypatch.setattr(ew.Warp, "apply_image", spy)
     transform = ElasticWarp(**ELASTIC)
-    planar = torch.zeros(3, *SIZE, dtype=torch.uint8)
-    channels_last = torch.zeros(*SIZE, 3, dtype=torch.uint8).permute(2, 0, 1)
-    for tensor in (planar, channels_last):
+    hwc = torch.zeros(2, *SIZE, 3, dtype=torch.uint8)
+    channels_last = hwc.permute(0, 3, 1, 2)  # (B, C, H, W) in channels-last memory
+    planes = torch.zeros(4, 1, *SIZE, dtype=torch.float32)
+    for tensor, memory in ((channels_last, hwc), (planes, planes)):
         seen.clear()
-        transform.transform(tensor, params_for(transform, tensor))
-        for array in seen:
-            assert np.shares_memory(array, tensor.numpy() if tensor is planar else
-                                    channels_last.permute(1, 2, 0).numpy())  # fmt: skip
+        out = transform.transform(tensor, params_for(transform, tensor))
+        assert len(seen) == len(tensor)
+        assert all(np.shares_memory(array, memory.numpy()) for array in seen)
+        assert out.stride() == tensor.stride()  # the output keeps the input's memory layout
+    planar = torch.zeros(3, *SIZE, dtype=torch.uint8)
+    assert transform.transform(planar, params_for(transform, planar)).is_contiguous()
 
 
 @pytest.mark.parametrize(

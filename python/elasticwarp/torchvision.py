@@ -61,11 +61,11 @@ class ElasticWarp(v2.Transform):
 
     ``fill``: a number, one per channel (images only: masks then get 0), or a dict
     {tv_tensor type: fill} as torchvision's (types not in it get 0). CPU tensors go to the
-    Rust kernel without copies when they are contiguous (CHW: one plane at a time) or
-    channels-last (HWC); tensors on other devices are resampled there by
-    ``torch.nn.functional.grid_sample`` through the core's source map (align_corners=True:
-    pixel centres at integers), and on every device with ``backend="grid_sample"``. All
-    inputs of a call must share one canvas size.
+    Rust kernel without copies when channels-last (HWC) or single-channel; contiguous CHW
+    images are interleaved first (faster than plane by plane) and come back CHW. Tensors
+    on other devices are resampled there by ``torch.nn.functional.grid_sample`` through
+    the core's source map (align_corners=True: pixel centres at integers), and on every
+    device with ``backend="grid_sample"``. All inputs of a call share one canvas size.
     """
 
     def __init__(
@@ -186,18 +186,23 @@ def _resample_cpu(
     warp: Warp, data: torch.Tensor, nearest: bool, border: str, fill: object
 ) -> torch.Tensor:
     out_h, out_w = warp.shape
-    channel_last = data.movedim(-3, -1) if data.ndim >= 3 and not nearest else None
-    if channel_last is not None and data.shape[-3] > 1 and channel_last.is_contiguous():
-        # Channels-last memory: each sample is an (H, W, C) array the kernel reads in place.
+    if not nearest and data.shape[-3] > 1:
+        # The kernel reads interleaved (H, W, C) samples: a channels-last tensor in place; a
+        # planar (CHW) one is interleaved first and back after (two copies, measured 6x
+        # faster than resampling it plane by plane, whose kernel is not vectorised).
+        channel_last = data.movedim(-3, -1)
+        interleaved = channel_last.is_contiguous()
         channels = data.shape[-3]
         fills = _channel_fills(fill, channels)
-        samples = channel_last.reshape(-1, *channel_last.shape[-3:]).numpy()
+        samples = channel_last.contiguous().reshape(-1, *channel_last.shape[-3:]).numpy()
         out = torch.empty((len(samples), out_h, out_w, channels), dtype=data.dtype)
         target = out.numpy()
         for index, sample in enumerate(samples):
             target[index] = warp_array(warp, sample, nearest=False, border=border, fill=fills)
-        return out.reshape(*data.shape[:-3], out_h, out_w, channels).movedim(-1, -3)
-    # Planar memory (CHW): each (H, W) plane is read in place (a copy only when not contiguous).
+        out = out.reshape(*data.shape[:-3], out_h, out_w, channels).movedim(-1, -3)
+        return out if interleaved else out.contiguous()
+    # Masks and single-channel images: each (H, W) plane is read in place (a copy only when
+    # the tensor is not contiguous).
     channels = 1 if nearest else data.shape[-3]
     fills = _channel_fills(fill, channels)
     planes = data.contiguous().reshape(-1, *data.shape[-2:]).numpy()
