@@ -1,15 +1,22 @@
 """Scoring a checkpoint (fashionnet.evaluate, ``fashionnet evaluate``) on synthetic garments,
-the in-lab and the CTU samples; reports are never overwritten without --force."""
+the in-lab and the CTU samples; reports are never overwritten without --force; run_evaluation's
+normalised error with a stand-in model whose error is known."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
+
+import pytest
+import torch
 
 from fashionnet import checkpoint as ckpt
 from fashionnet import cli
-from fashionnet.data.labels import CATEGORY_INDEX
+from fashionnet.data.labels import CATEGORY_INDEX, NUM_ATTRIBUTES, NUM_CATEGORIES, NUM_LANDMARKS
+from fashionnet.evaluate import run_evaluation
+from fashionnet.loader import make_loader
 
 
 def _digest(path: Path) -> str:
@@ -70,3 +77,57 @@ def test_evaluate_with_a_checkpoint_of_another_model_is_a_clear_error(tiny_run, 
     err = capsys.readouterr().err
     assert str(other) in err and "do not fit" in err
     assert not (tmp_path / "e").exists()
+
+
+class _ShiftedTruth:
+    """A stand-in model whose landmarks are each image's true ones moved by ``shift`` px.
+
+    Every image is filled with its sample index, which is how ``predict`` finds the truth."""
+
+    def __init__(self, truth, input_size: int, shift: tuple[float, float]):
+        self.truth = truth
+        self.input_size = input_size
+        self.shift = torch.tensor(shift, dtype=torch.float32)
+
+    def predict(self, images):
+        index = images[:, 0, 0, 0].long()
+        n = len(index)
+        return {
+            "landmarks": self.truth[index] + self.shift,
+            "category_probs": torch.full((n, NUM_CATEGORIES), 1.0 / NUM_CATEGORIES),
+            "attribute_probs": torch.full((n, NUM_ATTRIBUTES), 0.5),
+        }
+
+
+def _labelled_images(n: int, size: int):
+    generator = torch.Generator().manual_seed(0)
+    truth = torch.randint(0, size, (n, NUM_LANDMARKS, 2), generator=generator).float()
+    visible = torch.rand((n, NUM_LANDMARKS), generator=generator) < 0.7
+    visible[:, 0] = True  # every slot has a visible instance
+    visible[0] = True
+    samples = [
+        {
+            "image": torch.full((3, size, size), float(i)),
+            "landmarks": truth[i],
+            "visible": visible[i],
+            "category": 0,
+            "category_set": torch.arange(NUM_CATEGORIES) == 0,
+        }
+        for i in range(n)
+    ]
+    return truth, samples
+
+
+@pytest.mark.parametrize("shift", [(3.0, 0.0), (0.0, 5.0), (-2.0, 0.0)])
+def test_run_evaluation_divides_the_pixel_error_by_the_input_size(shift):
+    # NE is the pixel distance over the input size: a shift of d px scores d / size in every
+    # slot and in the mean (the invisible landmarks, shifted the same, do not change it).
+    size = 96
+    truth, samples = _labelled_images(10, size)
+    model = _ShiftedTruth(truth, size, shift)
+    loader = make_loader(samples, batch_size=4, shuffle=False, seed=0)
+    metrics = run_evaluation(model, loader, torch.device("cpu"))
+    expected = math.hypot(*shift) / size
+    assert metrics["n_images"] == 10
+    for slot, value in metrics["ne"].items():
+        assert value == pytest.approx(expected, rel=1e-12), slot
