@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import torch
 import torchvision
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import elasticwarp
 from fashionnet.transforms import (
@@ -31,6 +33,9 @@ BBOX = np.array([20.0, 16.0, 108.0, 80.0])
 POINTS = np.array([[40, 24], [88, 26], [28, 50], [100, 52], [45, 60], [84, 62], [36, 72],
                    [96, 74]], dtype=np.float64)  # fmt: skip
 DOT_SIGMA = 1.2
+#: Landmarks on and near the frame's edges (a strong warp pushes some out).
+EDGE_POINTS = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1], [2, H / 2],
+                        [W - 3, H / 3], [W / 2, 1], [W / 3, H - 2]], dtype=np.float64)  # fmt: skip
 ELASTIC = {"alpha": 150.0, "sigma": 20.0, "method": "exact"}
 
 
@@ -158,6 +163,31 @@ def test_elastic_warp_out_of_frame_and_invisible_stay_invisible():
         assert (inside | ~out["in_picture"]).all()
         lost += int(not out["in_picture"][5])
     assert lost > 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    in_picture=st.lists(st.booleans(), min_size=8, max_size=8),
+    occluded=st.lists(st.booleans(), min_size=8, max_size=8),
+)
+def test_elastic_warp_visible_is_input_visible_and_still_in_picture(seed, in_picture, occluded):
+    # Strong warps of landmarks on and near the frame's edges, some occluded (in the picture,
+    # not visible), some out of it: whatever the field, visible = input visible & in_picture,
+    # and in_picture = input in_picture & the landmark found a preimage in the frame.
+    sample = make_sample(dots=())
+    sample["landmarks"] = EDGE_POINTS.copy()
+    sample["in_picture"] = np.array(in_picture)
+    sample["visible"] = sample["in_picture"] & ~np.array(occluded)
+    warp = ElasticWarp(p=1.0, alpha=400.0, sigma=20.0, method="exact")
+    out = warp.apply(sample, {"apply": True, "seed": seed})
+    field = elasticwarp.ElasticField.sample(H, W, n_points=warp.n_points, alpha=400.0,
+                                            sigma=20.0, seed=seed)  # fmt: skip
+    _, found = field.warp_landmarks(sample["landmarks"], sample["in_picture"], method="exact")
+    np.testing.assert_array_equal(out["in_picture"], found & sample["in_picture"])
+    np.testing.assert_array_equal(out["visible"], sample["visible"] & out["in_picture"])
+    inside = (out["landmarks"] >= 0).all(1) & (out["landmarks"] <= [W - 1, H - 1]).all(1)
+    assert inside[out["in_picture"]].all()
 
 
 def test_params_replay_and_probability():
