@@ -52,16 +52,38 @@ def test_uint8_warp_is_unbiased_against_the_float_reference(border):
     assert abs(error.mean()) <= MAX_MEAN_BIAS, f"mean signed error {error.mean():+.3f} levels"
 
 
-def test_reflect_border_mirrors_about_the_edge_pixel():
-    # One row [10, 20, 30, 40]; uniform shifts read x + shift, mirrored without repeating the
-    # edge pixel (reflect-101): -1 -> 1, -2 -> 2, 4 -> 2, 5 -> 1.
-    row = np.array([[10.0, 20.0, 30.0, 40.0]], dtype=np.float32)
-    cases = {-1.0: [20, 10, 20, 30], -2.0: [30, 20, 10, 20], 2.0: [30, 40, 30, 20],
-             -1.5: [25, 15, 15, 25], 1.5: [25, 35, 35, 25]}  # fmt: skip
-    for shift, expected in cases.items():
-        field = ew.ElasticField.from_arrays(np.full((1, 4), shift), np.zeros((1, 4)))
-        out = field.warp_image(row, border="reflect")
-        np.testing.assert_allclose(out[0], expected, atol=1e-5, err_msg=f"shift {shift}")
+#: Uniform shifts of the row [10, 20, 30, 40] under the reflect border: output x reads x + shift,
+#: mirrored without repeating the edge pixel (reflect-101, period 6): -1 -> 1, -2 -> 2, 4 -> 2,
+#: 5 -> 1, and more than a period away -7 -> 1, 9 -> 3, 12 -> 0.
+REFLECTED_ROWS = {-1.0: [20, 10, 20, 30], -2.0: [30, 20, 10, 20], 2.0: [30, 40, 30, 20],
+                  -1.5: [25, 15, 15, 25], 1.5: [25, 35, 35, 25], -7.0: [20, 10, 20, 30],
+                  9.0: [40, 30, 20, 10], 15.5: [35, 25, 15, 15]}  # fmt: skip
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+@pytest.mark.parametrize("dtype", [np.float32, np.uint8])
+@pytest.mark.parametrize("channels", [None, 3])
+def test_reflect_border_mirrors_about_the_edge_pixel(axis, dtype, channels):
+    row = np.array([10, 20, 30, 40], dtype=dtype)
+    image = row[None, :] if axis == "x" else row[:, None]
+    if channels:
+        image = np.repeat(image[..., None], channels, axis=-1)
+    for shift, expected in REFLECTED_ROWS.items():
+        along, across = np.full(image.shape[:2], shift), np.zeros(image.shape[:2])
+        field = ew.ElasticField.from_arrays(*((along, across) if axis == "x" else (across, along)))
+        out = field.warp_image(image, border="reflect").astype(np.float64)
+        line = out[0] if axis == "x" else out[:, 0]
+        want = np.array(expected, dtype=np.float64)
+        want = want if not channels else np.repeat(want[:, None], channels, axis=-1)
+        np.testing.assert_allclose(line, want, atol=1e-5, err_msg=f"shift {shift}")
+
+
+def test_reflect_border_of_a_one_pixel_wide_image_repeats_that_pixel():
+    column = np.array([[10.0], [20.0], [30.0]], dtype=np.float32)
+    for shift in (-3.0, -1.0, 2.5, 7.0):
+        field = ew.ElasticField.from_arrays(np.full((3, 1), shift), np.zeros((3, 1)))
+        out = field.warp_image(column, border="reflect")
+        np.testing.assert_allclose(out, column, atol=1e-5, err_msg=f"shift {shift}")
 
 
 def test_exact_solver_returns_the_fold_preimage_nearest_to_the_landmark():
