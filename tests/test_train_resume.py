@@ -3,20 +3,29 @@ uninterrupted run with the same seed (CPU, one thread, deterministic kernels, wo
 
 Exact means: metrics.json equal as parsed JSON (float ==), every logged epoch equal except
 its wall time, and bit-identical final weights.
+
+Stage 1 draws nothing from the global random streams (no dropout in the landmark branch;
+augmentation and order have their own seeded generators), so only the mid-stage-2 case sees
+a resume that forgets the saved streams; the in-process test sees it at every resume point
+by drawing from the streams before ``Trainer.run`` (as a user's transform may).
 """
 
 from __future__ import annotations
 
 import json
+import random
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from fashionnet import checkpoint as ckpt
+from fashionnet import config as cfg
+from fashionnet import train
 
 TINY = """
 [data]
@@ -80,12 +89,12 @@ def setup(tmp_path_factory, subprocess_env):
 
 @pytest.mark.parametrize(
     ("kill_at", "saved"),
-    [("stage 1 epoch   1", (1, 1)), ("stage 2 epoch   1", (2, 1))],
-    ids=["mid-stage-1", "mid-stage-2"],
+    [("stage 1 epoch   1", (1, 1)), ("stage 1 epoch   2", (1, 2)), ("stage 2 epoch   1", (2, 1))],
+    ids=["mid-stage-1", "stage-boundary", "mid-stage-2"],
 )
 def test_killed_and_resumed_run_equals_the_uninterrupted_one(setup, subprocess_env, kill_at, saved):
     base, config, reference = setup
-    run = base / f"killed-{saved[0]}"
+    run = base / f"killed-{saved[0]}-{saved[1]}"
     script = base / "killer.py"
     script.write_text(KILLER)
     killed = subprocess.run(
@@ -111,3 +120,63 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_one(setup, subprocess_e
         mine, theirs = ckpt.load(run / name)["model"], ckpt.load(reference / name)["model"]
         assert mine.keys() == theirs.keys()
         assert all(torch.equal(mine[k], theirs[k]) for k in mine), name
+
+
+class _Stop(Exception):
+    """Ends a training run early from inside its log or stage hook."""
+
+
+def _stop_at(prefix: str):
+    def log(line: str) -> None:
+        if line.startswith(prefix):
+            raise _Stop(line)
+
+    return log
+
+
+def _streams(state: dict) -> tuple:
+    """The comparable content of a capture_rng() dict."""
+    numpy_state = state["numpy"]
+    return (
+        state["python"]["version"],
+        tuple(state["python"]["state"]),
+        state["python"]["gauss"],
+        numpy_state["keys"].tolist(),
+        numpy_state["pos"],
+        numpy_state["has_gauss"],
+        numpy_state["cached"],
+        state["torch"].tolist(),
+    )
+
+
+@pytest.mark.parametrize(
+    "stop_at",
+    ["stage 1 epoch   1", "stage 1 epoch   2", "stage 2 epoch   1"],
+    ids=["mid-stage-1", "stage-boundary", "mid-stage-2"],
+)
+def test_resume_restores_the_saved_random_streams_whatever_was_drawn_since(
+    setup, tmp_path, monkeypatch, stop_at
+):
+    _, config, _ = setup
+    run = tmp_path / "run"
+    with pytest.raises(_Stop):
+        train.train(cfg.load(config), run, log=_stop_at(stop_at), progress=False, figures=False)
+    saved = ckpt.load(run / "last.pt")["rng"][0]
+
+    seen = []
+    run_all = train.Trainer.run
+
+    def draw_then_run(self):
+        random.random(), np.random.rand(), torch.rand(3)  # noqa: NPY002 (the global stream)
+        return run_all(self)
+
+    def record_and_stop(self, stage, resume_state):
+        seen.append(ckpt.capture_rng())
+        raise _Stop(f"stage {stage}")
+
+    monkeypatch.setattr(train.Trainer, "run", draw_then_run)
+    monkeypatch.setattr(train.Trainer, "run_stage", record_and_stop)
+    with pytest.raises(_Stop):
+        train.train(None, run, resume=True, progress=False, figures=False)
+    assert len(seen) == 1
+    assert _streams(seen[0]) == _streams(saved)
