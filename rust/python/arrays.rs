@@ -139,3 +139,14 @@ pub fn image_kernel<'py, T: Pixel>(
     }
     Ok(new_array(py, &out_shape, out)?.into_any())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_dims_reads_a_missing_channel_axis_as_one() {
+        assert_eq!(image_dims(&[4, 5]), (4, 5, 1));
+        assert_eq!(image_dims(&[4, 5, 3]), (4, 5, 3));
+    }
+}

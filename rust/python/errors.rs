@@ -32,3 +32,71 @@ pub fn detached<T: Send>(py: Python<'_>, kernel: impl FnOnce() -> Result<T> + Se
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Runs `f` attached to an embedded interpreter (the test binary is not loaded by Python).
+    fn with_python<R>(f: impl for<'py> FnOnce(Python<'py>) -> R) -> R {
+        Python::initialize();
+        Python::attach(f)
+    }
+
+    #[test]
+    fn kernel_errors_become_value_memory_and_runtime_errors() {
+        with_python(|py| {
+            let cases = [
+                (
+                    Error::invalid("sigma", "must be > 0, got -1"),
+                    "sigma: must be > 0",
+                ),
+                (
+                    Error::Allocation {
+                        what: "output image",
+                        bytes: 12,
+                    },
+                    "cannot allocate 12 bytes for output image",
+                ),
+                (Error::ThreadPool("no threads".into()), "no threads"),
+            ];
+            for (index, (error, message)) in cases.into_iter().enumerate() {
+                let raised = to_py(error);
+                let kinds = [
+                    raised.is_instance_of::<PyValueError>(py),
+                    raised.is_instance_of::<PyMemoryError>(py),
+                    raised.is_instance_of::<PyRuntimeError>(py),
+                ];
+                let expected: Vec<bool> = (0..3).map(|k| k == index).collect();
+                assert_eq!(kinds.to_vec(), expected, "{raised}");
+                assert!(raised.to_string().contains(message), "{raised}");
+            }
+        });
+    }
+
+    #[test]
+    fn detached_passes_results_and_errors_through() {
+        with_python(|py| {
+            assert_eq!(detached(py, || Ok(7)).unwrap(), 7);
+            let refused = detached(py, || -> Result<()> { Err(Error::invalid("n", "bad")) });
+            assert!(refused.unwrap_err().is_instance_of::<PyValueError>(py));
+        });
+    }
+
+    #[test]
+    fn a_panicking_kernel_becomes_a_runtime_error_naming_the_panic() {
+        with_python(|py| {
+            // A message with a runtime argument is a String payload, a literal one a &str.
+            let index = std::hint::black_box(9);
+            let owned = detached(py, || -> Result<()> {
+                panic!("index {index} out of range")
+            });
+            let raised = owned.unwrap_err();
+            assert!(raised.is_instance_of::<PyRuntimeError>(py));
+            let text = raised.to_string();
+            assert!(text.contains("internal error") && text.contains("index 9 out of range"));
+            let literal = detached(py, || -> Result<()> { panic!("static message") });
+            assert!(literal.unwrap_err().to_string().contains("static message"));
+        });
+    }
+}
