@@ -13,6 +13,7 @@ from fashionnet.losses import (
     FashionNetLoss,
     attribute_loss,
     attribute_pos_weight,
+    attribute_term,
     category_loss,
     heatmap_loss,
 )
@@ -148,3 +149,8 @@ def test_bad_arguments():
         heatmap_loss(torch.zeros(1, 2, 3, 3), torch.zeros(1, 2, 3, 3), torch.ones(1, 3))
     with pytest.raises(TypeError, match="logits"):
         category_loss([0.0], torch.zeros(1))
+
+
+def test_attribute_term_of_mismatched_shapes_names_both():
+    with pytest.raises(ValueError, match=r"logits \(2, 3\) and target \(2, 4\) differ"):
+        attribute_term(torch.zeros(2, 3), torch.zeros(2, 4))

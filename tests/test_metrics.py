@@ -239,3 +239,44 @@ def test_merge_accepts_a_process_that_saw_no_samples():
     merged.merge([empty.state(), seen.state()])
     assert merged.compute() == seen.compute()
     assert merged.compute()["ne"]["mean"] == pytest.approx(2**0.5 / 32)
+
+
+def test_per_class_rows_follow_the_category_order_not_the_alphabet():
+    # Seen first: Dress, Jeans, Tee; the table lists DeepFashion's order (upper, lower and
+    # full-body garments: Tee, Jeans, Dress), not the alphabet's.
+    names = ("Dress", "Jeans", "Tee")
+    batch = _batch(np.zeros((3, 8, 2)), np.zeros((3, 8), bool), [CATEGORY_INDEX[n] for n in names])
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(3, 8, 2), torch.zeros(3, NUM_CATEGORIES), None, batch)
+    order = sorted(names, key=CATEGORY_INDEX.__getitem__)
+    assert order != sorted(names)  # the two orders differ here
+    assert list(acc.compute()["per_class"]) == order
+
+
+def test_dataset_mask_without_any_labelled_class_scores_nothing():
+    # Only towels (empty category sets): no class mask, no top-k, but the landmarks count.
+    batch = _batch(np.zeros((2, 8, 2)), np.ones((2, 8), bool), [-1, -1], np.zeros((2, 50), bool))
+    acc = metrics.EvaluationAccumulator(width=32, height=32, allowed="dataset")
+    acc.update(torch.zeros(2, 8, 2), torch.zeros(2, NUM_CATEGORIES), None, batch)
+    result = acc.compute()
+    assert result["masked_classes"] is None
+    assert result["n_scored"] == 0 and result["top1"] is None
+    assert result["ne"]["mean"] == 0.0
+
+
+@pytest.mark.parametrize(("width", "height"), [(0, 8), (8, 0), (-1, 8)])
+def test_landmark_errors_need_a_positive_input_size(width, height):
+    points, visible = torch.zeros(1, 8, 2), torch.ones(1, 8)
+    with pytest.raises(ValueError, match=f"{width!r}, {height!r}"):
+        metrics.landmark_errors(points, points, visible, width, height)
+
+
+def test_markdown_report_has_the_default_label_and_github_table_rules():
+    batch = _batch(np.zeros((1, 8, 2)), np.ones((1, 8), bool), [CATEGORY_INDEX["Tee"]])
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(1, 8, 2), torch.zeros(1, 50), None, batch)
+    text = metrics.report(acc.compute())
+    assert "| Method | top-1 | top-3 | top-5 | images |\n|---|---|---|---|---|\n| Model |" in text
+    assert "\n|---|---|---|---|---|---|---|---|---|---|\n| Model | 0.0000 |" in text
+    tables = (metrics.landmark_table, metrics.category_table, metrics.summary_table)
+    assert [table(acc.compute())[1][0] for table in tables] == ["Model"] * 3

@@ -603,4 +603,35 @@ mod tests {
             .unwrap();
         assert!(aliased.iter().max().unwrap() - aliased.iter().min().unwrap() > 100);
     }
+
+    #[test]
+    fn antialiased_channels_equal_each_channel_alone() {
+        // Every channel count of the reduction (the fixed sizes and the generic one).
+        let (h, w) = (40, 52);
+        let chain = Chain::new(h, w).unwrap().resize(9, 11).unwrap();
+        let e = &Executor::Serial;
+        let bilinear = crate::remap::Interpolation::Bilinear;
+        for c in 1..=5 {
+            let data: Vec<u8> = (0..h * w * c).map(|i| (i * 37 % 251) as u8).collect();
+            let image = Image::new(&data, h, w, c).unwrap();
+            let whole = chain
+                .apply_image(image, Border::Reflect, &[0.0], bilinear, true, e)
+                .unwrap();
+            for ch in 0..c {
+                let plane: Vec<u8> = data.iter().skip(ch).step_by(c).copied().collect();
+                let alone = chain
+                    .apply_image(
+                        Image::new(&plane, h, w, 1).unwrap(),
+                        Border::Reflect,
+                        &[0.0],
+                        bilinear,
+                        true,
+                        e,
+                    )
+                    .unwrap();
+                let mine: Vec<u8> = whole.iter().skip(ch).step_by(c).copied().collect();
+                assert_eq!(mine, alone, "channel {ch} of {c}");
+            }
+        }
+    }
 }

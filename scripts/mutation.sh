@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Mutation testing: do the tests fail when the code is changed? Slow (hours for everything on
+# a small machine), so it is not part of .ci/run; see docs/testing.md for the measured rates.
+#
+#   scripts/mutation.sh rust [K/N]       cargo mutants on rust/core; K/N runs every N-th mutant
+#                                        starting at K (round robin: a spread-out sample)
+#   scripts/mutation.sh python [GLOB...] mutmut on the Python modules that compute trusted
+#                                        numbers ([tool.mutmut] only_mutate); GLOBs pick
+#                                        mutants by name, e.g. 'fashionnet.metrics.*'
+#
+# Everything runs under `nice -n 19` (the machine is shared). Results: cargo mutants writes
+# target/mutation/mutants.out/{caught,missed,unviable,timeout}.txt; for mutmut run
+# `mutmut results` / `mutmut show NAME` in target/mutmut/.
+# Needs `cargo install cargo-mutants` and `pip install -e ".[mutation]"` (mutmut 3).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+what="${1:-}"
+shift || true
+case "$what" in
+rust)
+    shard=()
+    if [[ $# -gt 0 ]]; then
+        shard=(--shard "$1" --sharding round-robin)
+    fi
+    exec nice -n 19 cargo mutants --package elasticwarp-core --jobs 1 "${shard[@]}" \
+        --output target/mutation
+    ;;
+python)
+    # mutmut imports mutated code from ./src only, and the package lives in python/
+    # (maturin's python-source): run it in a copy with python/ renamed src/.
+    stage=target/mutmut
+    rm -rf "$stage"
+    mkdir -p "$stage"
+    cp -r python "$stage/src"
+    cp -r tests pyproject.toml "$stage/"
+    find "$stage" -name __pycache__ -prune -exec rm -rf {} +
+    cd "$stage"
+    nice -n 19 mutmut run "$@"
+    mutmut results
+    ;;
+*)
+    sed -n "2,15p" "$0" >&2
+    exit 2
+    ;;
+esac
