@@ -693,6 +693,25 @@ mod tests {
     }
 
     #[test]
+    fn refine_solves_a_sheared_affine_cell_to_rounding() {
+        // An affine cell (c = 0) with a strongly sheared Jacobian: Gauss-Newton with the
+        // exact 2x2 inverse lands on the root in one step; a wrong determinant only creeps.
+        let cell = Cell {
+            origin: [0.0, 0.0],
+            size: [1.0, 1.0],
+            p00: [0.0, 0.0],
+            a: [1.0, 0.9],
+            b: [0.9, 1.0],
+            c: [0.0, 0.0],
+        };
+        let (s, t) = (0.3, 0.6);
+        let target = [s * 1.0 + t * 0.9, s * 0.9 + t * 1.0];
+        let ([rs, rt], residual) = cell.refine([1.0, 0.0], target);
+        assert!(residual < 1e-12, "residual {residual}");
+        assert!((rs - s).abs() < 1e-9 && (rt - t).abs() < 1e-9, "{rs} {rt}");
+    }
+
+    #[test]
     fn uniform_shift_is_inverted() {
         let (h, w) = (20, 30);
         let field = DisplacementField::uniform(h, w, 2.5, -1.25);
