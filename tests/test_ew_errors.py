@@ -279,3 +279,26 @@ def test_outputs_are_fresh_writable_arrays(field, image):
     assert out.flags.writeable and out.flags.c_contiguous
     assert not np.shares_memory(out, image)
     assert field.dx.dtype == np.float32
+
+
+def test_edge_values_that_are_valid_pass_the_checks():
+    # alpha 0 (no warp), a one-pixel-wide output given as a 1-D array, 0/1 integer flags.
+    still = ew.ElasticField.sample(8, 9, n_points=2, alpha=0.0, sigma=2.0, seed=0)
+    assert not still.dx.any() and not still.dy.any()
+    assert ew.Warp(6, 4).affine(np.eye(2, 3), out_shape=np.array([5, 1])).shape == (5, 1)
+    _, visible = still.warp_landmarks([[1.0, 1.0], [2.0, 2.0]], np.array([1, 0]))
+    assert visible.tolist() == [True, False]
+    with pytest.raises(TypeError, match="visible must be bool"):
+        still.warp_landmarks([[1.0, 1.0], [2.0, 2.0]], np.array([1, 2]))
+
+
+def test_messages_name_the_argument_and_shorten_long_values():
+    warp = ew.Warp(6, 4)
+    with pytest.raises(TypeError, match="expand must be a bool, got 'yes'"):
+        warp.rotate(10.0, expand="yes")
+    with pytest.raises(ValueError, match=r"center must be a pair \(x, y\), got \[0, 1, 2"):
+        warp.rotate(10.0, center=list(range(3)))
+    with pytest.raises(ValueError, match="center") as error:
+        warp.rotate(10.0, center=list(range(100)))
+    described = str(error.value).split("got ", 1)[1]
+    assert len(described) == 80 and described.endswith("...")
