@@ -712,6 +712,40 @@ mod tests {
     }
 
     #[test]
+    fn closed_form_roots_of_affine_and_bilinear_cells_are_exact() {
+        // The quadratic's linear case (c = 0) and a true bilinear cell (c != 0): each root
+        // found maps back onto the target, and the known preimage is among them.
+        let affine = [[1.0, 0.2], [0.3, 1.0], [0.0, 0.0]];
+        let bilinear = [[1.0, 0.2], [0.3, 1.0], [0.4, -0.3]];
+        for [a, b, c] in [affine, bilinear] {
+            let cell = Cell {
+                origin: [0.0, 0.0],
+                size: [1.0, 1.0],
+                p00: [2.0, 3.0],
+                a,
+                b,
+                c,
+            };
+            let (s, t) = (0.35, 0.7);
+            let target = cell.offset(s, t, [0.0, 0.0]);
+            let roots = cell.closed_form_roots(target);
+            assert!(
+                roots
+                    .iter()
+                    .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
+                "{roots:?}"
+            );
+            for [rs, rt] in roots {
+                let r = cell.offset(rs, rt, target);
+                assert!(r[0].abs().max(r[1].abs()) < 1e-12, "{r:?}");
+            }
+            // Gauss-Newton from the far corner reaches the same point.
+            let ([rs, rt], residual) = cell.refine([1.0, 0.0], target);
+            assert!(residual < 1e-12 && (rs - s).abs() < 1e-9 && (rt - t).abs() < 1e-9);
+        }
+    }
+
+    #[test]
     fn uniform_shift_is_inverted() {
         let (h, w) = (20, 30);
         let field = DisplacementField::uniform(h, w, 2.5, -1.25);
