@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from fashionnet import config as cfg
-from fashionnet.argtypes import non_negative_int, positive_int
+from fashionnet.argtypes import non_negative_int, positive_int, seed
 from fashionnet.vocab import (
     DATA_FORMATS,
     DEVICES,
@@ -78,10 +78,11 @@ def _train(args: argparse.Namespace) -> int:
     from fashionnet.train import train
 
     overrides = train_overrides(args)
-    if args.resume and args.config is None and not overrides:
-        config = None  # exactly as saved in the run
+    if args.resume and args.config is None:
+        config = None  # as saved in the run, with the overrides applied to it
     else:
         config = cfg.with_overrides(cfg.load(args.config or DEFAULT_CONFIG), overrides)
+        overrides = {}
     if args.out is None:
         if args.resume:
             raise ValueError("--resume needs --out RUN_DIR (the run folder to continue)")
@@ -98,6 +99,7 @@ def _train(args: argparse.Namespace) -> int:
         config,
         args.out,
         resume=args.resume,
+        overrides=overrides,
         progress=args.progress,
         figures=args.figures,
     )
@@ -153,6 +155,7 @@ def _predict(args: argparse.Namespace) -> int:
         device=args.device,
         threshold=args.threshold,
         figures=args.figures,
+        force=args.force,
     )
     for record in records:
         top = ", ".join(f"{c['name']} {c['probability']:.2f}" for c in record["categories"])
@@ -179,7 +182,7 @@ def _add_train(subparsers) -> None:
     parser.add_argument("--model", choices=MODEL_KINDS, help="paper | baseline (Liu & Lu)")
     parser.add_argument("--aug", choices=PRESETS, help="augmentation preset")
     parser.add_argument("--out", help="run folder (default runs/<time>-<config>)")
-    parser.add_argument("--seed", type=non_negative_int)
+    parser.add_argument("--seed", type=seed)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     parser.add_argument("--device", choices=DEVICES)
     parser.add_argument("--epochs1", type=non_negative_int, help="stage-1 (landmark) epochs")
@@ -258,6 +261,9 @@ def _add_predict(subparsers) -> None:
     )
     parser.add_argument("--device", choices=DEVICES, default="auto")
     parser.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True)
+    parser.add_argument(
+        "--force", action="store_true", help="replace outputs of an earlier predict in --out"
+    )
     parser.set_defaults(func=_predict)
 
 

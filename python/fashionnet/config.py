@@ -22,6 +22,7 @@ from fashionnet.vocab import (
     DATA_FORMATS,
     DEFAULT_HEATMAP_SIGMA,
     DEVICES,
+    MAX_SEED,
     MODEL_KINDS,
     PRESETS,
     SYNTHETIC_SOURCE,
@@ -163,6 +164,7 @@ _NON_NEGATIVE = {
     "train.epochs2",
     "train.workers",
 }
+_SEEDS = {"data.synthetic_seed", "train.seed"}
 INPUT_SIZE_MULTIPLE = 32
 #: The smallest number of synthetic garments that fills a train, a val and a test split.
 MIN_SYNTHETIC = 10
@@ -195,6 +197,8 @@ def _check_value(key: str, value: Any, where: str) -> None:
         raise ValueError(f"{where}: {key} must be > 0, got {value!r}")
     if key in _NON_NEGATIVE and value < 0:
         raise ValueError(f"{where}: {key} must be >= 0, got {value!r}")
+    if key in _SEEDS and value > MAX_SEED:
+        raise ValueError(f"{where}: {key} must be <= {MAX_SEED}, got {value!r}")
     if key == "model.input_size" and value % INPUT_SIZE_MULTIPLE:
         raise ValueError(
             f"{where}: model.input_size must be divisible by {INPUT_SIZE_MULTIPLE}, got {value!r}"

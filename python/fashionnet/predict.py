@@ -11,7 +11,6 @@ and the top-k attributes; an overlay PNG per image as in the paper's Fig. 1.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +24,7 @@ from fashionnet._checks import check_int
 from fashionnet.data import read_image
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
 from fashionnet.figures import prediction_overlay
+from fashionnet.rundir import write_json_atomic
 from fashionnet.runtime import model_from_checkpoint
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
@@ -51,6 +51,34 @@ def to_image_pixels(points: np.ndarray, size: int, width: int, height: int) -> n
     return (np.asarray(points, dtype=np.float64) + 0.5) * scale - 0.5
 
 
+def overlay_path(out_dir: Path, index: int, image: Path) -> Path:
+    """Where the overlay of the ``index``-th image goes."""
+    return out_dir / f"{index:03d}_{image.stem}_overlay.png"
+
+
+def check_outputs(images: list[Path], out_dir: Path, figures: bool, force: bool) -> None:
+    """Refuse outputs that would replace an input image (always) or an existing file (unless
+    ``force``), before anything is written."""
+    outputs = [out_dir / PREDICTIONS_JSON]
+    if figures:
+        outputs += [overlay_path(out_dir, i, image) for i, image in enumerate(images)]
+    inputs = {image.resolve() for image in images}
+    clashes = [str(o) for o in outputs if o.resolve() in inputs]
+    if clashes:
+        raise ValueError(
+            f"refusing to write {clashes[0]}: it is an input image of this command "
+            "(choose another --out)"
+        )
+    existing = [o.name for o in outputs if o.exists() or o.is_symlink()]
+    if existing and not force:
+        shown = ", ".join(existing[:5])
+        if len(existing) > 5:
+            shown += f" and {len(existing) - 5} more"
+        raise ValueError(
+            f"{out_dir} already holds {shown}; pass --force to replace them or choose another --out"
+        )
+
+
 def predict_images(
     checkpoint: str | Path,
     images: list[str | Path],
@@ -60,8 +88,11 @@ def predict_images(
     device: str = "auto",
     threshold: float = VISIBLE_THRESHOLD,
     figures: bool = True,
+    force: bool = False,
 ) -> list[dict[str, Any]]:
-    """Predict every image; write out_dir/predictions.json and overlays; return the records."""
+    """Predict every image; write out_dir/predictions.json and overlays; return the records.
+
+    Existing outputs are replaced only with ``force``; an input image never is."""
     check_int("topk", topk, 1)
     if not images:
         raise ValueError("images must name at least one image file, got none")
@@ -69,6 +100,7 @@ def predict_images(
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"image files do not exist: {', '.join(missing)}")
+    check_outputs(paths, Path(out_dir), figures, force)
     checkpoint = Path(checkpoint)
     state = ckpt.load(checkpoint)
     torch_device = dist.resolve_device(device)
@@ -112,7 +144,7 @@ def predict_images(
         }
         if figures:
             heatmaps = prediction["heatmaps"][0].float().cpu().numpy()
-            overlay = out_dir / f"{index:03d}_{path.stem}_overlay.png"
+            overlay = overlay_path(out_dir, index, path)
             best = record["categories"][0]
             prediction_overlay(
                 image,
@@ -124,5 +156,5 @@ def predict_images(
             )
             record["overlay"] = str(overlay)
         records.append(record)
-    (out_dir / PREDICTIONS_JSON).write_text(json.dumps(records, indent=2) + "\n", encoding="utf-8")
+    write_json_atomic(out_dir / PREDICTIONS_JSON, records)
     return records

@@ -408,13 +408,17 @@ def _epoch_line(row: dict[str, Any]) -> str:
 
 
 def _resume_config(
-    run_dir: Path, requested: cfg.Config | None, state: dict[str, Any]
+    run_dir: Path,
+    requested: cfg.Config | None,
+    state: dict[str, Any],
+    overrides: dict[str, Any],
 ) -> cfg.Config:
-    """The config to resume with: the checkpoint's, unless ``requested`` differs in a setting
-    that changes what is computed (then RunFolderError listing the differences)."""
+    """The config to resume with: ``requested`` (None: the checkpoint's with ``overrides``
+    applied), unless it differs from the checkpoint's in a setting that changes what is
+    computed (then RunFolderError listing the differences)."""
     saved = cfg.from_dict(state["config"], where=str(run_dir / LAST_NAME))
     if requested is None:
-        return saved
+        requested = cfg.with_overrides(saved, overrides)
     diff = cfg.differences(saved, requested)
     if diff:
         raise RunFolderError(
@@ -428,6 +432,7 @@ def train(
     run_dir: str | Path,
     *,
     resume: bool = False,
+    overrides: dict[str, Any] | None = None,
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
     figures: bool = True,
@@ -439,6 +444,8 @@ def train(
             must match the saved config except for runtime keys (workers, device).
         run_dir: run folder (must be missing or empty unless ``resume``).
         resume: continue from ``run_dir/last.pt``.
+        overrides: {"section.key": value} applied to the saved config when ``resume`` and
+            ``config`` is None (then compared with it like a given config).
         progress: tqdm bars (default: when stderr is a terminal).
         log: where progress lines go (default: print to stdout on rank 0).
         figures: write the training curve and test overlays.
@@ -450,15 +457,20 @@ def train(
     run_dir = Path(run_dir)
     if config is None and not resume:
         raise ValueError("config must be given for a new run (None is only valid with resume)")
-    device_choice = config.train.device if config is not None else "auto"
+    if overrides and config is not None:
+        raise ValueError("overrides apply to a resumed run's saved config: pass config=None")
+    if config is not None:
+        device_choice = config.train.device
+    else:
+        device_choice = (overrides or {}).get("train.device", "auto")
     ctx = dist.init(device_choice)
     try:
-        return _train(config, run_dir, ctx, resume, progress, log, figures)
+        return _train(config, run_dir, ctx, resume, overrides or {}, progress, log, figures)
     finally:
         dist.shutdown()
 
 
-def _train(config, run_dir, ctx, resume, progress, log, figures) -> TrainResult:
+def _train(config, run_dir, ctx, resume, overrides, progress, log, figures) -> TrainResult:
     if log is None:
 
         def log(line: str) -> None:
@@ -481,7 +493,7 @@ def _train(config, run_dir, ctx, resume, progress, log, figures) -> TrainResult:
         state = dist.broadcast_object(state)
         if "history" not in state or "optimizer" not in state:
             raise ckpt.CheckpointError(f"{run_dir / LAST_NAME}: not a resumable checkpoint")
-        config = _resume_config(run_dir, config, state)
+        config = _resume_config(run_dir, config, state, overrides)
     with determinism(config.train.deterministic):
         return _run(config, run_dir, ctx, state, resume, progress, log, figures)
 

@@ -24,6 +24,9 @@ BACKBONES = ("vgg16", "efficientnet-lite0")
 #: model.backbone_weights value that starts the EfficientNet-Lite0 backbone untrained.
 NO_WEIGHTS = "none"
 
+#: The largest seed: numpy's global generator (seeded with every run's seed) takes 32 bits.
+MAX_SEED = 2**32 - 1
+
 #: Dataset reader formats (fashionnet.data.READERS).
 DATA_FORMATS = ("deepfashion", "ctu", "inlab")
 #: The data source that means "generated synthetic garments" (written in the DeepFashion

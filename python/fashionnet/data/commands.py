@@ -11,7 +11,7 @@ import argparse
 import sys
 import time
 
-from fashionnet.argtypes import non_negative_int, positive_int
+from fashionnet.argtypes import positive_int, seed
 
 from .check import CHECKERS, check_dataset, format_report
 from .synthetic import STYLES, generate
@@ -21,7 +21,7 @@ DEFAULT_SYNTH_SIZE = 256
 
 def _synth(args: argparse.Namespace) -> int:
     start, cpu = time.perf_counter(), time.process_time()
-    root = generate(args.out, args.n, args.style, args.seed, args.size)
+    root = generate(args.out, args.n, args.style, args.seed, args.size, force=args.force)
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     print(f"wrote {args.n} {args.style} images ({args.size} px) to {root} in {elapsed:.1f} s "
           f"({args.n / max(elapsed, 1e-9):.0f} images/s; {args.n / max(cpu, 1e-9):.0f} "
@@ -43,9 +43,10 @@ def register(subparsers) -> None:
     synth.add_argument("--out", required=True, help="output folder")
     synth.add_argument("--n", type=positive_int, required=True, help="number of images")
     synth.add_argument("--style", choices=STYLES, default="upright")
-    synth.add_argument("--seed", type=non_negative_int, default=0)
+    synth.add_argument("--seed", type=seed, default=0)
     synth.add_argument("--size", type=positive_int, default=DEFAULT_SYNTH_SIZE,
                        help="image px (held: height of a 4:3 picture)")  # fmt: skip
+    synth.add_argument("--force", action="store_true", help="write into a non-empty --out")
     synth.set_defaults(func=_synth)
     check = subparsers.add_parser(
         "check-data", help="report every problem in a dataset (exit code 1 if any)"

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from fashionnet.vocab import MAX_SEED
 from fashionnet.vocab import SYNTHETIC_STYLES as STYLES
 
 from . import deepfashion as df
@@ -340,6 +341,8 @@ def generate(
     seed: int = 0,
     size: int = 256,
     split: tuple[float, float, float] = (0.8, 0.1, 0.1),
+    *,
+    force: bool = False,
 ) -> Path:
     """Write ``n`` synthetic garments in the DeepFashion layout under ``out``; returns ``out``.
 
@@ -347,16 +350,23 @@ def generate(
     partition takes round(n * split[k]) images of a seeded permutation (test gets the rest).
     Image i is drawn from ``np.random.default_rng([seed, i])``: same seed => same dataset
     ("held": its cloth drapes are seeded from ``seed`` too and never shared between splits).
+    A folder that exists and is not empty is refused unless ``force`` (then the dataset's
+    files are replaced; other files stay).
     """
     if not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
-    if not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if not isinstance(seed, int | np.integer) or not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"seed must be an integer in [0, {MAX_SEED}], got {seed!r}")
     if len(split) != 3 or min(split) < 0 or not np.isclose(sum(split), 1.0):
         raise ValueError(f"split must be 3 non-negative fractions summing to 1, got {split!r}")
     out = Path(out)
+    if out.is_dir() and not force and any(out.iterdir()):
+        raise ValueError(
+            f"{str(out)!r} is not empty: pass --force (force=True) to replace the dataset "
+            "there, or choose another --out"
+        )
     for folder in (df.ANNO, df.EVAL, df.IMG):
         (out / folder).mkdir(parents=True, exist_ok=True)
     order = np.random.default_rng([seed, n]).permutation(n)

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from fashionnet.argtypes import non_negative_int, positive_int
+from fashionnet.argtypes import non_negative_int, positive_int, seed
 from fashionnet.experiment.grid import AUGS, MODELS
 from fashionnet.experiment.settings import (
     DEFAULT,
@@ -85,7 +85,7 @@ def register(subparsers) -> None:
     parser.add_argument("--no-inlab", action="store_true", help="skip the in-lab test")
     parser.add_argument(
         "--seeds",
-        type=non_negative_int,
+        type=seed,
         nargs="+",
         help=f"training seeds (default {_seeds_text(DEFAULT_SEEDS)}; "
         f"quick {_seeds_text(QUICK_SEEDS)})",
