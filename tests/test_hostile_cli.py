@@ -6,10 +6,17 @@ hang or allocate without bound run in a child process with a timeout and a memor
 
 from __future__ import annotations
 
+import os
+import resource
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
+from hostile import run_isolated
 
 from fashionnet import cli
 from fashionnet import config as cfg
@@ -127,3 +134,148 @@ def test_synth_refuses_a_non_empty_folder_without_force(tmp_path, capsys):
     assert {p.name: p.read_bytes() for p in (out / "Anno").iterdir()} == anno
     assert cli.main([*args, "--seed", "1", "--force"]) == 0
     assert {p.name: p.read_bytes() for p in (out / "Anno").iterdir()} != anno
+
+
+# ------------------------------------------------------------------ the run folder
+
+#: ``fashionnet train`` that stops before building its trainer (after checking the run
+#: folder) until the file argv[4] exists, having touched argv[3].
+HOLDER = """
+import sys, time
+from pathlib import Path
+import torch
+from fashionnet import cli, train
+torch.set_num_threads(1)
+ready, release = Path(sys.argv[3]), Path(sys.argv[4])
+build = train.Trainer.__init__
+def waiting(self, *args, **kwargs):
+    ready.touch()
+    deadline = time.monotonic() + 120
+    while not release.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    build(self, *args, **kwargs)
+train.Trainer.__init__ = waiting
+sys.exit(cli.main(["train", "--config", sys.argv[1], "--out", sys.argv[2], "--no-progress",
+                   "--no-figures"]))
+"""
+#: ``fashionnet train`` SIGKILLed in the middle of its first checkpoint write.
+FIRST_WRITE_KILLER = """
+import os, signal, sys
+import torch
+from fashionnet import cli
+torch.set_num_threads(1)
+def dying(state, stream, *args, **kwargs):
+    stream.write(b"PK\\x03\\x04 half a checkpoint")
+    stream.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+torch.save = dying
+cli.main(["train", "--config", sys.argv[1], "--out", sys.argv[2], "--no-progress",
+          "--no-figures"])
+"""
+TRAIN = (sys.executable, "-m", "fashionnet", "train", "--no-progress", "--no-figures")
+
+
+def _script(tmp_path: Path, text: str) -> list[str]:
+    script = tmp_path / "script.py"
+    script.write_text(text)
+    return [sys.executable, str(script)]
+
+
+def _temps(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
+
+
+def test_second_train_of_the_same_folder_is_refused(tiny_run, tmp_path, subprocess_env, capsys):
+    run, ready, release = tmp_path / "run", tmp_path / "ready", tmp_path / "release"
+    command = [*_script(tmp_path, HOLDER), str(tiny_run.config), str(run), str(ready), str(release)]
+    first = subprocess.Popen(
+        command, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not ready.exists() and first.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ready.exists(), first.communicate()
+        args = ["train", "--config", str(tiny_run.config), "--out", str(run), "--no-figures"]
+        second = cli.main([*args, "--no-progress"])
+        err = capsys.readouterr().err
+    finally:
+        release.touch()
+        out, first_err = first.communicate(timeout=300)
+    assert second == cli.EXIT_ERROR
+    assert "in use by another fashionnet train" in err and str(run) in err
+    assert first.returncode == 0, first_err
+    assert (run / "metrics.json").is_file() and not (run / ".lock").exists()
+
+
+def test_run_killed_in_its_first_write_starts_again(tiny_run, tmp_path, subprocess_env, capsys):
+    run = tmp_path / "run"
+    command = [*_script(tmp_path, FIRST_WRITE_KILLER), str(tiny_run.config), str(run)]
+    killed = subprocess.run(command, env=subprocess_env, capture_output=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert [n for n in _temps(run) if n.startswith(".last.pt.")], sorted(os.listdir(run))
+    assert not (run / "last.pt").exists()
+
+    assert cli.main(["train", "--resume", "--out", str(run)]) == cli.EXIT_ERROR
+    assert "start it again without --resume" in capsys.readouterr().err
+    args = ["train", "--config", str(tiny_run.config), "--out", str(run), "--no-figures"]
+    assert cli.main([*args, "--no-progress"]) == 0, capsys.readouterr().err
+    assert _temps(run) == [] and (run / "metrics.json").is_file()
+
+
+def test_resume_removes_temporary_files_of_killed_writes(tiny_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run_dir, run)
+    (run / ".last.pt.k1ll3d.tmp").write_bytes(b"PK\x03\x04 half a checkpoint")
+    (run / ".config.toml.tmp").write_text("[train]\n")
+    args = ["train", "--resume", "--out", str(run), "--device", "cpu", "--no-figures"]
+    assert cli.main([*args, "--no-progress"]) == 0, capsys.readouterr().err
+    assert "removed 2 temporary files" in capsys.readouterr().out
+    assert _temps(run) == []
+
+
+# ------------------------------------------------------------------ full disk
+
+FILE_LIMIT = 64 * 1024  # RLIMIT_FSIZE: a write beyond it fails with EFBIG, as on a full disk
+
+
+def _limit_file_size() -> None:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of the signal
+    resource.setrlimit(resource.RLIMIT_FSIZE, (FILE_LIMIT, resource.RLIM_INFINITY))
+
+
+def full_disk_case(folder: str, kind: str) -> None:
+    """Write more than FILE_LIMIT bytes into ``folder`` with a file-size limit."""
+    import torch
+
+    from fashionnet import checkpoint, rundir
+
+    _limit_file_size()
+    target = Path(folder) / ("last.pt" if kind == "checkpoint" else "config.toml")
+    if kind == "checkpoint":
+        checkpoint.save({"weights": torch.zeros(4 * FILE_LIMIT)}, target)
+    else:
+        rundir.write_text_atomic(target, "x" * (2 * FILE_LIMIT))
+
+
+@pytest.mark.parametrize("kind", ["checkpoint", "text"])
+def test_full_disk_says_so_and_leaves_no_temporary_file(tmp_path, kind):
+    outcome = run_isolated(full_disk_case, str(tmp_path), kind)
+    assert outcome.raised("DiskFullError"), outcome.describe()
+    assert "no space left on" in outcome.message and str(tmp_path) in outcome.message
+    needed = int(outcome.message.split("(")[1].split(" bytes needed")[0])
+    assert needed > FILE_LIMIT
+    assert os.listdir(tmp_path) == []
+
+
+def test_train_on_a_full_disk_is_a_clear_error(tiny_run, tmp_path, subprocess_env):
+    run = tmp_path / "run"
+    command = [*TRAIN, "--config", str(tiny_run.config), "--out", str(run)]
+    done = subprocess.run(
+        command, env=subprocess_env, capture_output=True, text=True, timeout=300,
+        preexec_fn=_limit_file_size,
+    )  # fmt: skip
+    assert done.returncode == cli.EXIT_ERROR, done.stderr
+    assert "fashionnet: error: no space left on" in done.stderr and "bytes needed" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert _temps(run) == []

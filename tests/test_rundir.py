@@ -12,16 +12,41 @@ from fashionnet import rundir
 
 
 def test_a_fresh_run_needs_a_missing_or_empty_folder(tmp_path):
-    assert rundir.prepare_run_folder(tmp_path / "new", resume=False) is None
+    with rundir.locked(tmp_path / "new"):
+        assert rundir.prepare_run_folder(tmp_path / "new", resume=False) is None
+    assert not (tmp_path / "new").exists()  # created for the run, removed again while empty
     assert rundir.prepare_run_folder(tmp_path, resume=False) is None
     (tmp_path / "notes.txt").write_text("mine")
     problem = rundir.prepare_run_folder(tmp_path, resume=False)
     assert "is not empty (holds notes.txt)" in problem and "--resume" in problem
-    assert rundir.prepare_run_folder(tmp_path / "notes.txt", resume=False).endswith("is a file")
+    with pytest.raises(rundir.RunFolderError, match="is a file"):
+        with rundir.locked(tmp_path / "notes.txt"):
+            pass
     assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
+def test_a_run_stopped_before_its_first_checkpoint_is_started_again(tmp_path):
+    (tmp_path / rundir.CONFIG_NAME).write_text("[train]\n")
+    assert rundir.prepare_run_folder(tmp_path, resume=False) is None
+    problem = rundir.prepare_run_folder(tmp_path, resume=True)
+    assert "before its first checkpoint" in problem and "without --resume" in problem
+
+
+def test_the_lock_admits_one_run_at_a_time(tmp_path):
+    run = tmp_path / "run"
+    with rundir.locked(run):
+        assert (run / rundir.LOCK_NAME).exists()
+        with pytest.raises(rundir.RunFolderError, match="in use by another fashionnet train"):
+            with rundir.locked(run):
+                pass
+        (run / "last.pt").write_bytes(b"")
+    assert sorted(p.name for p in run.iterdir()) == ["last.pt"]  # lock file gone, folder kept
+    with rundir.locked(run):  # free again
+        assert rundir.prepare_run_folder(run, resume=True) is None
+
+
 def test_a_resume_needs_last_pt(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
     assert "nothing to resume" in rundir.prepare_run_folder(tmp_path, resume=True)
     (tmp_path / rundir.LAST_NAME).write_bytes(b"")
     assert rundir.prepare_run_folder(tmp_path, resume=True) is None

@@ -3,8 +3,9 @@
 A checkpoint is a dict of tensors and plain containers (dict, list, tuple, str, int, float,
 bool, None) only, so it is read with ``torch.load(weights_only=True)``: a file from elsewhere
 cannot run code while loading (a pickle that asks for any other object is refused).
-Writes go to a temporary file in the same folder, are fsync'ed and then renamed over the
-target with ``os.replace``, so an interrupted write never leaves a corrupt checkpoint behind.
+Writes go through :func:`fashionnet.atomic.write_atomic` (a temporary file in the same folder,
+fsync'ed, renamed over the target), so an interrupted write never leaves a corrupt checkpoint
+behind.
 
 Keys written by :mod:`fashionnet.train`: ``format`` (= FORMAT), ``version``, ``model_hparams``
 (keyword arguments of ``FashionNet``), ``model`` (state dict), ``config`` (plain dict),
@@ -14,16 +15,16 @@ Keys written by :mod:`fashionnet.train`: ``format`` (= FORMAT), ``version``, ``m
 
 from __future__ import annotations
 
-import os
 import pickle
 import random
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from fashionnet.atomic import write_atomic
 
 FORMAT = "fashionnet-checkpoint"
 VERSION = 1
@@ -35,41 +36,12 @@ class CheckpointError(ValueError):
 
 
 def save(state: dict[str, Any], path: str | Path) -> Path:
-    """Write ``state`` (tensors and plain containers) atomically to ``path``.
-
-    The bytes go to a temporary file beside ``path``, which is flushed, fsync'ed and renamed
-    over ``path``; the folder is fsync'ed too where the OS allows it.
-    """
-    path = Path(path)
+    """Write ``state`` (tensors and plain containers) atomically to ``path``
+    (:func:`fashionnet.atomic.write_atomic`: a full disk raises DiskFullError)."""
     if not isinstance(state, dict):
         raise TypeError(f"state must be a dict, got {type(state).__name__}")
     state = {"format": FORMAT, "version": VERSION, **state}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            torch.save(state, stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temp_name, path)
-    except BaseException:
-        Path(temp_name).unlink(missing_ok=True)
-        raise
-    _fsync_folder(path.parent)
-    return path
-
-
-def _fsync_folder(folder: Path) -> None:
-    try:
-        descriptor = os.open(folder, os.O_RDONLY)
-    except OSError:  # e.g. Windows cannot open folders
-        return
-    try:
-        os.fsync(descriptor)
-    except OSError:
-        pass
-    finally:
-        os.close(descriptor)
+    return write_atomic(path, lambda stream: torch.save(state, stream))
 
 
 def load(path: str | Path) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 when installed, experiment.
 
 Every subcommand's handler takes the parsed namespace and returns the exit code; expected
-failures (bad config, missing dataset, unusable run folder or checkpoint) print one
+failures (bad config, missing dataset, unusable run folder or checkpoint, full disk) print one
 ``fashionnet: error: ...`` line on stderr and exit with status 1.
 """
 
@@ -18,6 +18,7 @@ from typing import Any
 
 from fashionnet import config as cfg
 from fashionnet.argtypes import non_negative_int, positive_int, seed
+from fashionnet.atomic import DiskFullError
 from fashionnet.vocab import (
     DATA_FORMATS,
     DEVICES,
@@ -301,6 +302,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fashionnet: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as error:
+    except (
+        ValueError,
+        FileNotFoundError,
+        NotADirectoryError,
+        PermissionError,
+        DiskFullError,
+    ) as error:
         print(f"fashionnet: error: {error}", file=sys.stderr)
         return EXIT_ERROR

@@ -11,7 +11,6 @@ the in-lab set; "none", "dataset" (union over the split) and "ctu" force one cho
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import make_loader
 from fashionnet.metrics import EvaluationAccumulator, report
+from fashionnet.rundir import write_json_atomic, write_text_atomic
 from fashionnet.runtime import Precision, model_from_checkpoint, to_device
 from fashionnet.vocab import MODEL_LABELS, SYNTHETIC_SOURCE
 
@@ -100,12 +100,9 @@ def write_report(
 ) -> str:
     """Write out_dir/metrics.json and out_dir/metrics.md; returns the plain-text tables."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / METRICS_JSON).write_text(
-        json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8"
-    )
+    write_json_atomic(out_dir / METRICS_JSON, metrics)
     title = f"# Evaluation: {label}\n\n" + (f"Data: {source}\n\n" if source else "")
-    (out_dir / METRICS_MD).write_text(title + report(metrics, label), encoding="utf-8")
+    write_text_atomic(out_dir / METRICS_MD, title + report(metrics, label))
     return report(metrics, label, fmt="plain")
 
 

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import torch
 
+from fashionnet.atomic import write_atomic
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_SHORT
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
@@ -156,9 +157,8 @@ def training_curves(history: list[dict[str, Any]], path: str | Path) -> Path:
 
 def _save(figure, path: str | Path) -> Path:
     """Lay out, write (creating the folder) and close ``figure``; returns the path."""
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    _pyplot().close(figure)
-    return path
+    try:
+        figure.tight_layout()
+        return write_atomic(path, lambda stream: figure.savefig(stream, format="png"))
+    finally:
+        _pyplot().close(figure)

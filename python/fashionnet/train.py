@@ -20,6 +20,7 @@ writes files.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -38,6 +39,7 @@ from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet import figures as figs
 from fashionnet import rundir
+from fashionnet.atomic import remove_stale_temps
 from fashionnet.evaluate import run_evaluation, write_report
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import AugmentedDataset, make_loader
@@ -483,10 +485,28 @@ def _train(config, run_dir, ctx, resume, overrides, progress, log, figures) -> T
 
     if progress is None:
         progress = sys.stderr.isatty()
-    problem = rundir.prepare_run_folder(run_dir, resume) if ctx.is_main else None
-    problem = dist.broadcast_object(problem)
-    if problem:
-        raise RunFolderError(problem)
+    with contextlib.ExitStack() as lock:
+        problem = _take_run_folder(run_dir, resume, lock, log) if ctx.is_main else None
+        problem = dist.broadcast_object(problem)
+        if problem:
+            raise RunFolderError(problem)
+        return _start(config, run_dir, ctx, resume, overrides, progress, log, figures)
+
+
+def _take_run_folder(run_dir: Path, resume: bool, lock: contextlib.ExitStack, log) -> str | None:
+    """Lock the run folder for the run (held until ``lock`` closes), delete the temporary
+    files of killed writes and check it; returns the problem, if any."""
+    try:
+        lock.enter_context(rundir.locked(run_dir))
+    except RunFolderError as error:
+        return str(error)
+    removed = remove_stale_temps(run_dir)
+    if removed:
+        log(f"removed {len(removed)} temporary files of interrupted writes: {', '.join(removed)}")
+    return rundir.prepare_run_folder(run_dir, resume)
+
+
+def _start(config, run_dir, ctx, resume, overrides, progress, log, figures) -> TrainResult:
     state = None
     if resume:
         state = ckpt.load(run_dir / LAST_NAME) if ctx.is_main else None
