@@ -6,6 +6,7 @@ hang or allocate without bound run in a child process with a timeout and a memor
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import shutil
@@ -18,6 +19,7 @@ from pathlib import Path
 import pytest
 from hostile import run_isolated
 
+from fashionnet import checkpoint as ckpt
 from fashionnet import cli
 from fashionnet import config as cfg
 
@@ -279,3 +281,39 @@ def test_train_on_a_full_disk_is_a_clear_error(tiny_run, tmp_path, subprocess_en
     assert "fashionnet: error: no space left on" in done.stderr and "bytes needed" in done.stderr
     assert "Traceback" not in done.stderr
     assert _temps(run) == []
+
+
+# ------------------------------------------------------------------ non-finite numbers
+
+
+def _strict_json(text: str):
+    def refuse(constant):
+        raise AssertionError(f"invalid JSON constant {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_diverging_training_stops_with_a_clear_error(tiny_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["train", "--config", str(tiny_run.config), "--out", str(run), "--lr", "1e30"]
+    assert cli.main([*args, "--no-progress", "--no-figures"]) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "training diverged" in err and "--lr" in err and "1e+30" in err
+    log = run / "metrics.jsonl"
+    for line in log.read_text().splitlines() if log.exists() else []:
+        _strict_json(line)
+    assert not (run / "metrics.json").exists()
+
+
+def test_predict_refuses_a_checkpoint_with_nan_weights(tiny_run, tmp_path, capsys):
+    state = ckpt.load(tiny_run.run_dir / "best.pt")
+    name = next(k for k, v in state["model"].items() if v.is_floating_point())
+    state["model"][name].view(-1)[0] = float("nan")
+    broken = ckpt.save({k: v for k, v in state.items() if k not in ("format", "version")},
+                       tmp_path / "nan.pt")  # fmt: skip
+    (image,) = _images(tiny_run, 1)
+    out = tmp_path / "pred"
+    assert cli.main(["predict", str(broken), str(image), "--out", str(out)]) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "NaN or infinite" in err and name in err
+    assert not (out / "predictions.json").exists()

@@ -78,12 +78,22 @@ def load(path: str | Path) -> dict[str, Any]:
 
 
 def load_model_state(model: torch.nn.Module, state: dict[str, Any], path: str | Path) -> None:
-    """Load ``state["model"]`` into ``model`` strictly; a shape or key mismatch raises
-    CheckpointError naming ``path``."""
+    """Load ``state["model"]`` into ``model`` strictly; a shape or key mismatch, or weights
+    holding NaN / infinity, raise CheckpointError naming ``path``."""
     try:
         model.load_state_dict(state["model"], strict=True)
     except (RuntimeError, KeyError) as error:
         raise CheckpointError(f"{path}: weights do not fit this model: {error}") from error
+    broken = [
+        name
+        for name, tensor in state["model"].items()
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())
+    ]
+    if broken:
+        raise CheckpointError(
+            f"{path}: weights hold NaN or infinite values ({', '.join(broken[:3])}"
+            f"{', ...' if len(broken) > 3 else ''}): the run that wrote it diverged"
+        )
 
 
 def capture_rng() -> dict[str, Any]:

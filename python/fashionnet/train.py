@@ -67,6 +67,10 @@ ATTRIBUTE_HEAD = "attribute_head"
 OVERLAY_EXAMPLES = 4
 
 
+class TrainingDiverged(ValueError):
+    """The loss or the weights became NaN or infinite (e.g. a far too large learning rate)."""
+
+
 @dataclass
 class TrainResult:
     """What :func:`train` produced: the run folder, test metrics and written files."""
@@ -262,21 +266,25 @@ class Trainer:
             f"stage {stage} epoch {epoch + 1}/{self._epochs(stage)}",
             self.progress,
         )
-        for batch in batches:
+        for index, batch in enumerate(batches):
             batch = to_device(batch, self.device, self.precision)
             with self.precision.autocast(self.device):
                 outputs = net(batch["image"])
             losses, counts = self.criterion.terms(outputs, batch, used)
             sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
             reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
-            global_sums, global_counts = reduced[: len(TERMS)], reduced[len(TERMS) :]
+            host = reduced.double().cpu()  # the same on every rank: all stop together
+            self._check_finite(host[: len(TERMS)], stage, epoch, f"batch {index + 1}")
+            global_counts = reduced[len(TERMS) :]
             scale = self.ctx.world_size / global_counts.clamp(min=1)
             loss = (sums * scale).sum()
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(optimizer)
             scaler.update()
-            totals += torch.cat([global_sums, global_counts]).double().cpu()
+            totals += host
+        weights = [p.detach().float().abs().max() for p in self.model.parameters()]
+        self._check_finite(torch.stack(weights).cpu(), stage, epoch, "its last step", "weights")
         sums, counts = totals[: len(TERMS)], totals[len(TERMS) :]
         result = {
             f"loss_{t}": float(sums[i] / counts[i]) if counts[i] else None
@@ -284,6 +292,21 @@ class Trainer:
             if t in used
         }
         return result
+
+    def _check_finite(self, values, stage, epoch, where, what="loss") -> None:
+        """TrainingDiverged when ``values`` (loss sums per term, or weight maxima) hold a NaN
+        or an infinity."""
+        finite = torch.isfinite(values)
+        if bool(finite.all()):
+            return
+        if what == "loss":
+            what = f"the {TERMS[int((~finite).nonzero()[0])]} loss"
+        raise TrainingDiverged(
+            f"training diverged in stage {stage} epoch {epoch + 1} at {where}: {what} became "
+            f"non-finite (NaN or infinite); lower train.lr (--lr, now "
+            f"{self.config.train.lr:g}). Nothing of this epoch was saved; {LAST_NAME} (if "
+            "any) holds the last finite epoch"
+        )
 
     def _validate(self) -> dict[str, Any]:
         return run_evaluation(
