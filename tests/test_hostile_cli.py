@@ -317,3 +317,82 @@ def test_predict_refuses_a_checkpoint_with_nan_weights(tiny_run, tmp_path, capsy
     err = capsys.readouterr().err
     assert "NaN or infinite" in err and name in err
     assert not (out / "predictions.json").exists()
+
+
+# ------------------------------------------------------------------ crafted checkpoints
+
+
+def _nested(depth: int):
+    value: list = []
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+def _shared(levels: int):
+    """A list that reaches 2**levels leaves through shared references (a few bytes pickled)."""
+    value: list = [0.0]
+    for _ in range(levels):
+        value = [value, value]
+    return value
+
+
+def _set(keys: tuple, value):
+    def change(state):
+        target = state
+        for key in keys[:-1]:
+            target = target[key]
+        target[keys[-1]] = value
+
+    return change
+
+
+CRAFTED = {
+    "model-is-a-list": lambda s: s.update(model=list(s["model"].values())),
+    "stage-is-text": _set(("stage",), "two"),
+    "stage-out-of-range": _set(("stage",), 7),
+    "epoch-negative": _set(("epoch",), -1),
+    "early-stopping-empty": _set(("early_stopping",), {}),
+    "optimizer-is-an-int": _set(("optimizer",), 5),
+    "optimizer-state-garbled": _set(("optimizer", "param_groups"), [{"lr": "fast"}]),
+    "history-is-an-int": _set(("history",), 5),
+    "history-row-is-a-list": _set(("history",), [[1, 2]]),
+    "rng-empty": _set(("rng",), []),
+    "rng-garbled": _set(("rng", 0, "python"), {"version": 3}),
+    "config-width-64": _set(("config", "model", "width"), 64.0),
+    "hparams-width-64": _set(("model_hparams", "width"), 64.0),
+    "deeply-nested": _set(("history", 0, "lr"), _nested(200)),
+    "shared-2-to-the-64": _set(("history", 0, "lr"), _shared(64)),
+    "weights-missing": lambda s: s["model"].popitem(),
+}
+
+
+def resume_case(run: str) -> str:
+    """--resume of the run in ``run`` (what it raises is the outcome)."""
+    from fashionnet.train import train
+
+    return str(train(None, run, resume=True, progress=False, figures=False).run_dir)
+
+
+def rebuild_case(path: str) -> str:
+    """The model of a checkpoint, as evaluate and predict rebuild it."""
+    from fashionnet.runtime import model_from_checkpoint
+
+    return type(model_from_checkpoint(ckpt.load(path), path)).__name__
+
+
+@pytest.mark.parametrize("name", sorted(CRAFTED))
+def test_crafted_checkpoint_is_a_clear_error(tiny_run, tmp_path, name):
+    import torch
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run_dir, run)
+    state = ckpt.load(run / "last.pt")
+    CRAFTED[name](state)
+    torch.save(state, run / "last.pt")
+    for case, argument in ((resume_case, run), (rebuild_case, run / "last.pt")):
+        if case is rebuild_case and name.split("-")[0] in ("optimizer", "early", "rng", "config"):
+            continue  # keys only a resume reads
+        outcome = run_isolated(case, str(argument), timeout_s=120)
+        assert outcome.raised("CheckpointError"), (case.__name__, outcome.describe())
+        assert str(run / "last.pt") in outcome.message and len(outcome.message) < 1000

@@ -15,9 +15,11 @@ Keys written by :mod:`fashionnet.train`: ``format`` (= FORMAT), ``version``, ``m
 
 from __future__ import annotations
 
+import contextlib
 import pickle
 import random
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,17 @@ from fashionnet.atomic import write_atomic
 FORMAT = "fashionnet-checkpoint"
 VERSION = 1
 REQUIRED_KEYS = ("format", "version", "model_hparams", "model", "config", "stage", "epoch")
+#: What a last.pt has beyond REQUIRED_KEYS, each with the container type it must be.
+RESUME_KEYS = {
+    "optimizer": dict, "scheduler": dict, "scaler": dict, "early_stopping": dict,
+    "rng": list, "history": list,
+}  # fmt: skip
+STAGES = (1, 2)
+#: Bounds on a checkpoint's containers (real ones nest 5 deep and hold some 10^4 objects;
+#: a crafted pickle can share one list a million times over, or nest without end).
+MAX_DEPTH = 16
+MAX_OBJECTS = 1_000_000
+_SCALARS = (str, int, float, bool, type(None), torch.dtype, torch.device)
 
 
 class CheckpointError(ValueError):
@@ -74,7 +87,92 @@ def load(path: str | Path) -> dict[str, Any]:
     missing = [key for key in REQUIRED_KEYS if key not in state]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks keys {missing}")
+    _check_plain(state, path)
+    _check_schema(state, path)
     return state
+
+
+def _check_plain(state: dict[str, Any], path: Path) -> None:
+    """Every object in ``state`` is a tensor, a scalar or a dict / list / tuple of them, at
+    most MAX_DEPTH deep and MAX_OBJECTS in all (shared objects counted each time they are
+    reached, as anything that walks the state, e.g. json.dumps, reaches them)."""
+    stack = [(value, 1, key) for key, value in state.items()]
+    count = 0
+    while stack:
+        value, depth, key = stack.pop()
+        count += 1
+        if count > MAX_OBJECTS:
+            raise CheckpointError(f"{path}: {key!r} holds more than {MAX_OBJECTS} objects")
+        if isinstance(value, (torch.Tensor, *_SCALARS)):
+            continue
+        if depth > MAX_DEPTH:
+            raise CheckpointError(f"{path}: {key!r} nests deeper than {MAX_DEPTH} levels")
+        if isinstance(value, dict):
+            if not all(isinstance(k, str | int) for k in value):
+                raise CheckpointError(f"{path}: {key!r} has a dict key other than str / int")
+            stack.extend((v, depth + 1, key) for v in value.values())
+        elif isinstance(value, list | tuple):
+            stack.extend((v, depth + 1, key) for v in value)
+        else:
+            raise CheckpointError(f"{path}: {key!r} holds a {type(value).__name__}")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_schema(state: dict[str, Any], path: Path) -> None:
+    """The types of the keys every checkpoint has, and of RESUME_KEYS where present."""
+
+    def fail(key: str, expected: str) -> None:
+        shown = repr(state[key]) if isinstance(state[key], _SCALARS) else type(state[key]).__name__
+        raise CheckpointError(f"{path}: {key} must be {expected}, got {shown[:80]}")
+
+    model = state["model"]
+    if not isinstance(model, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()
+    ):
+        fail("model", "a dict of parameter names to tensors")
+    hparams = state["model_hparams"]
+    if not isinstance(hparams, dict) or not all(
+        isinstance(k, str) and isinstance(v, _SCALARS) for k, v in hparams.items()
+    ):
+        fail("model_hparams", "a dict of FashionNet keyword arguments")
+    if not isinstance(state["config"], dict):
+        fail("config", "a dict of config sections")
+    if not _is_int(state["stage"]) or state["stage"] not in STAGES:
+        fail("stage", f"one of {STAGES}")
+    if not _is_int(state["epoch"]) or state["epoch"] < 0:
+        fail("epoch", "an integer >= 0")
+    for key, kind in RESUME_KEYS.items():
+        if key in state and not isinstance(state[key], kind):
+            fail(key, f"a {kind.__name__}")
+    if "world_size" in state and not (_is_int(state["world_size"]) and state["world_size"] >= 1):
+        fail("world_size", "an integer >= 1")
+    for row in state.get("history", ()):
+        if not isinstance(row, dict) or not all(
+            isinstance(k, str) and isinstance(v, _SCALARS) for k, v in row.items()
+        ):
+            fail("history", "a list of flat dicts (one per epoch)")
+
+
+@contextlib.contextmanager
+def restoring(path: str | Path, what: str) -> Iterator[None]:
+    """Turn the errors of restoring ``what`` from a malformed checkpoint (KeyError,
+    TypeError, ...) into CheckpointError naming ``path``."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as error:
+        if isinstance(error, CheckpointError):
+            raise
+        raise CheckpointError(f"{path}: cannot restore {what}: {error!r}"[:500]) from error
+
+
+def check_resumable(state: dict[str, Any], path: str | Path) -> None:
+    """CheckpointError unless ``state`` (from :func:`load`) has every RESUME_KEYS key."""
+    missing = [key for key in RESUME_KEYS if key not in state]
+    if missing:
+        raise CheckpointError(f"{path}: not a resumable checkpoint (it lacks {missing})")
 
 
 def load_model_state(model: torch.nn.Module, state: dict[str, Any], path: str | Path) -> None:

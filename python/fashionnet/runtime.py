@@ -30,15 +30,7 @@ def build_model(model_config: cfg.ModelConfig, heatmap_sigma: float) -> FashionN
     landmark branch initialised for targets of ``heatmap_sigma`` px
     (:meth:`LandmarkBranch.init_for_targets`); an EfficientNet-Lite0 backbone starts from its
     ImageNet weights unless ``model_config.backbone_weights`` is "none"."""
-    model = FashionNet(
-        rotation_invariant=model_config.kind == "paper",
-        width=model_config.width,
-        input_size=model_config.input_size,
-        batch_norm=model_config.batch_norm,
-        dropout=model_config.dropout,
-        backbone=model_config.backbone,
-        freeze_backbone=model_config.freeze_backbone,
-    )
+    model = FashionNet(**model_hparams(model_config))
     model.landmark_branch.init_for_targets(heatmap_sigma, model.input_size)
     weights = model_config.backbone_weights
     if model_config.backbone == "efficientnet-lite0" and weights != NO_WEIGHTS:
@@ -46,15 +38,44 @@ def build_model(model_config: cfg.ModelConfig, heatmap_sigma: float) -> FashionN
     return model
 
 
-def model_from_checkpoint(state: dict[str, Any], path: str | Path) -> FashionNet:
-    """Rebuild the network stored in a loaded checkpoint ``state`` read from ``path``."""
-    hparams = state["model_hparams"]
-    if not isinstance(hparams, dict):
-        raise ckpt.CheckpointError(f"{path}: model_hparams is not a dict")
+def model_hparams(model_config: cfg.ModelConfig) -> dict[str, Any]:
+    """The FashionNet keyword arguments of a model config."""
+    return {
+        "rotation_invariant": model_config.kind == "paper",
+        "width": model_config.width,
+        "input_size": model_config.input_size,
+        "batch_norm": model_config.batch_norm,
+        "dropout": model_config.dropout,
+        "backbone": model_config.backbone,
+        "freeze_backbone": model_config.freeze_backbone,
+    }
+
+
+def check_fits(hparams: dict[str, Any], state: dict[str, Any], path: str | Path) -> None:
+    """CheckpointError unless FashionNet(**hparams) has exactly the parameter names and
+    shapes of ``state["model"]``. The network is built on the meta device (no memory), so a
+    crafted checkpoint cannot make a huge allocation (e.g. width 64: 184 GB) before its
+    weights are found not to fit."""
     try:
-        model = FashionNet(**hparams)
+        with torch.device("meta"):
+            shapes = {k: v.shape for k, v in FashionNet(**hparams).state_dict().items()}
     except (TypeError, ValueError) as error:
         raise ckpt.CheckpointError(f"{path}: cannot rebuild the model: {error}") from error
+    stored = {k: v.shape for k, v in state["model"].items()}
+    if shapes != stored:
+        wrong = sorted(k for k in shapes.keys() | stored.keys() if shapes.get(k) != stored.get(k))
+        raise ckpt.CheckpointError(
+            f"{path}: the weights do not fit the model its settings describe ({len(wrong)} "
+            f"tensors missing or of another shape, e.g. {', '.join(wrong[:3])})"
+        )
+
+
+def model_from_checkpoint(state: dict[str, Any], path: str | Path) -> FashionNet:
+    """Rebuild the network stored in a loaded checkpoint ``state`` read from ``path``
+    (checked with :func:`check_fits` first)."""
+    hparams = state["model_hparams"]
+    check_fits(hparams, state, path)
+    model = FashionNet(**hparams)
     ckpt.load_model_state(model, state, path)
     return model
 

@@ -49,7 +49,9 @@ from fashionnet.rundir import BEST_NAME, CONFIG_NAME, FIGURES_DIR, LAST_NAME, Ru
 from fashionnet.runtime import (
     Precision,
     build_model,
+    check_fits,
     determinism,
+    model_hparams,
     seed_everything,
     shard,
     to_device,
@@ -214,6 +216,9 @@ class Trainer:
             num_workers=train_cfg.workers,
             pin_memory=pin,
         )
+        if resume_state is not None:  # before anything is allocated
+            for hparams in (resume_state["model_hparams"], model_hparams(config.model)):
+                check_fits(hparams, resume_state, run_dir / LAST_NAME)
         model = build_model(config.model, train_cfg.heatmap_sigma)
         if config.model.vgg16_weights and resume_state is None:
             load_vgg16_state_dict(model, Path(config.model.vgg16_weights).expanduser())
@@ -226,8 +231,9 @@ class Trainer:
         if resume_state is not None:
             ckpt.load_model_state(self.model, resume_state, run_dir / LAST_NAME)
             self.history = list(resume_state["history"])
-            self.stage = int(resume_state["stage"])
-            self.early.load_state_dict(resume_state["early_stopping"])
+            self.stage = resume_state["stage"]
+            with ckpt.restoring(run_dir / LAST_NAME, "early_stopping"):
+                self.early.load_state_dict(resume_state["early_stopping"])
 
     # -- one stage ---------------------------------------------------------------------------
 
@@ -332,18 +338,20 @@ class Trainer:
 
     def _restore_rng(self) -> None:
         streams = self.resume_state["rng"]
-        own = streams[self.ctx.rank] if len(streams) == self.ctx.world_size else streams[0]
-        ckpt.restore_rng(own)
+        with ckpt.restoring(self.run_dir / LAST_NAME, "the random streams"):
+            own = streams[self.ctx.rank] if len(streams) == self.ctx.world_size else streams[0]
+            ckpt.restore_rng(own)
 
     def run_stage(self, stage: int, resume_state: dict[str, Any] | None) -> None:
         """Train ``stage`` from its start, or from ``resume_state`` (a last.pt of this stage)."""
         net, optimizer, scheduler, scaler = self._stage_setup(stage)
         start = 0
         if resume_state is not None:
-            optimizer.load_state_dict(resume_state["optimizer"])
-            scheduler.load_state_dict(resume_state["scheduler"])
-            scaler.load_state_dict(resume_state["scaler"])
-            start = int(resume_state["epoch"])
+            with ckpt.restoring(self.run_dir / LAST_NAME, "the optimizer and schedules"):
+                optimizer.load_state_dict(resume_state["optimizer"])
+                scheduler.load_state_dict(resume_state["scheduler"])
+                scaler.load_state_dict(resume_state["scaler"])
+            start = resume_state["epoch"]
         for epoch in range(start, self._epochs(stage)):
             if stage == 2 and self.early.stopped:
                 break
@@ -534,8 +542,7 @@ def _start(config, run_dir, ctx, resume, overrides, progress, log, figures) -> T
     if resume:
         state = ckpt.load(run_dir / LAST_NAME) if ctx.is_main else None
         state = dist.broadcast_object(state)
-        if "history" not in state or "optimizer" not in state:
-            raise ckpt.CheckpointError(f"{run_dir / LAST_NAME}: not a resumable checkpoint")
+        ckpt.check_resumable(state, run_dir / LAST_NAME)
         config = _resume_config(run_dir, config, state, overrides)
     with determinism(config.train.deterministic):
         return _run(config, run_dir, ctx, state, resume, progress, log, figures)
