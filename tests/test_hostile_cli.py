@@ -11,9 +11,11 @@ import os
 import resource
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import pytest
@@ -396,3 +398,56 @@ def test_crafted_checkpoint_is_a_clear_error(tiny_run, tmp_path, name):
         outcome = run_isolated(case, str(argument), timeout_s=120)
         assert outcome.raised("CheckpointError"), (case.__name__, outcome.describe())
         assert str(run / "last.pt") in outcome.message and len(outcome.message) < 1000
+
+
+# ------------------------------------------------------------------ huge pictures
+
+
+def predict_case(checkpoint: str, image: str, out: str) -> list[int]:
+    """predict with figures; the overlay's (height, width)."""
+    import cv2
+
+    from fashionnet.predict import predict_images
+
+    (record,) = predict_images(checkpoint, [image], out_dir=out, device="cpu")
+    return list(cv2.imread(record["overlay"]).shape[:2])
+
+
+@pytest.mark.parametrize("shape", [(5000, 1), (1, 5000)], ids=["1x5000", "5000x1"])
+def test_predict_overlay_of_a_strip_has_a_bounded_size(tiny_run, tmp_path, shape):
+    import cv2
+    import numpy as np
+
+    image = tmp_path / "strip.png"
+    cv2.imwrite(str(image), np.full((*shape, 3), 128, np.uint8))
+    checkpoint = str(tiny_run.run_dir / "best.pt")
+    outcome = run_isolated(predict_case, checkpoint, str(image), str(tmp_path / "out"),
+                           timeout_s=120, memory_bytes=2**30)  # fmt: skip
+    assert outcome.status == "returned", outcome.describe()
+    assert max(outcome.value) <= 600 and min(outcome.value) >= 100, outcome.value
+
+
+def _png_bomb(path: Path, side: int) -> None:
+    """A grey PNG of side x side pixels of zeros: a few hundred KB that decode to side**2 B."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        body = kind + data
+        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
+
+    packer = zlib.compressobj(9)
+    row_block = bytes((side + 1) * 1000)  # 1000 rows: filter byte 0 + zeros
+    data = b"".join(packer.compress(row_block) for _ in range(side // 1000)) + packer.flush()
+    header = struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", data)
+                     + chunk(b"IEND", b""))  # fmt: skip
+
+
+def test_predict_refuses_a_decompression_bomb_before_decoding(tiny_run, tmp_path):
+    bomb = tmp_path / "bomb.png"
+    _png_bomb(bomb, 20000)  # 400 Mpx
+    assert bomb.stat().st_size < 2**20
+    checkpoint = str(tiny_run.run_dir / "best.pt")
+    outcome = run_isolated(predict_case, checkpoint, str(bomb), str(tmp_path / "out"),
+                           timeout_s=120, memory_bytes=2**30)  # fmt: skip
+    assert outcome.raised("DataFormatError"), outcome.describe()
+    assert str(bomb) in outcome.message and "FASHIONNET_MAX_IMAGE_PIXELS" in outcome.message

@@ -21,6 +21,7 @@ HIDDEN_ALPHA = 0.35  # crosses of landmarks predicted as not visible
 CROSS_SIZE = 90
 DPI = 100
 OVERLAY_INCHES = 6.0
+MIN_INCHES = 1.5
 
 
 def _pyplot():
@@ -44,7 +45,8 @@ def prediction_overlay(
     """Draw ``heatmaps`` in red over ``image`` and a blue cross at each landmark.
 
     Args:
-        image: (H, W, 3) uint8 RGB.
+        image: (H, W, 3) uint8 RGB; drawn at most OVERLAY_INCHES * DPI pixels on its longer
+            side (see :func:`figure_inches`).
         heatmaps: (K, h, w) in [0, 1]; resized to H x W (pixel-centre aligned).
         landmarks: (K, 2) (x, y) in image pixels.
         path: PNG to write (folders are created).
@@ -61,6 +63,8 @@ def prediction_overlay(
     if landmarks.shape != (heatmaps.shape[0], 2):
         raise ValueError(f"landmarks must be ({heatmaps.shape[0]}, 2), got {landmarks.shape}")
     mask = np.ones(len(landmarks), bool) if visible is None else np.asarray(visible, bool)
+    inches = figure_inches(*image.shape[1::-1])
+    image, landmarks = _fit(image, landmarks, max(inches) * DPI)
     height, width = image.shape[:2]
     strength = cv2.resize(heatmaps.max(axis=0), (width, height), interpolation=cv2.INTER_LINEAR)
     red = np.zeros((height, width, 4), np.float32)
@@ -68,8 +72,7 @@ def prediction_overlay(
     red[..., 3] = np.clip(strength, 0.0, 1.0) * HEATMAP_ALPHA
 
     plt = _pyplot()
-    aspect = height / width
-    figure, axes = plt.subplots(figsize=(OVERLAY_INCHES, OVERLAY_INCHES * aspect), dpi=DPI)
+    figure, axes = plt.subplots(figsize=inches, dpi=DPI)
     axes.imshow(image)
     axes.imshow(red)
     for points, alpha in ((landmarks[mask], 1.0), (landmarks[~mask], HIDDEN_ALPHA)):
@@ -98,6 +101,28 @@ def prediction_overlay(
     if title:
         axes.set_title(title, fontsize=9)
     return _save(figure, path)
+
+
+def figure_inches(width: int, height: int) -> tuple[float, float]:
+    """Overlay figure size for a ``width`` x ``height`` picture: its longer side
+    OVERLAY_INCHES, the shorter one in proportion but at least MIN_INCHES (a 5000 x 1 strip
+    gets a legible figure, not a 6 x 30000-inch one)."""
+    if width >= height:
+        return OVERLAY_INCHES, max(OVERLAY_INCHES * height / width, MIN_INCHES)
+    return max(OVERLAY_INCHES * width / height, MIN_INCHES), OVERLAY_INCHES
+
+
+def _fit(image: np.ndarray, landmarks: np.ndarray, pixels: float):
+    """``image`` shrunk (INTER_AREA) so its longer side is at most ``pixels`` (the figure
+    cannot show more; the overlay's memory stays bounded), and ``landmarks`` with it."""
+    height, width = image.shape[:2]
+    scale = pixels / max(height, width)
+    if scale >= 1:
+        return image, landmarks
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    factors = np.array([size[0] / width, size[1] / height])
+    shrunk = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    return shrunk, (landmarks + 0.5) * factors - 0.5
 
 
 def denormalize(image: torch.Tensor) -> np.ndarray:

@@ -66,9 +66,13 @@ def open_checked(path: str | Path, limit: Limit, what: str = "file") -> BinaryIO
 
 
 def read_bytes(path: str | Path, limit: Limit, what: str = "file") -> bytes:
-    """The whole content of a checked file (never more than ``limit`` bytes)."""
+    """The whole content of a checked file (never more than ``limit`` bytes; the buffer is
+    sized by the file, not by the limit)."""
     with open_checked(path, limit, what) as handle:
-        data = handle.read(limit.value() + 1)
+        size = min(os.fstat(handle.fileno()).st_size, limit.value())
+        data = handle.read(size + 1)
+        if len(data) > size:  # the file grew since fstat: read on, up to the limit
+            data += handle.read(limit.value() + 1 - len(data))
     if len(data) > limit.value():
         raise DataFormatError(path, None, f"{what} grew beyond {limit.value()} bytes while read")
     return data
