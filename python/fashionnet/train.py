@@ -20,6 +20,7 @@ writes files.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -38,6 +39,7 @@ from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet import figures as figs
 from fashionnet import rundir
+from fashionnet.atomic import remove_stale_temps
 from fashionnet.evaluate import run_evaluation, write_report
 from fashionnet.inputs import (
     data_format,
@@ -53,7 +55,9 @@ from fashionnet.rundir import BEST_NAME, CONFIG_NAME, FIGURES_DIR, LAST_NAME, Ru
 from fashionnet.runtime import (
     Precision,
     build_model,
+    check_fits,
     determinism,
+    model_hparams,
     seed_everything,
     shard,
     to_device,
@@ -69,6 +73,10 @@ STAGE_MODULES: dict[int, tuple[str, ...]] = {
 }
 ATTRIBUTE_HEAD = "attribute_head"
 OVERLAY_EXAMPLES = 4
+
+
+class TrainingDiverged(ValueError):
+    """The loss or the weights became NaN or infinite (e.g. a far too large learning rate)."""
 
 
 @dataclass
@@ -216,6 +224,9 @@ class Trainer:
             num_workers=train_cfg.workers,
             pin_memory=pin,
         )
+        if resume_state is not None:  # before anything is allocated
+            for hparams in (resume_state["model_hparams"], model_hparams(config.model)):
+                check_fits(hparams, resume_state, run_dir / LAST_NAME)
         model = build_model(config.model, train_cfg.heatmap_sigma)
         if config.model.vgg16_weights and resume_state is None:
             load_vgg16_state_dict(model, Path(config.model.vgg16_weights).expanduser())
@@ -228,8 +239,9 @@ class Trainer:
         if resume_state is not None:
             ckpt.load_model_state(self.model, resume_state, run_dir / LAST_NAME)
             self.history = list(resume_state["history"])
-            self.stage = int(resume_state["stage"])
-            self.early.load_state_dict(resume_state["early_stopping"])
+            self.stage = resume_state["stage"]
+            with ckpt.restoring(run_dir / LAST_NAME, "early_stopping"):
+                self.early.load_state_dict(resume_state["early_stopping"])
 
     # -- one stage ---------------------------------------------------------------------------
 
@@ -268,21 +280,25 @@ class Trainer:
             f"stage {stage} epoch {epoch + 1}/{self._epochs(stage)}",
             self.progress,
         )
-        for batch in batches:
+        for index, batch in enumerate(batches):
             batch = to_device(batch, self.device, self.precision)
             with self.precision.autocast(self.device):
                 outputs = net(batch["image"])
             losses, counts = self.criterion.terms(outputs, batch, used)
             sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
             reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
-            global_sums, global_counts = reduced[: len(TERMS)], reduced[len(TERMS) :]
+            host = reduced.double().cpu()  # the same on every rank: all stop together
+            self._check_finite(host[: len(TERMS)], stage, epoch, f"batch {index + 1}")
+            global_counts = reduced[len(TERMS) :]
             scale = self.ctx.world_size / global_counts.clamp(min=1)
             loss = (sums * scale).sum()
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(optimizer)
             scaler.update()
-            totals += torch.cat([global_sums, global_counts]).double().cpu()
+            totals += host
+        weights = [p.detach().float().abs().max() for p in self.model.parameters()]
+        self._check_finite(torch.stack(weights).cpu(), stage, epoch, "its last step", "weights")
         sums, counts = totals[: len(TERMS)], totals[len(TERMS) :]
         result = {
             f"loss_{t}": float(sums[i] / counts[i]) if counts[i] else None
@@ -290,6 +306,21 @@ class Trainer:
             if t in used
         }
         return result
+
+    def _check_finite(self, values, stage, epoch, where, what="loss") -> None:
+        """TrainingDiverged when ``values`` (loss sums per term, or weight maxima) hold a NaN
+        or an infinity."""
+        finite = torch.isfinite(values)
+        if bool(finite.all()):
+            return
+        if what == "loss":
+            what = f"the {TERMS[int((~finite).nonzero()[0])]} loss"
+        raise TrainingDiverged(
+            f"training diverged in stage {stage} epoch {epoch + 1} at {where}: {what} became "
+            f"non-finite (NaN or infinite); lower train.lr (--lr, now "
+            f"{self.config.train.lr:g}). Nothing of this epoch was saved; {LAST_NAME} (if "
+            "any) holds the last finite epoch"
+        )
 
     def _validate(self) -> dict[str, Any]:
         return run_evaluation(
@@ -315,18 +346,20 @@ class Trainer:
 
     def _restore_rng(self) -> None:
         streams = self.resume_state["rng"]
-        own = streams[self.ctx.rank] if len(streams) == self.ctx.world_size else streams[0]
-        ckpt.restore_rng(own)
+        with ckpt.restoring(self.run_dir / LAST_NAME, "the random streams"):
+            own = streams[self.ctx.rank] if len(streams) == self.ctx.world_size else streams[0]
+            ckpt.restore_rng(own)
 
     def run_stage(self, stage: int, resume_state: dict[str, Any] | None) -> None:
         """Train ``stage`` from its start, or from ``resume_state`` (a last.pt of this stage)."""
         net, optimizer, scheduler, scaler = self._stage_setup(stage)
         start = 0
         if resume_state is not None:
-            optimizer.load_state_dict(resume_state["optimizer"])
-            scheduler.load_state_dict(resume_state["scheduler"])
-            scaler.load_state_dict(resume_state["scaler"])
-            start = int(resume_state["epoch"])
+            with ckpt.restoring(self.run_dir / LAST_NAME, "the optimizer and schedules"):
+                optimizer.load_state_dict(resume_state["optimizer"])
+                scheduler.load_state_dict(resume_state["scheduler"])
+                scaler.load_state_dict(resume_state["scaler"])
+            start = resume_state["epoch"]
         for epoch in range(start, self._epochs(stage)):
             if stage == 2 and self.early.stopped:
                 break
@@ -416,13 +449,17 @@ def _epoch_line(row: dict[str, Any]) -> str:
 
 
 def _resume_config(
-    run_dir: Path, requested: cfg.Config | None, state: dict[str, Any]
+    run_dir: Path,
+    requested: cfg.Config | None,
+    state: dict[str, Any],
+    overrides: dict[str, Any],
 ) -> cfg.Config:
-    """The config to resume with: the checkpoint's, unless ``requested`` differs in a setting
-    that changes what is computed (then RunFolderError listing the differences)."""
+    """The config to resume with: ``requested`` (None: the checkpoint's with ``overrides``
+    applied), unless it differs from the checkpoint's in a setting that changes what is
+    computed (then RunFolderError listing the differences)."""
     saved = cfg.from_dict(state["config"], where=str(run_dir / LAST_NAME))
     if requested is None:
-        return saved
+        requested = cfg.with_overrides(saved, overrides)
     diff = cfg.differences(saved, requested)
     if diff:
         raise RunFolderError(
@@ -436,6 +473,7 @@ def train(
     run_dir: str | Path,
     *,
     resume: bool = False,
+    overrides: dict[str, Any] | None = None,
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
     figures: bool = True,
@@ -447,6 +485,8 @@ def train(
             must match the saved config except for runtime keys (workers, device).
         run_dir: run folder (must be missing or empty unless ``resume``).
         resume: continue from ``run_dir/last.pt``.
+        overrides: {"section.key": value} applied to the saved config when ``resume`` and
+            ``config`` is None (then compared with it like a given config).
         progress: tqdm bars (default: when stderr is a terminal).
         log: where progress lines go (default: print to stdout on rank 0).
         figures: write the training curve and test overlays.
@@ -458,15 +498,20 @@ def train(
     run_dir = Path(run_dir)
     if config is None and not resume:
         raise ValueError("config must be given for a new run (None is only valid with resume)")
-    device_choice = config.train.device if config is not None else "auto"
+    if overrides and config is not None:
+        raise ValueError("overrides apply to a resumed run's saved config: pass config=None")
+    if config is not None:
+        device_choice = config.train.device
+    else:
+        device_choice = (overrides or {}).get("train.device", "auto")
     ctx = dist.init(device_choice)
     try:
-        return _train(config, run_dir, ctx, resume, progress, log, figures)
+        return _train(config, run_dir, ctx, resume, overrides or {}, progress, log, figures)
     finally:
         dist.shutdown()
 
 
-def _train(config, run_dir, ctx, resume, progress, log, figures) -> TrainResult:
+def _train(config, run_dir, ctx, resume, overrides, progress, log, figures) -> TrainResult:
     if log is None:
 
         def log(line: str) -> None:
@@ -479,17 +524,34 @@ def _train(config, run_dir, ctx, resume, progress, log, figures) -> TrainResult:
 
     if progress is None:
         progress = sys.stderr.isatty()
-    problem = rundir.prepare_run_folder(run_dir, resume) if ctx.is_main else None
-    problem = dist.broadcast_object(problem)
-    if problem:
-        raise RunFolderError(problem)
+    with contextlib.ExitStack() as lock:
+        problem = _take_run_folder(run_dir, resume, lock, log) if ctx.is_main else None
+        problem = dist.broadcast_object(problem)
+        if problem:
+            raise RunFolderError(problem)
+        return _start(config, run_dir, ctx, resume, overrides, progress, log, figures)
+
+
+def _take_run_folder(run_dir: Path, resume: bool, lock: contextlib.ExitStack, log) -> str | None:
+    """Lock the run folder for the run (held until ``lock`` closes), delete the temporary
+    files of killed writes and check it; returns the problem, if any."""
+    try:
+        lock.enter_context(rundir.locked(run_dir))
+    except RunFolderError as error:
+        return str(error)
+    removed = remove_stale_temps(run_dir)
+    if removed:
+        log(f"removed {len(removed)} temporary files of interrupted writes: {', '.join(removed)}")
+    return rundir.prepare_run_folder(run_dir, resume)
+
+
+def _start(config, run_dir, ctx, resume, overrides, progress, log, figures) -> TrainResult:
     state = None
     if resume:
         state = ckpt.load(run_dir / LAST_NAME) if ctx.is_main else None
         state = dist.broadcast_object(state)
-        if "history" not in state or "optimizer" not in state:
-            raise ckpt.CheckpointError(f"{run_dir / LAST_NAME}: not a resumable checkpoint")
-        config = _resume_config(run_dir, config, state)
+        ckpt.check_resumable(state, run_dir / LAST_NAME)
+        config = _resume_config(run_dir, config, state, overrides)
     with determinism(config.train.deterministic):
         return _run(config, run_dir, ctx, state, resume, progress, log, figures)
 
