@@ -2,7 +2,9 @@
 
 ``fashionnet evaluate CHECKPOINT --data ROOT|synthetic --format deepfashion|ctu|inlab`` writes
 ``metrics.json`` (schema: SPEC §2.5 plus per_class, n_scored, masked_classes, symmetric) and
-``metrics.md`` (the paper's tables) into the output folder and prints the tables.
+``metrics.md`` (the paper's tables) into the output folder and prints the tables, with the
+training set's mean-layout baseline (``fashionnet.baselines``) scored beside the network
+(metrics.json key ``mean_layout``).
 
 Class masking (``mask``): "auto" = none for DeepFashion (and synthetic garments), the union of
 the CTU mapping of SPEC §2.4 for CTU, and the union of the classes present in the split for
@@ -23,6 +25,7 @@ from fashionnet import checkpoint as ckpt
 from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet._checks import check_choice
+from fashionnet.baselines import MeanLayoutPredictor, comparison_report, layout_for_checkpoint
 from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import make_loader
@@ -30,6 +33,7 @@ from fashionnet.metrics import EvaluationAccumulator, report
 from fashionnet.runtime import Precision, model_from_checkpoint, to_device
 from fashionnet.vocab import MODEL_LABELS, SYNTHETIC_SOURCE
 
+BASELINE_KEY = "mean_layout"
 MASKS = ("auto", "none", "dataset", "ctu")
 ALL_SPLITS = "all"
 METRICS_JSON = "metrics.json"
@@ -95,6 +99,17 @@ def run_evaluation(
     return accumulator.compute()
 
 
+def with_mean_layout(
+    metrics: dict[str, Any], layout, input_size: int, loader, device, **options
+) -> dict[str, Any]:
+    """``metrics`` plus the mean-layout baseline at ``input_size`` px scored on the same
+    ``loader`` with the same ``run_evaluation`` options (key ``mean_layout``, with
+    ``n_train``)."""
+    baseline = run_evaluation(MeanLayoutPredictor(layout, input_size), loader, device, **options)
+    baseline["n_train"] = layout.n_train
+    return {**metrics, BASELINE_KEY: baseline}
+
+
 def write_report(
     metrics: dict[str, Any], out_dir: str | Path, *, label: str = "Model", source: str = ""
 ) -> str:
@@ -105,8 +120,15 @@ def write_report(
         json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )
     title = f"# Evaluation: {label}\n\n" + (f"Data: {source}\n\n" if source else "")
-    (out_dir / METRICS_MD).write_text(title + report(metrics, label), encoding="utf-8")
-    return report(metrics, label, fmt="plain")
+    (out_dir / METRICS_MD).write_text(title + _tables(metrics, label), encoding="utf-8")
+    return _tables(metrics, label, fmt="plain")
+
+
+def _tables(metrics: dict[str, Any], label: str, fmt: str = "markdown") -> str:
+    baseline = metrics.get(BASELINE_KEY)
+    if baseline is None:
+        return report(metrics, label, fmt=fmt)
+    return comparison_report(metrics, label, baseline, baseline["n_train"], fmt=fmt)
 
 
 @dataclass
@@ -176,9 +198,10 @@ def evaluate_checkpoint(
         pin_memory=ctx.device.type == "cuda",
     )
     allowed = allowed_classes(mask, reader_fmt, dataset.records)
-    metrics = run_evaluation(
-        model, loader, ctx.device, precision=precision, allowed=allowed, symmetric=symmetric
-    )
+    options = {"precision": precision, "allowed": allowed, "symmetric": symmetric}
+    metrics = run_evaluation(model, loader, ctx.device, **options)
+    layout = layout_for_checkpoint(state, checkpoint)
+    metrics = with_mean_layout(metrics, layout, model.input_size, loader, ctx.device, **options)
     kind = "paper" if state["model_hparams"].get("rotation_invariant", True) else "baseline"
     text = write_report(
         metrics, out_dir, label=MODEL_LABELS[kind], source=f"{root} ({reader_fmt}, split {split})"

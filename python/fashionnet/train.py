@@ -38,7 +38,9 @@ from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet import figures as figs
 from fashionnet import rundir
-from fashionnet.evaluate import run_evaluation, write_report
+from fashionnet.baselines import STATE_KEY as LAYOUT_KEY
+from fashionnet.baselines import MeanLayout
+from fashionnet.evaluate import run_evaluation, with_mean_layout, write_report
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import AugmentedDataset, make_loader
 from fashionnet.losses import TERMS, FashionNetLoss
@@ -187,6 +189,7 @@ class Trainer:
             make_transform(config.augment.preset, size, train_cfg.heatmap_sigma),
             seed=train_cfg.seed,
         )
+        self.layout = MeanLayout.from_records(self.train_set.base.records)
         self.val_set = open_split(root, fmt, "val", make_transform("none", size))
         self.data_root, self.data_fmt = root, fmt
         pin = self.device.type == "cuda"
@@ -303,6 +306,7 @@ class Trainer:
             "rng": rng,
             "history": self.history,
             "world_size": self.ctx.world_size,
+            LAYOUT_KEY: self.layout.to_state(),
         }
 
     def _restore_rng(self) -> None:
@@ -384,7 +388,7 @@ def _cpu_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def _best_state(state: dict[str, Any], val: dict[str, Any] | None) -> dict[str, Any]:
-    keys = ("model_hparams", "model", "config", "stage", "epoch")
+    keys = ("model_hparams", "model", "config", "stage", "epoch", LAYOUT_KEY)
     best = {k: state[k] for k in keys}
     best["val"] = None if val is None else json.loads(json.dumps(_plain_metrics(val)))
     return best
@@ -519,8 +523,10 @@ def _finish(trainer: Trainer, figures: bool) -> TrainResult:
         num_workers=config.train.workers,
         pin_memory=ctx.device.type == "cuda",
     )
-    metrics = run_evaluation(
-        trainer.model, loader, ctx.device, precision=trainer.precision, gather=True
+    options = {"precision": trainer.precision, "gather": True}
+    metrics = run_evaluation(trainer.model, loader, ctx.device, **options)
+    metrics = with_mean_layout(
+        metrics, trainer.layout, config.model.input_size, loader, ctx.device, **options
     )
     written: list[Path] = []
     report = ""
