@@ -52,6 +52,7 @@ TRAIN_OVERRIDES = {
     "workers": "train.workers",
     "device": "train.device",
     "deterministic": "train.deterministic",
+    "estimate_steps": "train.estimate_steps",
 }
 #: Optional modules that add subcommands with a ``register(subparsers)`` function.
 PLUGINS = ("fashionnet.experiment.commands",)
@@ -89,7 +90,8 @@ def _train(args: argparse.Namespace) -> int:
             raise ValueError("--out RUN_DIR is required when running under torchrun")
         name = Path(args.config or DEFAULT_CONFIG).stem
         args.out = str(Path(RUNS_DIR) / f"{time.strftime('%Y%m%d-%H%M%S')}-{name}")
-    if config is not None and config.model.width >= 1 and _cpu_only(config):
+    vgg = config is not None and config.model.backbone == "vgg16"
+    if vgg and config.model.width >= 1 and _cpu_only(config):
         print(
             "note: a full-width model on the CPU is slow; `--config small` is the CPU demo",
             file=sys.stderr,
@@ -173,7 +175,9 @@ def _add_train(subparsers) -> None:
         "override single settings. Without --data the garments are synthetic, generated once "
         "into a cache folder ($FASHIONNET_CACHE or ~/.cache/fashionnet).",
     )
-    parser.add_argument("--config", help="paper | small | path to a TOML file (default paper)")
+    parser.add_argument(
+        "--config", help="paper | small | sim2real | path to a TOML file (default paper)"
+    )
     parser.add_argument("--data", type=_data_source, help="synthetic | dataset root folder")
     parser.add_argument("--format", choices=DATA_FORMATS, help="reader for --data ROOT")
     parser.add_argument("--model", choices=MODEL_KINDS, help="paper | baseline (Liu & Lu)")
@@ -192,6 +196,11 @@ def _add_train(subparsers) -> None:
         "--vgg16-weights", type=_absolute_path, help="torchvision VGG-16 file (baseline only)"
     )
     parser.add_argument("--workers", type=non_negative_int, help="DataLoader workers")
+    parser.add_argument(
+        "--estimate-steps",
+        type=non_negative_int,
+        help="time this many steps per stage and print the run's time estimate (0: none)",
+    )
     parser.add_argument("--synthetic-n", type=positive_int, help="synthetic images")
     parser.add_argument("--synthetic-style", choices=SYNTHETIC_STYLES)
     parser.add_argument("--synthetic-size", type=positive_int, help="synthetic image px")

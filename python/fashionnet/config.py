@@ -1,7 +1,7 @@
 """Training configuration: a TOML file with sections [data], [model], [augment], [train].
 
-A config is read from a file path or a bundled name ("paper", "small"), validated strictly
-(unknown sections or keys, wrong types and out-of-range values raise ValueError naming the
+A config is read from a file path or a bundled name ("paper", "small", "sim2real"), validated
+strictly (unknown sections or keys, wrong types and out-of-range values raise ValueError naming the
 file, the key and the value seen), can be overridden key by key, and is written back as the
 resolved ``config.toml`` of a run folder.
 """
@@ -33,9 +33,17 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-BUNDLED_CONFIGS = ("paper", "small")
+BUNDLED_CONFIGS = ("paper", "small", "sim2real")
 #: Keys that only change how a run executes, not what it computes; they may differ on --resume.
-RUNTIME_KEYS = frozenset({"train.workers", "train.device", "data.cache_dir"})
+RUNTIME_KEYS = frozenset(
+    {
+        "train.workers",
+        "train.device",
+        "data.cache_dir",
+        "train.estimate_steps",
+        "train.budget_minutes",
+    }
+)
 
 
 @dataclass
@@ -94,7 +102,10 @@ class TrainConfig:
     stopping on validation top-1 after ``patience`` epochs without improvement.
     ``heatmap_sigma`` is the target Gaussians' sigma in pixels of the network input.
     ``batch_size`` is the global batch (divided among DDP processes). ``attributes`` adds the
-    attribute loss in stage 2; ``deterministic`` asks torch for deterministic kernels."""
+    attribute loss in stage 2; ``deterministic`` asks torch for deterministic kernels.
+    ``estimate_steps`` > 0 measures that many steps per stage and prints the run's time
+    estimate before training; ``budget_minutes`` (0 = none) is the time the config is sized
+    for, printed beside it (``fashionnet.estimate``)."""
 
     seed: int = 0
     heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA
@@ -110,6 +121,8 @@ class TrainConfig:
     workers: int = 4
     device: str = "auto"
     deterministic: bool = False
+    estimate_steps: int = 0
+    budget_minutes: float = 0.0
 
 
 @dataclass
@@ -162,6 +175,8 @@ _NON_NEGATIVE = {
     "train.epochs1",
     "train.epochs2",
     "train.workers",
+    "train.estimate_steps",
+    "train.budget_minutes",
 }
 INPUT_SIZE_MULTIPLE = 32
 #: The smallest number of synthetic garments that fills a train, a val and a test split.
@@ -266,14 +281,14 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 
 def resolve_path(name_or_path: str | Path) -> Path:
-    """The bundled config's path for "paper"/"small", else the given path."""
+    """The bundled config's path for a name of BUNDLED_CONFIGS, else the given path."""
     if str(name_or_path) in BUNDLED_CONFIGS:
         return bundled_path(str(name_or_path))
     return Path(name_or_path)
 
 
 def load(name_or_path: str | Path) -> Config:
-    """Read a config from a bundled name ("paper", "small") or a TOML file."""
+    """Read a config from a bundled name (BUNDLED_CONFIGS) or a TOML file."""
     path = resolve_path(name_or_path)
     if not path.is_file():
         raise FileNotFoundError(

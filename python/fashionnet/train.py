@@ -20,6 +20,7 @@ writes files.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import sys
@@ -40,6 +41,7 @@ from fashionnet import figures as figs
 from fashionnet import rundir
 from fashionnet.baselines import STATE_KEY as LAYOUT_KEY
 from fashionnet.baselines import MeanLayout
+from fashionnet.estimate import TrainingEstimate, seconds_per_call
 from fashionnet.evaluate import run_evaluation, with_mean_layout, write_report
 from fashionnet.inputs import data_format, make_transform, open_split, resolve_data_root
 from fashionnet.loader import AugmentedDataset, make_loader
@@ -264,20 +266,7 @@ class Trainer:
             self.progress,
         )
         for batch in batches:
-            batch = to_device(batch, self.device, self.precision)
-            with self.precision.autocast(self.device):
-                outputs = net(batch["image"])
-            losses, counts = self.criterion.terms(outputs, batch, used)
-            sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
-            reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
-            global_sums, global_counts = reduced[: len(TERMS)], reduced[len(TERMS) :]
-            scale = self.ctx.world_size / global_counts.clamp(min=1)
-            loss = (sums * scale).sum()
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            totals += torch.cat([global_sums, global_counts]).double().cpu()
+            totals += self._step(net, optimizer, scaler, batch, used)
         sums, counts = totals[: len(TERMS)], totals[len(TERMS) :]
         result = {
             f"loss_{t}": float(sums[i] / counts[i]) if counts[i] else None
@@ -285,6 +274,64 @@ class Trainer:
             if t in used
         }
         return result
+
+    def _step(self, net, optimizer, scaler, batch, used) -> torch.Tensor:
+        """One optimisation step on ``batch``; returns the global loss sums and counts."""
+        batch = to_device(batch, self.device, self.precision)
+        with self.precision.autocast(self.device):
+            outputs = net(batch["image"])
+        losses, counts = self.criterion.terms(outputs, batch, used)
+        sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
+        reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
+        global_sums, global_counts = reduced[: len(TERMS)], reduced[len(TERMS) :]
+        scale = self.ctx.world_size / global_counts.clamp(min=1)
+        loss = (sums * scale).sum()
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        return torch.cat([global_sums, global_counts]).double().cpu()
+
+    def estimate(self, steps: int) -> TrainingEstimate:
+        """Time ``steps`` training steps of each stage that has epochs and ``steps``
+        evaluation batches (fashionnet.estimate), then put back the weights, BatchNorm
+        statistics and RNG streams as they were."""
+        train_cfg = self.config.train
+        saved = copy.deepcopy(self.model.state_dict())
+        rng = ckpt.capture_rng()
+        step_seconds = {}
+        try:
+            for stage in STAGES:
+                if not self._epochs(stage):
+                    continue
+                net, optimizer, _, scaler = self._stage_setup(stage)
+                set_train_mode(self.model, stage, train_cfg.attributes)
+                used = trained_terms(stage, train_cfg.attributes)
+                self.train_loader.set_epoch(self._epoch_seed_index(stage, 0))
+
+                def train_step(batch, net=net, optimizer=optimizer, scaler=scaler, used=used):
+                    self._step(net, optimizer, scaler, batch, used)
+
+                step_seconds[stage] = seconds_per_call(train_step, self.train_loader, steps)
+
+            def evaluate(batch) -> None:
+                batch = to_device(batch, self.device, self.precision)
+                with self.precision.autocast(self.device):
+                    self.model.predict(batch["image"])
+
+            eval_seconds = seconds_per_call(evaluate, self.val_loader, steps)
+        finally:
+            self.model.load_state_dict(saved)
+            ckpt.restore_rng(rng)
+        test_images = len(open_split(self.data_root, self.data_fmt, "test", None))
+        return TrainingEstimate(
+            step_seconds=step_seconds,
+            eval_seconds=eval_seconds,
+            batches=len(self.train_loader),
+            val_batches=len(self.val_loader),
+            test_batches=math.ceil(test_images / train_cfg.val_batch_size),
+            epochs={stage: self._epochs(stage) for stage in STAGES},
+        )
 
     def _validate(self) -> dict[str, Any]:
         return run_evaluation(
@@ -500,6 +547,9 @@ def _run(config, run_dir, ctx, state, resume, progress, log, figures) -> TrainRe
                 f"run folder {run_dir}  data {trainer.data_root} ({trainer.data_fmt})  "
                 f"device {ctx.device}  processes {ctx.world_size}"
             )
+    steps = config.train.estimate_steps
+    if steps and not resume:
+        log(trainer.estimate(steps).describe(config.train.budget_minutes))
     dist.barrier()
     trainer.run()
     return _finish(trainer, figures)

@@ -29,8 +29,12 @@ DATA_FORMATS = ("deepfashion", "ctu", "inlab")
 #: The data source that means "generated synthetic garments" (written in the DeepFashion
 #: layout) instead of a dataset folder.
 SYNTHETIC_SOURCE = "synthetic"
-#: Styles of the synthetic garments (fashionnet.data.synthetic).
-SYNTHETIC_STYLES = ("upright", "robotic", "held")
+#: The styles one picture is drawn in (fashionnet.data.synthetic).
+DRAWN_STYLES = ("upright", "robotic", "held")
+#: The style of a dataset that mixes the drawn styles: picture i in DRAWN_STYLES[i % 3].
+MIXED_STYLE = "mix"
+#: Styles of a synthetic dataset (fashionnet.data.synthetic.generate, `fashionnet synth`).
+SYNTHETIC_STYLES = (*DRAWN_STYLES, MIXED_STYLE)
 
 #: Where a run computes: CUDA when available, else the CPU; or forced.
 DEVICES = ("auto", "cpu", "cuda")

@@ -11,7 +11,8 @@ paper's in-lab images: any orientation, crumpled by a smooth random displacement
 module, cluttered background, grey robot arms with grippers holding the garment at shoulders
 or waist; landmarks covered by an arm get visibility code 1, landmarks outside the frame 2)
 and "held" (4:3 robot-lab scenes of garments draped by a cloth simulation and held by two
-white robot arms; see ``fashionnet.data.held``).
+white robot arms; see ``fashionnet.data.held``). A "mix" dataset draws picture i in
+``DRAWN_STYLES[i % 3]`` (upright, robotic, held in turn).
 Garment geometry lives in a canonical frame (garment height 1, centred at 0, +x = the
 wearer's left, i.e. the image right for a front view, as in DeepFashion and the in-lab set).
 Same seed => same files: image i is drawn from ``np.random.default_rng([seed, i])``.
@@ -28,6 +29,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from fashionnet.vocab import DRAWN_STYLES, MIXED_STYLE
 from fashionnet.vocab import SYNTHETIC_STYLES as STYLES
 
 from . import deepfashion as df
@@ -231,8 +233,8 @@ def draw_garment(rng: np.random.Generator, name: str, size: int = 256, style: st
     attribute names). codes are DeepFashion visibility codes (0 visible, 1 occluded,
     2 cut off); slots the clothes type lacks hold code 2 and are not written. The "held"
     style draws (S, round(4 S / 3), 3) scenes (``fashionnet.data.held.draw_held``)."""
-    if style not in STYLES:
-        raise ValueError(f"style must be one of {STYLES}, got {style!r}")
+    if style not in DRAWN_STYLES:
+        raise ValueError(f"style must be one of {DRAWN_STYLES}, got {style!r}")
     if size < 32:
         raise ValueError(f"size must be >= 32 px, got {size!r}")
     if style == "held":
@@ -329,6 +331,13 @@ def attribute_vector(names: set[str]) -> np.ndarray:
     return vector
 
 
+def picture_styles(style: str, n: int) -> list[str]:
+    """The drawn style of each of the ``n`` pictures of a ``style`` dataset."""
+    if style == MIXED_STYLE:
+        return [DRAWN_STYLES[i % len(DRAWN_STYLES)] for i in range(n)]
+    return [style] * n
+
+
 def _list_file(path: Path, header: str, rows: list[str]) -> None:
     path.write_text(f"{len(rows)}\n{header}\n" + "".join(r + "\n" for r in rows), "utf-8")
 
@@ -366,19 +375,20 @@ def generate(
     status[order[n_train : n_train + n_val]] = "val"
     status[order[n_train + n_val :]] = "test"
     rows: dict[str, list[str]] = {k: [] for k in ("cat", "bbox", "lm", "attr", "part")}
-    variation = 1 if style == "upright" else 3
+    styles = picture_styles(style, n)
     names = [CATEGORIES[i % len(CATEGORIES)] for i in range(n)]
-    series = held.HeldSeries(seed, size, names, list(status)) if style == "held" else None
+    series = held.HeldSeries(seed, size, names, list(status)) if "held" in styles else None
     pictures = range(n)
     if series is not None:  # minutes for a training set: show progress (on a terminal)
-        pictures = tqdm(pictures, desc="held garments", unit="img", disable=None)
+        pictures = tqdm(pictures, desc=f"{style} garments", unit="img", disable=None)
     for i in pictures:
         name = names[i]
-        if series is not None:
+        variation = 1 if styles[i] == "upright" else 3
+        if styles[i] == "held":
             image, landmarks, codes, bbox, attributes = series.draw(i)
         else:
             image, landmarks, codes, bbox, attributes = draw_garment(
-                np.random.default_rng([seed, i]), name, size, style
+                np.random.default_rng([seed, i]), name, size, styles[i]
             )
         image_name = f"img/Synthetic_{name}/img_{i:08d}.jpg"
         path = out / df.IMG / image_name
@@ -417,7 +427,7 @@ def ensure_synthetic(
     """Root of a synthetic dataset in ``cache_dir``, generated once (temp dir, then rename)."""
     cache_dir = Path(cache_dir)
     version = f"{CACHE_VERSION}"
-    if style == "held":
+    if style in ("held", MIXED_STYLE):
         version += f".{held.VERSION}"
     root = cache_dir / f"synthetic-v{version}-{style}-n{n}-seed{seed}-{size}px"
     if (root / df.PARTITION).is_file():
