@@ -21,6 +21,7 @@ writes files.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import math
 import sys
@@ -40,7 +41,10 @@ from fashionnet import distributed as dist
 from fashionnet import figures as figs
 from fashionnet import rundir
 from fashionnet.atomic import remove_stale_temps
-from fashionnet.evaluate import run_evaluation, write_report
+from fashionnet.baselines import STATE_KEY as LAYOUT_KEY
+from fashionnet.baselines import MeanLayout
+from fashionnet.estimate import TrainingEstimate, seconds_per_call
+from fashionnet.evaluate import run_evaluation, with_mean_layout, write_report
 from fashionnet.inputs import (
     data_format,
     evaluation_set,
@@ -203,6 +207,7 @@ class Trainer:
             train_cfg.heatmap_sigma,
             train_cfg.seed,
         )
+        self.layout = MeanLayout.from_records(self.train_set.base.records)
         self.val_set = evaluation_set(open_split(root, fmt, "val"), size)
         self.data_root, self.data_fmt = root, fmt
         pin = self.device.type == "cuda"
@@ -281,22 +286,7 @@ class Trainer:
             self.progress,
         )
         for index, batch in enumerate(batches):
-            batch = to_device(batch, self.device, self.precision)
-            with self.precision.autocast(self.device):
-                outputs = net(batch["image"])
-            losses, counts = self.criterion.terms(outputs, batch, used)
-            sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
-            reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
-            host = reduced.double().cpu()  # the same on every rank: all stop together
-            self._check_finite(host[: len(TERMS)], stage, epoch, f"batch {index + 1}")
-            global_counts = reduced[len(TERMS) :]
-            scale = self.ctx.world_size / global_counts.clamp(min=1)
-            loss = (sums * scale).sum()
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            totals += host
+            totals += self._step(net, optimizer, scaler, batch, used, stage, epoch, index)
         weights = [p.detach().float().abs().max() for p in self.model.parameters()]
         self._check_finite(torch.stack(weights).cpu(), stage, epoch, "its last step", "weights")
         sums, counts = totals[: len(TERMS)], totals[len(TERMS) :]
@@ -322,6 +312,69 @@ class Trainer:
             "any) holds the last finite epoch"
         )
 
+    def _step(self, net, optimizer, scaler, batch, used, stage, epoch, index) -> torch.Tensor:
+        """One optimisation step on ``batch`` (the ``index``-th of its epoch); returns the
+        global loss sums and counts. TrainingDiverged before the update when a loss sum is
+        not finite."""
+        batch = to_device(batch, self.device, self.precision)
+        with self.precision.autocast(self.device):
+            outputs = net(batch["image"])
+        losses, counts = self.criterion.terms(outputs, batch, used)
+        sums = losses * counts.clamp(min=1)  # the local loss sums (0 for unused terms)
+        reduced = dist.all_reduce_sum(torch.cat([sums.detach().float(), counts]))
+        host = reduced.double().cpu()  # the same on every rank: all stop together
+        self._check_finite(host[: len(TERMS)], stage, epoch, f"batch {index + 1}")
+        global_counts = reduced[len(TERMS) :]
+        scale = self.ctx.world_size / global_counts.clamp(min=1)
+        loss = (sums * scale).sum()
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        return host
+
+    def estimate(self, steps: int) -> TrainingEstimate:
+        """Time ``steps`` training steps of each stage that has epochs and ``steps``
+        evaluation batches (fashionnet.estimate), then put back the weights, BatchNorm
+        statistics and RNG streams as they were."""
+        train_cfg = self.config.train
+        saved = copy.deepcopy(self.model.state_dict())
+        rng = ckpt.capture_rng()
+        step_seconds = {}
+        try:
+            for stage in STAGES:
+                if not self._epochs(stage):
+                    continue
+                net, optimizer, _, scaler = self._stage_setup(stage)
+                set_train_mode(self.model, stage, train_cfg.attributes)
+                used = trained_terms(stage, train_cfg.attributes)
+                self.train_loader.set_epoch(self._epoch_seed_index(stage, 0))
+
+                def train_step(batch, net=net, optimizer=optimizer, scaler=scaler, used=used,
+                               stage=stage):  # fmt: skip
+                    self._step(net, optimizer, scaler, batch, used, stage, 0, 0)
+
+                step_seconds[stage] = seconds_per_call(train_step, self.train_loader, steps)
+
+            def evaluate(batch) -> None:
+                batch = to_device(batch, self.device, self.precision)
+                with self.precision.autocast(self.device):
+                    self.model.predict(batch["image"])
+
+            eval_seconds = seconds_per_call(evaluate, self.val_loader, steps)
+        finally:
+            self.model.load_state_dict(saved)
+            ckpt.restore_rng(rng)
+        test_images = len(open_split(self.data_root, self.data_fmt, "test"))
+        return TrainingEstimate(
+            step_seconds=step_seconds,
+            eval_seconds=eval_seconds,
+            batches=len(self.train_loader),
+            val_batches=len(self.val_loader),
+            test_batches=math.ceil(test_images / train_cfg.val_batch_size),
+            epochs={stage: self._epochs(stage) for stage in STAGES},
+        )
+
     def _validate(self) -> dict[str, Any]:
         return run_evaluation(
             self.model, self.val_loader, self.device, precision=self.precision, gather=True
@@ -342,6 +395,7 @@ class Trainer:
             "rng": rng,
             "history": self.history,
             "world_size": self.ctx.world_size,
+            LAYOUT_KEY: self.layout.to_state(),
         }
 
     def _restore_rng(self) -> None:
@@ -425,7 +479,7 @@ def _cpu_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def _best_state(state: dict[str, Any], val: dict[str, Any] | None) -> dict[str, Any]:
-    keys = ("model_hparams", "model", "config", "stage", "epoch")
+    keys = ("model_hparams", "model", "config", "stage", "epoch", LAYOUT_KEY)
     best = {k: state[k] for k in keys}
     best["val"] = None if val is None else json.loads(json.dumps(_plain_metrics(val)))
     return best
@@ -566,6 +620,9 @@ def _run(config, run_dir, ctx, state, resume, progress, log, figures) -> TrainRe
                 f"run folder {run_dir}  data {trainer.data_root} ({trainer.data_fmt})  "
                 f"device {ctx.device}  processes {ctx.world_size}"
             )
+    steps = config.train.estimate_steps
+    if steps and not resume:
+        log(trainer.estimate(steps).describe(config.train.budget_minutes))
     dist.barrier()
     trainer.run()
     return _finish(trainer, figures)
@@ -588,8 +645,10 @@ def _finish(trainer: Trainer, figures: bool) -> TrainResult:
         num_workers=config.train.workers,
         pin_memory=ctx.device.type == "cuda",
     )
-    metrics = run_evaluation(
-        trainer.model, loader, ctx.device, precision=trainer.precision, gather=True
+    options = {"precision": trainer.precision, "gather": True}
+    metrics = run_evaluation(trainer.model, loader, ctx.device, **options)
+    metrics = with_mean_layout(
+        metrics, trainer.layout, config.model.input_size, loader, ctx.device, **options
     )
     written: list[Path] = []
     report = ""
