@@ -69,8 +69,72 @@ pub fn needs_prefilter(scale: [f64; 2]) -> bool {
     scale[0] > ANTIALIAS_SHRINK || scale[1] > ANTIALIAS_SHRINK
 }
 
+/// The [`bounding_box`] of every run of [`BOX_RUN`] pixels of every row of `sources`
+/// (`out_width` per row) that has a non-NaN source, in order (also built for AVX2, picked at
+/// run time: minima and maxima are exact, so every version finds the same boxes).
+#[multiversion(targets("x86_64+avx2"))]
+fn run_boxes(sources: &[[f64; 2]], out_width: usize) -> Vec<[f64; 4]> {
+    let mut boxes: Vec<[f64; 4]> = Vec::with_capacity(sources.len() / BOX_RUN + 1);
+    for row in sources.chunks(out_width) {
+        for run in row.chunks(BOX_RUN) {
+            let b = bounding_box(run);
+            if b[0] <= b[1] && b[2] <= b[3] {
+                boxes.push(b);
+            }
+        }
+    }
+    boxes
+}
+
+/// Per reduced row (of `rows`, `columns` per row), the reduced columns `[start, end)` that the
+/// taps of sources inside `boxes` read once mapped by `to` ([`Plan::to_reduced`]); `(0, 0)`
+/// for rows no tap reads (also built for AVX2, picked at run time: integer minima and maxima).
+#[multiversion(targets("x86_64+avx2"))]
+fn mark_spans(
+    boxes: &[[f64; 4]],
+    to: &[f64; 6],
+    columns: usize,
+    rows: usize,
+) -> Vec<(usize, usize)> {
+    // u32 bounds (reduced sides stay below MAX_PIXELS) so that a row range updates in lanes.
+    let mut starts = vec![u32::MAX; rows];
+    let mut ends = vec![0u32; rows];
+    let (last_column, last_row) = ((columns - 1) as f64, (rows - 1) as f64);
+    for b in boxes {
+        // The map to reduced coordinates is increasing per axis, so the box of the mapped
+        // sources is the mapped box; its taps reach one pixel beyond.
+        let lo = apply_affine(to, [b[0], b[2]]);
+        let hi = apply_affine(to, [b[1], b[3]]);
+        // floor without a libm call (baseline x86-64 has no rounding instruction); the
+        // truncation saturates, so the clamp handles any value.
+        let index = |v: f64, last: f64| {
+            let t = v as i64 as f64;
+            (if t > v { t - 1.0 } else { t }).clamp(0.0, last) as usize
+        };
+        let first = index(lo[0], last_column) as u32;
+        let end = index(hi[0] + 1.0, last_column) as u32 + 1;
+        let band = index(lo[1], last_row)..index(hi[1] + 1.0, last_row) + 1;
+        starts[band.clone()]
+            .iter_mut()
+            .for_each(|s| *s = (*s).min(first));
+        ends[band].iter_mut().for_each(|e| *e = (*e).max(end));
+    }
+    starts
+        .iter()
+        .zip(&ends)
+        .map(|(&s, &e)| {
+            if s >= e {
+                (0, 0)
+            } else {
+                (s as usize, e as usize)
+            }
+        })
+        .collect()
+}
+
 /// `[x_min, x_max, y_min, y_max]` of the non-NaN coordinates of `points` (infinities when
 /// none), in lanes over the flat coordinates so that it vectorises.
+#[inline(always)]
 fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
     const LANES: usize = 8;
     let flat = points.as_flattened();
@@ -78,10 +142,11 @@ fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
     let mut hi = [f64::NEG_INFINITY; LANES];
     let chunks = flat.chunks_exact(LANES);
     let rest = chunks.remainder();
-    // Comparisons with NaN are false: NaN never enters.
+    // f64::min / max ignore NaN: NaN never enters (of +-0 either may stay, which no later
+    // floor or comparison tells apart).
     let take = |v: f64, l: &mut f64, h: &mut f64| {
-        *l = if v < *l { v } else { *l };
-        *h = if v > *h { v } else { *h };
+        *l = l.min(v);
+        *h = h.max(v);
     };
     for chunk in chunks {
         let chunk: &[f64; LANES] = chunk.try_into().expect("exact chunk");
@@ -115,15 +180,7 @@ impl Plan {
         in_shape: (usize, usize),
         border: Border,
     ) -> Option<Self> {
-        let mut boxes: Vec<[f64; 4]> = Vec::with_capacity(sources.len() / BOX_RUN + 1);
-        for row in sources.chunks(out_width) {
-            for run in row.chunks(BOX_RUN) {
-                let b = bounding_box(run);
-                if b[0] <= b[1] && b[2] <= b[3] {
-                    boxes.push(b);
-                }
-            }
-        }
+        let boxes = run_boxes(sources, out_width);
         let bounds = boxes.iter().fold(
             [
                 f64::INFINITY,
@@ -175,33 +232,7 @@ impl Plan {
             plan.spans = vec![(0, columns); rows];
             return Some(plan);
         }
-        plan.spans = vec![(usize::MAX, 0); rows];
-        let to = plan.to_reduced();
-        let (last_column, last_row) = ((columns - 1) as f64, (rows - 1) as f64);
-        for b in &boxes {
-            // The map to reduced coordinates is increasing per axis, so the box of the mapped
-            // sources is the mapped box; its taps reach one pixel beyond.
-            let lo = apply_affine(&to, [b[0], b[2]]);
-            let hi = apply_affine(&to, [b[1], b[3]]);
-            // floor without a libm call (baseline x86-64 has no rounding instruction); the
-            // truncation saturates, so the clamp handles any value.
-            let index = |v: f64, last: f64| {
-                let t = v as i64 as f64;
-                (if t > v { t - 1.0 } else { t }).clamp(0.0, last) as usize
-            };
-            let (first, end) = (
-                index(lo[0], last_column),
-                index(hi[0] + 1.0, last_column) + 1,
-            );
-            for span in &mut plan.spans[index(lo[1], last_row)..=index(hi[1] + 1.0, last_row)] {
-                *span = (span.0.min(first), span.1.max(end));
-            }
-        }
-        for span in &mut plan.spans {
-            if span.0 >= span.1 {
-                *span = (0, 0);
-            }
-        }
+        plan.spans = mark_spans(&boxes, &plan.to_reduced(), columns, rows);
         Some(plan)
     }
 
@@ -292,6 +323,7 @@ impl Plan {
         let work_ns = (rows * ky * span * c) as f64 * NS_PER_VALUE;
         let scratch = || Scratch {
             sums: vec![A::Sum::default(); span * c],
+            windows: vec![A::Sum::default(); span * c],
             blocks: vec![A::Sum::default(); columns * c],
         };
         executor.for_each_row_with(out, columns * c, work_ns, scratch, |s, r, reduced| {
@@ -367,9 +399,11 @@ struct Rows<'a, A: Sums> {
     divisor: Divisor,
 }
 
-/// A worker's buffers: the column sums of the region's row of blocks and the block sums.
+/// A worker's buffers: the column sums of the region's row of blocks, their sums over
+/// windows of `kx` pixels and the block sums.
 struct Scratch<S> {
     sums: Vec<S>,
+    windows: Vec<S>,
     blocks: Vec<S>,
 }
 
@@ -449,46 +483,46 @@ fn reduce_row<A: Sums>(
         }
     }
     let blocks = &mut scratch.blocks[..(end - start) * c];
-    sum_blocks(sums, kx, c, blocks);
+    sum_blocks(sums, kx, c, &mut scratch.windows, blocks);
     for (value, &total) in reduced[start * c..end * c].iter_mut().zip(blocks.iter()) {
         *value = A::mean(total, &job.divisor);
     }
 }
 
 /// `out[j c + ch] = sum over m < k of sums[(j k + m) c + ch]`: the sums of `k` consecutive
-/// pixels of `c` channels (fixed sizes for the common cases, so that they vectorise).
+/// pixels of `c` channels, added in that order. The window sums
+/// `windows[i] = sums[i] + sums[i + c] + ... + sums[i + (k - 1) c]` run over contiguous
+/// memory (so they vectorise), then every `k`-th pixel of them is picked.
 #[inline(always)]
-fn sum_blocks<S: BoxSum>(sums: &[S], k: usize, c: usize, out: &mut [S]) {
-    fn fixed<S: BoxSum, const C: usize, const K: usize>(sums: &[S], out: &mut [S]) {
-        for (o, block) in out.chunks_exact_mut(C).zip(sums.chunks_exact(C * K)) {
-            for ch in 0..C {
-                let mut total = block[ch];
-                for m in 1..K {
-                    total += block[m * C + ch];
-                }
-                o[ch] = total;
-            }
+fn sum_blocks<S: BoxSum>(sums: &[S], k: usize, c: usize, windows: &mut [S], out: &mut [S]) {
+    let blocks = out.len() / c;
+    if blocks == 0 {
+        return;
+    }
+    let len = (blocks - 1) * k * c + c;
+    let windows = &mut windows[..len];
+    windows.copy_from_slice(&sums[..len]);
+    for m in 1..k {
+        for (w, &v) in windows.iter_mut().zip(&sums[m * c..m * c + len]) {
+            *w += v;
         }
     }
-    match (c, k) {
-        (1, 2) => fixed::<S, 1, 2>(sums, out),
-        (1, 3) => fixed::<S, 1, 3>(sums, out),
-        (1, 4) => fixed::<S, 1, 4>(sums, out),
-        (3, 2) => fixed::<S, 3, 2>(sums, out),
-        (3, 3) => fixed::<S, 3, 3>(sums, out),
-        (3, 4) => fixed::<S, 3, 4>(sums, out),
-        (4, 2) => fixed::<S, 4, 2>(sums, out),
-        (4, 3) => fixed::<S, 4, 3>(sums, out),
-        (4, 4) => fixed::<S, 4, 4>(sums, out),
+    fn pick<S: Copy, const C: usize>(windows: &[S], stride: usize, out: &mut [S]) {
+        for (j, o) in out.chunks_exact_mut(C).enumerate() {
+            let block: &[S; C] = windows[j * stride..j * stride + C]
+                .try_into()
+                .expect("C values");
+            o.copy_from_slice(block);
+        }
+    }
+    let stride = k * c;
+    match c {
+        1 => pick::<S, 1>(windows, stride, out),
+        3 => pick::<S, 3>(windows, stride, out),
+        4 => pick::<S, 4>(windows, stride, out),
         _ => {
-            for (o, block) in out.chunks_exact_mut(c).zip(sums.chunks_exact(c * k)) {
-                for (ch, o) in o.iter_mut().enumerate() {
-                    let mut total = S::default();
-                    for m in 0..k {
-                        total += block[m * c + ch];
-                    }
-                    *o = total;
-                }
+            for (j, o) in out.chunks_exact_mut(c).enumerate() {
+                o.copy_from_slice(&windows[j * stride..j * stride + c]);
             }
         }
     }
