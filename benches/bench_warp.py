@@ -1,14 +1,15 @@
 """Benchmark of elastic warping: elasticwarp (Rust) vs the scipy reference and other libraries.
 
-    python benches/bench_warp.py [--quick]
+    python benches/bench_warp.py [--quick] [--only SECTION ...]
 
 Prints Markdown tables: the machine; the median time per image (single thread everywhere) of
 field sampling + image warp + 8 landmarks at three sizes, with the speed ratio against the
-scipy reference; how far the paper's pixel recovery lands from the exact sub-pixel one; how
-4 Python threads scale (the Rust calls release the GIL); a whole augmentation chain (rotate +
-crop + resize + elastic of 960x720 to 224 with landmarks) as one Warp vs today's two-step path
-and other libraries; warp_batch vs the per-sample loop; the default thread count vs one
-thread. Not a test: nothing is asserted.
+scipy reference; one 224 px warp against a bare cv2.remap with precomputed fixed-point maps
+and a memcpy of the same bytes; how far the paper's pixel recovery lands from the exact
+sub-pixel one; how 4 Python threads scale (the Rust calls release the GIL); a whole
+augmentation chain (rotate + crop + resize + elastic of 960x720 to 224 with landmarks) as one
+Warp vs today's two-step path and other libraries; warp_batch vs the per-sample loop; the
+default thread count vs one thread. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -271,6 +272,54 @@ def _timed(call) -> float:
     return time.perf_counter() - start
 
 
+def single_warp_rows(repeats: int) -> list[str]:
+    """One warp of 224x224x3 uint8 + 8 landmarks (paper parameters) against cv2.remap of the
+    same image with precomputed CV_16SC2 fixed-point maps, and a copy of the same bytes (the
+    floor), interleaved in the same minutes; one thread everywhere."""
+    try:
+        import cv2
+    except ImportError:
+        return ["opencv not installed"]
+    side = 224
+    image, landmarks = make_inputs(side, side)
+    field = ew.ElasticField.sample(side, side, n_points=N_POINTS, alpha=ALPHA, sigma=SIGMA, seed=0)
+    columns, rows = np.meshgrid(
+        np.arange(side, dtype=np.float32), np.arange(side, dtype=np.float32)
+    )
+    maps = cv2.convertMaps(columns + field.dx, rows + field.dy, cv2.CV_16SC2)
+    out = np.empty_like(image)
+    calls = {
+        "elasticwarp.warp (field + image + 8 landmarks)": elasticwarp_call(
+            image, landmarks, "exact"
+        ),
+        "elasticwarp.warp, image only (field + image)": lambda seed: ew.warp(
+            image, n_points=N_POINTS, alpha=ALPHA, sigma=SIGMA, seed=seed
+        ),
+        "ElasticField.warp_image (image only, field given)": lambda seed: field.warp_image(image),
+        "cv2.remap INTER_LINEAR, precomputed CV_16SC2 maps": lambda seed: cv2.remap(
+            image, *maps, cv2.INTER_LINEAR, dst=out
+        ),
+        "memcpy of the same bytes (floor)": lambda seed: np.copyto(out, image),
+    }
+    walls, cpus = {}, {}
+    for _ in range(2):  # interleaved, so that load changes hit every call alike
+        for name, call in calls.items():
+            wall, cpu, _ = cpu_and_wall(call, repeats)
+            walls[name] = min(walls.get(name, math.inf), wall)
+            cpus[name] = min(cpus.get(name, math.inf), cpu)
+    remap_s = cpus["cv2.remap INTER_LINEAR, precomputed CV_16SC2 maps"]
+    rows_out = [
+        f"| call ({side}x{side}x{CHANNELS} uint8, 1 thread) | median ms (wall) "
+        "| median CPU ms | CPU speed vs cv2.remap |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for name, cpu in cpus.items():
+        rows_out.append(
+            f"| {name} | {walls[name] * 1e3:.4f} | {cpu * 1e3:.4f} | {remap_s / cpu:.2f}x |"
+        )
+    return rows_out
+
+
 # ---------------------------------------------------------------------------------- chain
 
 #: The chain benchmark: a 960x720 camera frame, the garment box of the first in-lab photograph,
@@ -484,10 +533,19 @@ def thread_rows(repeats: int, default_threads: int) -> list[str]:
     return rows
 
 
+#: The sections main() prints (--only picks some).
+SECTIONS = ("sizes", "single", "landmarks", "scaling", "chain", "batch", "threads")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="few repeats and fields")
+    parser.add_argument(
+        "--only", choices=SECTIONS, action="append",
+        help="print only this section (repeatable; default: all)",
+    )  # fmt: skip
     args = parser.parse_args()
+    show = set(args.only or SECTIONS)
     repeats, n_fields = (3, 20) if args.quick else (9, 200)
 
     default_threads = ew.get_num_threads()
@@ -510,13 +568,35 @@ def main() -> None:
     print(f"- single thread everywhere; alpha={ALPHA}, sigma={SIGMA}, n_points={N_POINTS}, "
           f"{N_LANDMARKS} landmarks; median of {repeats} runs of >= {MIN_RUN_S} s (a new "
           "field per call) after a warm-up")  # fmt: skip
-    print("\n## Time per image (field + image warp + landmarks)\n")
-    timing_table(repeats)
-    print(f"\n{OTHER_LIBRARIES_NOTE}")
-    print("\n## Paper method vs exact method (landmarks visible in both)\n")
-    print("\n".join(landmark_error_table(n_fields)))
-    print("\n## Python threads (GIL released during the Rust calls)\n")
-    print("\n".join(scaling_rows(max(repeats // 3, 1))))
+    if "sizes" in show:
+        print("\n## Time per image (field + image warp + landmarks)\n")
+        timing_table(repeats)
+        print(f"\n{OTHER_LIBRARIES_NOTE}")
+    if "single" in show:
+        print("\n## One warp against a bare cv2.remap\n")
+        print("\n".join(single_warp_rows(repeats)))
+    if "landmarks" in show:
+        print("\n## Paper method vs exact method (landmarks visible in both)\n")
+        print("\n".join(landmark_error_table(n_fields)))
+    if "scaling" in show:
+        print("\n## Python threads (GIL released during the Rust calls)\n")
+        print("\n".join(scaling_rows(max(repeats // 3, 1))))
+    if "chain" in show:
+        chain_section(repeats)
+    if "batch" in show:
+        print("\n## warp_batch vs the per-sample loop\n")
+        print("\n".join(batch_rows(max(repeats // 3, 2))))
+    if "threads" in show:
+        print("\n## Default thread count vs one thread (elasticwarp.warp, 8 landmarks)\n")
+        print("\n".join(thread_rows(max(repeats // 3, 2), default_threads)))
+        print(
+            f"\nBelow {ew.MIN_PARALLEL_NS / 1e6:g} ms of estimated single-thread work a kernel "
+            "runs in the calling thread (elasticwarp.MIN_PARALLEL_NS): small images never pay "
+            "the pool's hand-off."
+        )
+
+
+def chain_section(repeats: int) -> None:
     print(
         f"\n## One resampling for a whole chain: {CHAIN_FRAME[1]}x{CHAIN_FRAME[0]}x{CHANNELS} "
         f"uint8 -> {CHAIN_OUT}x{CHAIN_OUT}, rotate + crop + resize + elastic, "
@@ -532,15 +612,6 @@ def main() -> None:
         "~3 ms); (c) and (d) warp with their own dense random fields (see the note above). "
         "CPU time is the process's (less sensitive to other load than wall time on a shared "
         "machine)."
-    )
-    print("\n## warp_batch vs the per-sample loop\n")
-    print("\n".join(batch_rows(max(repeats // 3, 2))))
-    print("\n## Default thread count vs one thread (elasticwarp.warp, 8 landmarks)\n")
-    print("\n".join(thread_rows(max(repeats // 3, 2), default_threads)))
-    print(
-        f"\nBelow {ew.MIN_PARALLEL_NS / 1e6:g} ms of estimated single-thread work a kernel runs "
-        "in the calling thread (elasticwarp.MIN_PARALLEL_NS): small images never pay the "
-        "pool's hand-off."
     )
 
 
