@@ -22,6 +22,8 @@ import elasticwarp
 GRID_ROWS, GRID_COLS = 2, 3
 #: Side of the built-in garment picture, px.
 GARMENT_SIZE = 320
+#: Largest accepted input picture, pixels (the figure holds six tiles of its size).
+MAX_DEMO_PIXELS = 2**25
 #: Colours (BGR, as opencv draws them).
 BACKGROUND_BGR = (225, 225, 225)
 GARMENT_BGR = (160, 110, 40)
@@ -84,6 +86,16 @@ def parse_landmarks(entries, source: str) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"{source}: entry {k} must be [x, y] or null, got {entry!r}")
         points[k] = entry
     return points, np.all(np.isfinite(points), axis=1)
+
+
+def check_inside(landmarks: np.ndarray, shape: tuple[int, int], source: str) -> None:
+    """ValueError naming the first given landmark outside the image [0, W-1] x [0, H-1]."""
+    height, width = shape
+    for k, (x, y) in enumerate(landmarks):
+        if np.isfinite(x) and not (0 <= x <= width - 1 and 0 <= y <= height - 1):
+            raise ValueError(
+                f"{source}: entry {k} ({x:.6g}, {y:.6g}) lies outside the {width} x {height} image"
+            )
 
 
 def mark(cv2, image: np.ndarray, landmarks: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -153,19 +165,31 @@ def _load_inputs(parser: argparse.ArgumentParser, args, cv2):
         return draw_tee(cv2)
     if not args.image.is_file():
         parser.error(f"--image: no such file {str(args.image)!r}")
-    image = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
+    try:
+        image = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
+    except (cv2.error, MemoryError) as exc:  # e.g. a header over opencv's pixel limit
+        reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        parser.error(f"--image: cannot decode {str(args.image)!r}: {reason}")
     if image is None:
         parser.error(f"--image: cannot decode {str(args.image)!r} as a picture")
+    height, width = image.shape[:2]
+    if height * width > MAX_DEMO_PIXELS:
+        parser.error(
+            f"--image: {str(args.image)!r} has {width} x {height} pixels, over the demo's limit "
+            f"of {MAX_DEMO_PIXELS}"
+        )
     if args.landmarks is None:
         return image, np.zeros((0, 2)), np.zeros(0, bool)
     if not args.landmarks.is_file():
         parser.error(f"--landmarks: no such file {str(args.landmarks)!r}")
     try:
         entries = json.loads(args.landmarks.read_text())
-        landmarks, visible = parse_landmarks(entries, f"--landmarks {str(args.landmarks)!r}")
+        source = f"--landmarks {str(args.landmarks)!r}"
+        landmarks, visible = parse_landmarks(entries, source)
+        check_inside(landmarks, image.shape[:2], source)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         parser.error(f"--landmarks: {str(args.landmarks)!r} is not valid JSON ({exc})")
-    except ValueError as exc:
+    except (ValueError, OverflowError) as exc:
         parser.error(str(exc))
     return image, landmarks, visible
 

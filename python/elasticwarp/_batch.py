@@ -17,6 +17,7 @@ from ._field import (
     MAX_POINTS,
     ElasticField,
     WarpResult,
+    check_work,
 )
 
 
@@ -87,6 +88,8 @@ def warp_batch(
         marks[b] = check.points(marks[b], f"landmarks[{b}]", finite=False)
         flags[b] = check.visibility(flags[b], len(marks[b]), f"visible[{b}]")
     n_points = check.integer(n_points, "n_points", 0, MAX_POINTS)
+    for image in images:
+        check_work(n_points, image.shape[0], image.shape[1])
     alpha = check.non_negative(alpha, "alpha")
     sigma = check.positive(sigma, "sigma")
     border = check.choice(border, "border", check.BORDERS)

@@ -81,6 +81,8 @@ class Chain:
 
 ANTIALIAS_SHRINK: float
 MIN_PARALLEL_NS: float
+MAX_IMPULSE_WORK: int
+MAX_CENTER_DISTANCE: float
 
 def warp_batch(
     images: list[np.ndarray],

@@ -17,6 +17,9 @@ DEFAULT_N_CANDIDATES = 200
 DEFAULT_MAX_RESIDUAL = 1.0
 #: Largest accepted impulse count.
 MAX_POINTS = 2**20
+#: Largest accepted work of one field: impulses x pixels (about 2 s of one core; the
+#: evaluation cannot be interrupted, so it is bounded).
+MAX_IMPULSE_WORK: int = _core.MAX_IMPULSE_WORK
 
 
 def peak_displacement(alpha: float, sigma: float) -> float:
@@ -27,7 +30,25 @@ def peak_displacement(alpha: float, sigma: float) -> float:
     """
     alpha = check.non_negative(alpha, "alpha")
     sigma = check.positive(sigma, "sigma")
-    return alpha * alpha / (2.0 * math.pi * sigma * sigma)
+    ratio = alpha / sigma  # squared after the division: no overflow of alpha² or sigma²
+    peak = ratio * ratio / (2.0 * math.pi) if math.isfinite(ratio) else math.inf
+    if not math.isfinite(peak):
+        raise ValueError(
+            f"alpha/sigma: alpha={check.compact(alpha)}, sigma={check.compact(sigma)} give a "
+            "peak displacement beyond float64"
+        )
+    return peak
+
+
+def check_work(n_points: int, height: int, width: int, name: str = "n_points") -> None:
+    """ValueError naming ``name`` when n_points impulses on height x width pixels exceed
+    :data:`MAX_IMPULSE_WORK`."""
+    work = n_points * height * width
+    if work > MAX_IMPULSE_WORK:
+        raise ValueError(
+            f"{name}: {n_points} impulses on {height} x {width} pixels are {check.compact(work)} "
+            f"impulse-pixel terms, over the limit MAX_IMPULSE_WORK = {MAX_IMPULSE_WORK}"
+        )
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -81,12 +102,13 @@ class ElasticField:
         normalised Gaussian g of ``sigma`` px. Same seed ⇒ bit-identical field everywhere;
         ``seed=None`` draws a fresh one from OS entropy (kept in :attr:`seed`).
         """
-        height = check.integer(height, "height", 1)
-        width = check.integer(width, "width", 1)
+        height = check.side(height, "height")
+        width = check.side(width, "width")
         n_points = check.integer(n_points, "n_points", 0, MAX_POINTS)
         alpha = check.non_negative(alpha, "alpha")
         sigma = check.positive(sigma, "sigma")
         seed = check.seed(seed)
+        check_work(n_points, height, width)
         core = _core.Field.sample(height, width, n_points, alpha, sigma, seed)
         return cls(core, alpha=alpha, sigma=sigma, seed=seed)
 
@@ -103,8 +125,8 @@ class ElasticField:
     ) -> ElasticField:
         """The field of given impulses: ``points`` (n, 2) positions (x, y) in pixels (any real
         position), ``values`` (n, 2) as (u, v)."""
-        height = check.integer(height, "height", 1)
-        width = check.integer(width, "width", 1)
+        height = check.side(height, "height")
+        width = check.side(width, "width")
         points = check.points(points, "points", finite=True)
         values = check.points(values, "values", finite=True)
         if len(values) != len(points):
@@ -113,6 +135,7 @@ class ElasticField:
             )
         if len(points) > MAX_POINTS:
             raise ValueError(f"points: at most {MAX_POINTS} impulses, got {len(points)}")
+        check_work(len(points), height, width, "points")
         alpha = check.non_negative(alpha, "alpha")
         sigma = check.positive(sigma, "sigma")
         core = _core.Field.from_impulses(height, width, points, values, alpha, sigma)
@@ -243,6 +266,8 @@ class ElasticField:
 
 def _rebuild(dx, dy, points, values, alpha, sigma, seed) -> ElasticField:
     """Unpickling: impulse fields are re-evaluated (bit-identical), others copied."""
+    if seed is not None:
+        seed = check.integer(seed, "seed", 0, check.MAX_SEED)
     if alpha is not None and sigma is not None:
         height, width = dx.shape
         field = ElasticField.from_impulses(height, width, points, values, alpha=alpha, sigma=sigma)

@@ -44,9 +44,7 @@ def rotate(
     image = check.image(image)
     angle_deg = check.real(angle_deg, "angle_deg")
     if center is not None:
-        if isinstance(center, (str, bytes)) or np.ndim(center) != 1 or len(center) != 2:
-            raise ValueError(f"center must be a pair (x, y), got {center!r}")
-        center = (check.real(center[0], "center"), check.real(center[1], "center"))
+        center = check.pair(center, "center")
     if not isinstance(expand, (bool, np.bool_)):
         raise TypeError(f"expand must be a bool, got {expand!r}")
     border = check.choice(border, "border", check.BORDERS)
@@ -55,14 +53,7 @@ def rotate(
     if landmarks is not None:
         landmarks = check.points(landmarks, "landmarks", finite=False)
     if bbox is not None:
-        array = np.asarray(bbox)
-        if array.dtype.kind not in "iuf":
-            raise TypeError(f"bbox must hold real numbers, got dtype {array.dtype}")
-        if array.shape != (4,) or not np.isfinite(array).all():
-            raise ValueError(
-                f"bbox must be 4 finite numbers (x1, y1, x2, y2), got {array.tolist()!r}"
-            )
-        bbox = np.ascontiguousarray(array, dtype=np.float64)
+        bbox = check.bbox(bbox)
     out, moved, box, matrix = _core.rotate_image(
         image, landmarks, bbox, angle_deg, center, bool(expand), border, fill
     )

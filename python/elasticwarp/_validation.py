@@ -16,6 +16,15 @@ INTERPOLATIONS = ("bilinear", "nearest")
 SEED_BITS = 63
 MAX_SEED = 2**64 - 1
 MAX_CANDIDATES = 2**24
+#: Largest accepted image side (pixels); images also have at most MAX_PIXELS pixels.
+MAX_SIDE = 2**31
+
+
+def compact(value: float | int) -> str:
+    """A number for a message: ints up to 16 digits as they are, others like %g (``1e+300``)."""
+    if isinstance(value, int) and abs(value) < 10**16:
+        return str(value)
+    return f"{value:.6g}"
 
 
 def _describe(value: object) -> str:
@@ -59,7 +68,7 @@ def positive(value: object, name: str) -> float:
     """A finite real number > 0."""
     result = real(value, name)
     if result <= 0:
-        raise ValueError(f"{name} must be > 0, got {result}")
+        raise ValueError(f"{name} must be > 0, got {compact(result)}")
     return result
 
 
@@ -67,7 +76,7 @@ def non_negative(value: object, name: str) -> float:
     """A finite real number >= 0."""
     result = real(value, name)
     if result < 0:
-        raise ValueError(f"{name} must be >= 0, got {result}")
+        raise ValueError(f"{name} must be >= 0, got {compact(result)}")
     return result
 
 
@@ -79,8 +88,13 @@ def integer(value: object, name: str, minimum: int, maximum: int | None = None) 
     result = int(value)
     if result < minimum or (maximum is not None and result > maximum):
         bounds = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
-        raise ValueError(f"{name} must be {bounds}, got {result}")
+        raise ValueError(f"{name} must be {bounds}, got {compact(result)}")
     return result
+
+
+def side(value: object, name: str) -> int:
+    """An image side: an int in [1, MAX_SIDE]."""
+    return integer(value, name, 1, MAX_SIDE)
 
 
 def choice(value: object, name: str, allowed: Sequence[str]) -> str:
@@ -189,14 +203,32 @@ def shape(value: object, name: str) -> tuple[int, int]:
         value = value.tolist()
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
         raise TypeError(f"{name} must be a pair (height, width) of ints, got {_describe(value)}")
-    return (integer(value[0], f"{name}[0]", 1), integer(value[1], f"{name}[1]", 1))
+    return (side(value[0], f"{name}[0]"), side(value[1], f"{name}[1]"))
 
 
 def pair(value: object, name: str) -> tuple[float, float]:
     """A pair (x, y) of finite reals."""
-    if isinstance(value, (str, bytes)) or np.ndim(value) != 1 or len(value) != 2:
+    if isinstance(value, (str, bytes)) or _ndim(value) != 1 or len(value) != 2:
         raise ValueError(f"{name} must be a pair (x, y), got {_describe(value)}")
     return (real(value[0], name), real(value[1], name))
+
+
+def _ndim(value: object) -> int:
+    """np.ndim, with -1 for a ragged nested sequence."""
+    try:
+        return np.ndim(value)
+    except ValueError:
+        return -1
+
+
+def bbox(value: object, name: str = "bbox") -> np.ndarray:
+    """4 finite real numbers (x1, y1, x2, y2) as float64."""
+    array = _real_array(value, name)
+    if array.shape != (4,) or not np.isfinite(array).all():
+        raise ValueError(
+            f"{name} must be 4 finite numbers (x1, y1, x2, y2), got {_describe(value)}"
+        )
+    return np.ascontiguousarray(array, dtype=np.float64)
 
 
 def matrix(value: object, name: str = "matrix") -> np.ndarray:

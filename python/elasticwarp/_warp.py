@@ -42,8 +42,8 @@ class Warp:
 
     def __init__(self, height: int, width: int) -> None:
         """The identity on a ``height`` x ``width`` input."""
-        height = check.integer(height, "height", 1)
-        width = check.integer(width, "width", 1)
+        height = check.side(height, "height")
+        width = check.side(width, "width")
         object.__setattr__(self, "_core", _core.Chain(height, width))
         object.__setattr__(self, "_stages", ())
 
@@ -86,16 +86,16 @@ class Warp:
         current canvas; parts outside it are filled by the border mode of ``apply_image``."""
         x = check.real(x, "x")
         y = check.real(y, "y")
-        width = check.integer(width, "width", 1)
-        height = check.integer(height, "height", 1)
+        width = check.side(width, "width")
+        height = check.side(height, "height")
         core = self._core.crop(x, y, width, height)
         return self._then(core, ("crop", x, y, width, height))
 
     def resize(self, height: int, width: int) -> Warp:
         """Appends a resize to ``height`` x ``width`` with cv2.resize's pixel-centre convention:
         x_out = (x_in + 0.5) * W_out / W_in - 0.5 (same in y)."""
-        height = check.integer(height, "height", 1)
-        width = check.integer(width, "width", 1)
+        height = check.side(height, "height")
+        width = check.side(width, "width")
         core = self._core.resize(height, width)
         return self._then(core, ("resize", height, width))
 

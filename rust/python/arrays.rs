@@ -2,6 +2,7 @@
 
 use std::borrow::Cow;
 
+use elasticwarp_core::error::{try_collect, try_with_capacity};
 use elasticwarp_core::{Executor, Image, Result, Sample};
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{
@@ -71,15 +72,23 @@ pub fn image_dims(shape: &[usize]) -> (usize, usize, usize) {
     (shape[0], shape[1], shape.get(2).copied().unwrap_or(1))
 }
 
-/// The array's values in row-major order, borrowed when C-contiguous, copied otherwise.
+/// The array's values in row-major order, borrowed when C-contiguous, copied otherwise
+/// (MemoryError when the copy cannot be allocated).
 pub fn contiguous<'a, T: Element + Copy, D: numpy::ndarray::Dimension>(
     array: &'a numpy::PyReadonlyArray<'_, T, D>,
-) -> Cow<'a, [T]> {
+) -> PyResult<Cow<'a, [T]>> {
     // `as_slice` also accepts Fortran order, whose memory order is not row-major.
     match array.as_slice() {
-        Ok(slice) if array.is_c_contiguous() => Cow::Borrowed(slice),
-        _ => Cow::Owned(array.as_array().iter().copied().collect()),
+        Ok(slice) if array.is_c_contiguous() => Ok(Cow::Borrowed(slice)),
+        _ => Ok(Cow::Owned(
+            try_collect(array.as_array().iter().copied(), "contiguous copy").map_err(to_py)?,
+        )),
     }
+}
+
+/// A copy of a 1-D bool array (MemoryError when it cannot be allocated).
+pub fn flags(array: &numpy::PyReadonlyArray1<'_, bool>) -> PyResult<Vec<bool>> {
+    try_collect(array.as_array().iter().copied(), "visibility").map_err(to_py)
 }
 
 /// A new numpy array of `shape` owning `data`.
@@ -95,7 +104,8 @@ pub fn new_array<'py, T: Element>(
 
 /// A new (n, 2) float64 array of `rows`.
 pub fn array2<'py>(py: Python<'py>, rows: &[[f64; 2]]) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+    let mut flat = try_with_capacity(rows.len().saturating_mul(2), "points").map_err(to_py)?;
+    flat.extend(rows.iter().flatten());
     let array = numpy::ndarray::Array2::from_shape_vec((rows.len(), 2), flat)
         .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))?;
     Ok(array.into_pyarray(py))
@@ -110,7 +120,7 @@ pub fn rows2(name: &str, array: &numpy::PyReadonlyArray2<'_, f64>) -> PyResult<V
             view.shape()
         )));
     }
-    Ok(view.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+    try_collect(view.rows().into_iter().map(|r| [r[0], r[1]]), "points").map_err(to_py)
 }
 
 /// Marker for the dtypes with a kernel.
@@ -128,7 +138,7 @@ pub fn image_kernel<'py, T: Pixel>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let shape = array.shape().to_vec();
     let (h, w, c) = image_dims(&shape);
-    let data = contiguous(&array);
+    let data = contiguous(&array)?;
     let data: &[T] = &data;
     let executor = Executor::configured().map_err(to_py)?;
     let out = detached(py, || kernel(Image::new(data, h, w, c)?, &executor))?;

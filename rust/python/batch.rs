@@ -3,6 +3,7 @@
 
 use std::borrow::Cow;
 
+use elasticwarp_core::error::try_filled;
 use elasticwarp_core::landmarks::{recover_landmarks, Recovered};
 use elasticwarp_core::remap::warp_image;
 use elasticwarp_core::rng::sample_impulses;
@@ -14,7 +15,9 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{array2, contiguous, extract_image, image_dims, new_array, rows2, AnyImage};
+use crate::arrays::{
+    array2, contiguous, extract_image, flags, image_dims, new_array, rows2, AnyImage,
+};
 use crate::errors::{detached, to_py};
 use crate::field::PyField;
 
@@ -179,19 +182,19 @@ pub fn warp_batch<'py>(
     for (b, array) in arrays.iter().enumerate() {
         let shape = images[b].cast::<PyUntypedArray>()?.shape().to_vec();
         let pixels = match array {
-            AnyImage::U8(a) => Pixels::U8(contiguous(a)),
-            AnyImage::U16(a) => Pixels::U16(contiguous(a)),
-            AnyImage::F32(a) => Pixels::F32(contiguous(a)),
-            AnyImage::F64(a) => Pixels::F64(contiguous(a)),
+            AnyImage::U8(a) => Pixels::U8(contiguous(a)?),
+            AnyImage::U16(a) => Pixels::U16(contiguous(a)?),
+            AnyImage::F32(a) => Pixels::F32(contiguous(a)?),
+            AnyImage::F64(a) => Pixels::F64(contiguous(a)?),
         };
         let marks = match &landmarks[b] {
             Some(m) => Some(rows2(&format!("landmarks[{b}]"), m)?),
             None => None,
         };
         let k = marks.as_ref().map_or(0, Vec::len);
-        let flags: Vec<bool> = match &visible[b] {
-            Some(v) => v.as_array().iter().copied().collect(),
-            None => vec![true; k],
+        let shown: Vec<bool> = match &visible[b] {
+            Some(v) => flags(v)?,
+            None => try_filled(k, true, "visibility").map_err(to_py)?,
         };
         let (h, w, _) = image_dims(&shape);
         work_ns += (h * w) as f64 * NS_PER_PIXEL + k as f64 * NS_PER_LANDMARK;
@@ -199,7 +202,7 @@ pub fn warp_batch<'py>(
             pixels,
             shape,
             landmarks: marks,
-            visible: flags,
+            visible: shown,
             seed: seeds[b],
             fill: fills[b].clone(),
         });

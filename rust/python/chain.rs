@@ -2,12 +2,15 @@
 //! point, box and source-map evaluation.
 
 use elasticwarp_core::chain::Chain;
+use elasticwarp_core::error::{try_collect, try_filled};
 use elasticwarp_core::{Border, Interpolation, Method};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{array2, extract_image, image_kernel, new_array, rows2, AnyImage, Pixel};
+use crate::arrays::{
+    array2, extract_image, flags, image_kernel, new_array, rows2, AnyImage, Pixel,
+};
 use crate::errors::{detached, to_py};
 use crate::field::{PyField, Recovered};
 
@@ -128,17 +131,17 @@ impl PyChain {
         let method = Method::parse(method, n_candidates).map_err(to_py)?;
         let points = rows2("points", &points)?;
         let visible: Vec<bool> = match visible {
-            Some(flags) => flags.as_array().iter().copied().collect(),
-            None => vec![true; points.len()],
+            Some(given) => flags(&given)?,
+            None => try_filled(points.len(), true, "visibility").map_err(to_py)?,
         };
         let executor = elasticwarp_core::Executor::configured().map_err(to_py)?;
         let chain = &self.chain;
         let moved = detached(py, || {
             chain.apply_points(&points, &visible, method, max_residual, &executor)
         })?;
-        let coordinates: Vec<[f64; 2]> = moved.iter().map(|m| m.0).collect();
-        let flags: Vec<bool> = moved.iter().map(|m| m.1).collect();
-        Ok((array2(py, &coordinates)?, flags.into_pyarray(py)))
+        let coordinates = try_collect(moved.iter().map(|m| m.0), "points").map_err(to_py)?;
+        let shown = try_collect(moved.iter().map(|m| m.1), "visibility").map_err(to_py)?;
+        Ok((array2(py, &coordinates)?, shown.into_pyarray(py)))
     }
 
     /// Output boxes (N, 4) float64 (NaN where invalid) and validity (N,) of input boxes (N, 4).
@@ -154,19 +157,18 @@ impl PyChain {
                 view.shape()
             )));
         }
-        let rows: Vec<[f64; 4]> = view
-            .rows()
-            .into_iter()
-            .map(|r| [r[0], r[1], r[2], r[3]])
-            .collect();
+        let rows = try_collect(
+            view.rows().into_iter().map(|r| [r[0], r[1], r[2], r[3]]),
+            "boxes",
+        )
+        .map_err(to_py)?;
         let executor = elasticwarp_core::Executor::configured().map_err(to_py)?;
         let chain = &self.chain;
         let images = detached(py, || chain.apply_boxes(&rows, &executor))?;
-        let flat: Vec<f64> = images
-            .iter()
-            .flat_map(|b| b.unwrap_or([f64::NAN; 4]))
-            .collect();
-        let valid: Vec<bool> = images.iter().map(Option::is_some).collect();
+        let flat = try_collect(images.iter().map(|b| b.unwrap_or([f64::NAN; 4])), "boxes")
+            .map_err(to_py)?
+            .into_flattened();
+        let valid = try_collect(images.iter().map(Option::is_some), "boxes").map_err(to_py)?;
         let array = numpy::ndarray::Array2::from_shape_vec((rows.len(), 4), flat)
             .map_err(|e| PyValueError::new_err(format!("internal shape error: {e}")))?;
         Ok((array.into_pyarray(py), valid.into_pyarray(py)))
@@ -178,7 +180,6 @@ impl PyChain {
         let chain = &self.chain;
         let sources = detached(py, || chain.source_map(&executor))?;
         let (h, w) = chain.shape();
-        let flat: Vec<f64> = sources.into_iter().flatten().collect();
-        new_array(py, &[h, w, 2], flat)
+        new_array(py, &[h, w, 2], sources.into_flattened())
     }
 }

@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use elasticwarp_core::error::{try_collect, try_filled};
 use elasticwarp_core::landmarks::recover_landmarks;
 use elasticwarp_core::remap::warp_image;
 use elasticwarp_core::rng::sample_impulses;
@@ -14,7 +15,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::arrays::{
-    array2, contiguous, extract_image, image_kernel, new_array, rows2, AnyImage, Pixel,
+    array2, contiguous, extract_image, flags, image_kernel, new_array, rows2, AnyImage, Pixel,
 };
 use crate::errors::{detached, to_py};
 
@@ -34,8 +35,9 @@ pub struct PyField {
 fn plane<'py>(
     py: Python<'py>,
     field: &DisplacementField,
-    values: Vec<f32>,
+    axis: usize,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let values = field.plane(axis).map_err(to_py)?;
     new_array(py, &[field.height(), field.width()], values)
 }
 
@@ -113,13 +115,9 @@ impl PyField {
                 "dx and dy must have the same shape, got {sx:?} and {sy:?}"
             )));
         }
-        let field = DisplacementField::from_arrays(
-            sx[0],
-            sx[1],
-            contiguous(&dx).into_owned(),
-            contiguous(&dy).into_owned(),
-        )
-        .map_err(to_py)?;
+        let field =
+            DisplacementField::from_arrays(sx[0], sx[1], &contiguous(&dx)?, &contiguous(&dy)?)
+                .map_err(to_py)?;
         Ok(PyField {
             field: Arc::new(field),
             impulses: Impulses::default(),
@@ -147,12 +145,12 @@ impl PyField {
 
     /// A new (H, W) float32 copy of dx.
     fn dx<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        plane(py, &self.field, self.field.plane(0))
+        plane(py, &self.field, 0)
     }
 
     /// A new (H, W) float32 copy of dy.
     fn dy<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        plane(py, &self.field, self.field.plane(1))
+        plane(py, &self.field, 1)
     }
 
     /// Impulse positions (n, 2) float64 as (x, y); (0, 2) for a field from arrays.
@@ -197,16 +195,17 @@ impl PyField {
         let method = Method::parse(method, n_candidates).map_err(to_py)?;
         let marks = rows2("landmarks", &landmarks)?;
         let visible: Vec<bool> = match visible {
-            Some(flags) => flags.as_array().iter().copied().collect(),
-            None => vec![true; marks.len()],
+            Some(given) => flags(&given)?,
+            None => try_filled(marks.len(), true, "visibility").map_err(to_py)?,
         };
         let executor = Executor::configured().map_err(to_py)?;
         let field = &self.field;
         let recovered = detached(py, || {
             recover_landmarks(field, &marks, &visible, method, max_residual, &executor)
         })?;
-        let points: Vec<[f64; 2]> = recovered.iter().map(|r| r.point).collect();
-        let flags: Vec<bool> = recovered.iter().map(|r| r.visible).collect();
-        Ok((array2(py, &points)?, flags.into_pyarray(py)))
+        let points = try_collect(recovered.iter().map(|r| r.point), "landmarks").map_err(to_py)?;
+        let shown =
+            try_collect(recovered.iter().map(|r| r.visible), "visibility").map_err(to_py)?;
+        Ok((array2(py, &points)?, shown.into_pyarray(py)))
     }
 }

@@ -21,6 +21,14 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         elasticwarp_core::chain::antialias::ANTIALIAS_SHRINK,
     )?;
     m.add(
+        "MAX_IMPULSE_WORK",
+        elasticwarp_core::field::MAX_IMPULSE_WORK,
+    )?;
+    m.add(
+        "MAX_CENTER_DISTANCE",
+        elasticwarp_core::rotate::MAX_CENTER_DISTANCE,
+    )?;
+    m.add(
         "MIN_PARALLEL_NS",
         elasticwarp_core::parallel::MIN_PARALLEL_NS,
     )?;

@@ -1,6 +1,6 @@
 //! `_core.rotate`: rotation of an image with landmarks and bbox.
 
-use elasticwarp_core::{rotate, Border, Rotation};
+use elasticwarp_core::{rotate, Border, Error, Rotation};
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn,
     PyUntypedArrayMethods,
@@ -66,12 +66,20 @@ pub fn rotate_image<'py>(
             }
         }
     };
-    let center = match (center, bbox) {
-        (Some((x, y)), _) => [x, y],
-        (None, Some([x1, y1, x2, y2])) => [(x1 + x2) / 2.0, (y1 + y2) / 2.0],
-        (None, None) => [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0],
+    // The centre of the bbox is computed without overflow (x1 / 2 + x2 / 2).
+    let (center, from_bbox) = match (center, bbox) {
+        (Some((x, y)), _) => ([x, y], false),
+        (None, Some([x1, y1, x2, y2])) => ([x1 / 2.0 + x2 / 2.0, y1 / 2.0 + y2 / 2.0], true),
+        (None, None) => ([(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0], false),
     };
-    let rotation = Rotation::new(h, w, angle_deg, center, expand).map_err(to_py)?;
+    let rotation = Rotation::new(h, w, angle_deg, center, expand).map_err(|error| match error {
+        // The user gave no centre: the bbox's is the one out of range.
+        Error::InvalidArgument {
+            argument: "center",
+            reason,
+        } if from_bbox => to_py(Error::invalid("bbox", format!("its centre {reason}"))),
+        other => to_py(other),
+    })?;
     let out = match typed {
         AnyImage::U8(a) => rotate_typed(py, a, &rotation, border, &fill)?,
         AnyImage::U16(a) => rotate_typed(py, a, &rotation, border, &fill)?,

@@ -5,11 +5,14 @@ use std::f64::consts::PI;
 
 use multiversion::multiversion;
 
-use crate::error::{try_filled, Error, Result};
+use crate::error::{compact, try_collect, try_filled, Error, Result};
 use crate::parallel::Executor;
 
 /// Largest accepted number of impulses.
 pub const MAX_IMPULSES: usize = 1 << 20;
+/// Largest accepted work of one field, in impulse-pixel terms (impulses x pixels; about two
+/// seconds of one core): the evaluation cannot be interrupted, so it is bounded instead.
+pub const MAX_IMPULSE_WORK: u64 = 1 << 32;
 /// Columns of a row whose sums stay in registers while every impulse is added.
 const REGISTER_COLUMNS: usize = 16;
 /// Pixels scanned side by side when checking a field.
@@ -135,6 +138,38 @@ fn scan_lanes(d: &[[f32; 2]]) -> ([bool; SCAN_LANES], [[f32; 2]; SCAN_LANES]) {
     (finite, max)
 }
 
+/// The error of a field whose displacements overflow float32: blamed on `values` when the
+/// field of unit values is representable (alpha / (2 pi sigma^2) is finite and within float32),
+/// on alpha/sigma otherwise.
+fn overflow(impulses: &Impulses, alpha: f64, sigma: f64) -> Error {
+    let unit = alpha / (2.0 * PI * sigma * sigma);
+    let largest = impulses
+        .values
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    if unit.is_finite() && unit * impulses.values.len() as f64 <= f32::MAX as f64 {
+        Error::invalid(
+            "values",
+            format!(
+                "values up to {} with alpha={}, sigma={} give displacements beyond float32",
+                compact(largest),
+                compact(alpha),
+                compact(sigma)
+            ),
+        )
+    } else {
+        Error::invalid(
+            "alpha/sigma",
+            format!(
+                "alpha={}, sigma={} give displacements beyond float32",
+                compact(alpha),
+                compact(sigma)
+            ),
+        )
+    }
+}
+
 impl DisplacementField {
     /// Evaluates `alpha * sum_i (u_i, v_i) g(p - s_i)` at every pixel, with
     /// `g(d) = exp(-|d|^2 / (2 sigma^2)) / (2 pi sigma^2)`; impulses are not reflected at the
@@ -151,13 +186,13 @@ impl DisplacementField {
         if !alpha.is_finite() || alpha < 0.0 {
             return Err(Error::invalid(
                 "alpha",
-                format!("must be finite and >= 0, got {alpha}"),
+                format!("must be finite and >= 0, got {}", compact(alpha)),
             ));
         }
         if !sigma.is_finite() || sigma <= 0.0 {
             return Err(Error::invalid(
                 "sigma",
-                format!("must be finite and > 0, got {sigma}"),
+                format!("must be finite and > 0, got {}", compact(sigma)),
             ));
         }
         let n = impulses.points.len();
@@ -171,6 +206,16 @@ impl DisplacementField {
             return Err(Error::invalid(
                 "points",
                 format!("at most {MAX_IMPULSES} impulses, got {n}"),
+            ));
+        }
+        let work = (n as u64).saturating_mul(pixels as u64);
+        if work > MAX_IMPULSE_WORK {
+            return Err(Error::invalid(
+                "points",
+                format!(
+                    "{n} impulses on {height} x {width} pixels are {work} impulse-pixel terms, \
+                     over the limit of {MAX_IMPULSE_WORK}"
+                ),
             ));
         }
         let finite = |rows: &[[f64; 2]]| rows.iter().flatten().all(|v| v.is_finite());
@@ -207,12 +252,7 @@ impl DisplacementField {
                 .collect();
             evaluate_row(&weights, &columns, width, row);
         });
-        Self::from_interleaved(height, width, d).map_err(|_| {
-            Error::invalid(
-                "alpha/sigma",
-                format!("alpha={alpha}, sigma={sigma} give displacements beyond float32"),
-            )
-        })
+        Self::from_interleaved(height, width, d).map_err(|_| overflow(impulses, alpha, sigma))
     }
 
     /// Checks that every displacement is finite and records the per-axis bound.
@@ -242,9 +282,9 @@ impl DisplacementField {
     }
 
     /// Wraps user-supplied row-major planes (all values must be finite).
-    pub fn from_arrays(height: usize, width: usize, dx: Vec<f32>, dy: Vec<f32>) -> Result<Self> {
+    pub fn from_arrays(height: usize, width: usize, dx: &[f32], dy: &[f32]) -> Result<Self> {
         let pixels = check_size(height, width)?;
-        for (name, a) in [("dx", &dx), ("dy", &dy)] {
+        for (name, a) in [("dx", dx), ("dy", dy)] {
             if a.len() != pixels {
                 return Err(Error::invalid(
                     name,
@@ -252,7 +292,7 @@ impl DisplacementField {
                 ));
             }
         }
-        let d = dx.iter().zip(&dy).map(|(&x, &y)| [x, y]).collect();
+        let d = try_collect(dx.iter().zip(dy).map(|(&x, &y)| [x, y]), "field")?;
         Self::from_interleaved(height, width, d)
     }
 
@@ -269,8 +309,8 @@ impl DisplacementField {
         &self.d
     }
     /// A row-major copy of one component (0: dx, 1: dy).
-    pub fn plane(&self, axis: usize) -> Vec<f32> {
-        self.d.iter().map(|v| v[axis]).collect()
+    pub fn plane(&self, axis: usize) -> Result<Vec<f32>> {
+        try_collect(self.d.iter().map(|v| v[axis]), "field plane")
     }
     /// Per-axis maximum |displacement| `[max |dx|, max |dy|]` in pixels.
     pub fn bound(&self) -> [f64; 2] {
@@ -294,7 +334,7 @@ impl DisplacementField {
 impl DisplacementField {
     /// The uniform shift `(sx, sy)` on an `h x w` grid (for the crate's tests).
     pub(crate) fn uniform(h: usize, w: usize, sx: f32, sy: f32) -> Self {
-        Self::from_arrays(h, w, vec![sx; h * w], vec![sy; h * w]).unwrap()
+        Self::from_arrays(h, w, &vec![sx; h * w], &vec![sy; h * w]).unwrap()
     }
 }
 
@@ -374,7 +414,7 @@ mod tests {
             values: vec![[1e30, 0.0]],
         };
         assert!(DisplacementField::from_impulses(3, 3, &huge, 1e30, 1e-10, e).is_err());
-        assert!(DisplacementField::from_arrays(2, 2, vec![0.0; 3], vec![0.0; 4]).is_err());
-        assert!(DisplacementField::from_arrays(1, 1, vec![f32::NAN], vec![0.0]).is_err());
+        assert!(DisplacementField::from_arrays(2, 2, &[0.0; 3], &[0.0; 4]).is_err());
+        assert!(DisplacementField::from_arrays(1, 1, &[f32::NAN], &[0.0]).is_err());
     }
 }

@@ -75,7 +75,10 @@ pub fn sample_impulses(
     if !alpha.is_finite() || alpha < 0.0 {
         return Err(Error::invalid(
             "alpha",
-            format!("must be finite and >= 0, got {alpha}"),
+            format!(
+                "must be finite and >= 0, got {}",
+                crate::error::compact(alpha)
+            ),
         ));
     }
     let mut rng = PortableRng::new(seed);

@@ -4,7 +4,7 @@
 //! `center`; with `expand` the canvas grows to hold the whole rotated image (pixel centres),
 //! the content centred in it. The forward matrix maps input (x, y, 1) to output (x, y).
 
-use crate::error::{Error, Result};
+use crate::error::{compact, Error, Result};
 use crate::parallel::Executor;
 use crate::remap::{remap, AffineMap, Border, Image, Sample};
 
@@ -12,6 +12,10 @@ use crate::remap::{remap, AffineMap, Border, Image, Sample};
 const EXTENT_TOLERANCE: f64 = 1e-6;
 /// Largest accepted output side, in pixels.
 const MAX_SIDE: f64 = (1u64 << 20) as f64;
+/// Largest accepted distance (pixels, per axis) of the centre from the image: farther centres
+/// only move the content off the canvas, and their translations lose the pixel positions to
+/// rounding (a 1e16 px translation has no sub-pixel digits left in float64).
+pub const MAX_CENTER_DISTANCE: f64 = (1u64 << 20) as f64;
 
 /// The geometry of one rotation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,13 +58,27 @@ impl Rotation {
         if !angle_deg.is_finite() {
             return Err(Error::invalid(
                 "angle_deg",
-                format!("must be finite, got {angle_deg}"),
+                format!("must be finite, got {}", compact(angle_deg)),
             ));
         }
         if !(center[0].is_finite() && center[1].is_finite()) {
             return Err(Error::invalid(
                 "center",
                 format!("must be finite, got {center:?}"),
+            ));
+        }
+        let extents = [(width - 1) as f64, (height - 1) as f64];
+        if (0..2).any(|k| {
+            !(-MAX_CENTER_DISTANCE..=extents[k] + MAX_CENTER_DISTANCE).contains(&center[k])
+        }) {
+            return Err(Error::invalid(
+                "center",
+                format!(
+                    "({}, {}) lies more than {MAX_CENTER_DISTANCE} px outside the {height} x \
+                     {width} (height x width) image",
+                    compact(center[0]),
+                    compact(center[1])
+                ),
             ));
         }
         let (c, s) = cos_sin(angle_deg);
@@ -254,5 +272,11 @@ mod tests {
         assert!(Rotation::new(3, 3, f64::NAN, [0.0, 0.0], true).is_err());
         assert!(Rotation::new(3, 3, 10.0, [f64::INFINITY, 0.0], true).is_err());
         assert!(Rotation::new(0, 3, 10.0, [0.0, 0.0], true).is_err());
+        // At most MAX_CENTER_DISTANCE outside [0, 2] x [0, 2].
+        let edge = MAX_CENTER_DISTANCE;
+        assert!(Rotation::new(3, 3, 10.0, [edge + 2.0, -edge], true).is_ok());
+        assert!(Rotation::new(3, 3, 10.0, [edge + 3.0, 0.0], true).is_err());
+        assert!(Rotation::new(3, 3, 10.0, [0.0, -edge - 1.0], false).is_err());
+        assert!(Rotation::new(3, 3, 10.0, [1e308, 1e308], true).is_err());
     }
 }

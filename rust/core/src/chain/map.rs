@@ -217,7 +217,7 @@ mod tests {
     fn interpolated_displacement_replicates_beyond_the_edge() {
         let dx: Vec<f32> = (0..12).map(|i| i as f32).collect();
         let dy = vec![0.5f32; 12];
-        let field = DisplacementField::from_arrays(3, 4, dx, dy).unwrap();
+        let field = DisplacementField::from_arrays(3, 4, &dx, &dy).unwrap();
         // Grid values dx = 4 y + x.
         let at = |x: f64, y: f64| displace(&field, [x, y]);
         assert_eq!(at(1.0, 2.0), [1.0 + 9.0, 2.5]);
@@ -228,7 +228,7 @@ mod tests {
         assert_eq!(at(10.0, 7.0), [10.0 + 11.0, 7.5]);
         let nan = at(f64::NAN, 1.0);
         assert!(nan[0].is_nan() && nan[1] == 1.0);
-        let line = DisplacementField::from_arrays(1, 1, vec![2.0], vec![-1.0]).unwrap();
+        let line = DisplacementField::from_arrays(1, 1, &[2.0], &[-1.0]).unwrap();
         assert_eq!(displace(&line, [0.3, -4.0]), [2.3, -5.0]);
     }
 

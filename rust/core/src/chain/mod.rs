@@ -20,7 +20,7 @@ pub mod points;
 
 use std::sync::Arc;
 
-use crate::error::{Error, Result};
+use crate::error::{compact, Error, Result};
 use crate::field::{check_size, DisplacementField};
 use crate::parallel::Executor;
 use crate::remap::{remap, remap_nearest, Border, Image, Interpolation, Sample, TableMap};
@@ -109,7 +109,7 @@ pub fn invert_affine(m: &[f64; 6]) -> Result<[f64; 6]> {
     if det == 0.0 || det.abs() <= SINGULAR_DETERMINANT * scale * scale {
         return Err(Error::invalid(
             "matrix",
-            format!("is not invertible (determinant {det:e} of {m:?})"),
+            format!("is not invertible (determinant {} of {m:?})", compact(det)),
         ));
     }
     let (a, b, d, e) = (m[0] / det, m[1] / det, m[3] / det, m[4] / det);
@@ -199,7 +199,7 @@ impl Chain {
         if !(x.is_finite() && y.is_finite()) {
             return Err(Error::invalid(
                 "x/y",
-                format!("must be finite, got ({x}, {y})"),
+                format!("must be finite, got ({}, {})", compact(x), compact(y)),
             ));
         }
         check_size(height, width).map_err(|e| rename(e, "width/height"))?;
@@ -212,8 +212,10 @@ impl Chain {
             return Err(Error::invalid(
                 "crop",
                 format!(
-                    "window x={x}, y={y}, width={width}, height={height} lies outside the \
-                     current {h} x {w} (height x width) canvas"
+                    "window x={}, y={}, width={width}, height={height} lies outside the \
+                     current {h} x {w} (height x width) canvas",
+                    compact(x),
+                    compact(y)
                 ),
             ));
         }

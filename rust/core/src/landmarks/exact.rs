@@ -9,6 +9,7 @@
 
 use multiversion::multiversion;
 
+use crate::error::{try_with_capacity, Result};
 use crate::field::DisplacementField;
 
 /// Residuals at or below this count as exact; exact preimages are ranked by distance to L.
@@ -49,11 +50,11 @@ pub struct TileBounds {
 }
 
 impl TileBounds {
-    pub fn new(field: &DisplacementField) -> Self {
+    pub fn new(field: &DisplacementField) -> Result<Self> {
         let (width, height) = (field.width(), field.height());
         let tiles = |pixels: usize| (pixels - 1).max(1).div_ceil(TILE);
         let (columns, rows) = (tiles(width), tiles(height));
-        let mut boxes = Vec::with_capacity(columns * rows);
+        let mut boxes = try_with_capacity(columns * rows, "tile bounds")?;
         // Per pixel column, the bounds over the corner rows of the current tile row.
         let mut bounds = ColumnBounds::new(width, height);
         let d = field.displacements();
@@ -69,7 +70,7 @@ impl TileBounds {
             }
         }
         debug_assert_eq!(boxes.len(), columns * rows);
-        TileBounds { columns, boxes }
+        Ok(TileBounds { columns, boxes })
     }
 
     /// Whether the target may lie in the images of tile `(tx, ty)`'s cells.
@@ -594,8 +595,8 @@ mod tests {
             let mut shift = || ((rng.next_f64() - 0.5) * 2.0) as f32 * scale;
             let dx: Vec<f32> = (0..h * w).map(|_| shift()).collect();
             let dy: Vec<f32> = (0..h * w).map(|_| shift()).collect();
-            let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
-            let tiles = TileBounds::new(&field);
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let tiles = TileBounds::new(&field).unwrap();
             let tile_rows = tiles.boxes.len() / tiles.columns;
             for (i, b) in tiles.boxes.iter().enumerate() {
                 let (tx, ty) = (i % tiles.columns, i / tiles.columns);
@@ -632,7 +633,7 @@ mod tests {
             let imp = sample_impulses(h, w, 4, 90.0, seed).unwrap();
             let field =
                 DisplacementField::from_impulses(h, w, &imp, 90.0, 6.0, &Executor::Serial).unwrap();
-            let tiles = TileBounds::new(&field);
+            let tiles = TileBounds::new(&field).unwrap();
             let everything = TileBounds {
                 columns: tiles.columns,
                 boxes: vec![
@@ -669,7 +670,7 @@ mod tests {
                     rng.next_f64() * (h - 1) as f64,
                 ];
                 let target = forward(&field, p);
-                let sol = solve(&field, &TileBounds::new(&field), target, 2.0);
+                let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
                 assert!(
                     sol.residual <= 1e-3,
                     "seed {seed}: residual {}",
@@ -684,10 +685,10 @@ mod tests {
 
     #[test]
     fn zero_field_gives_the_target_and_outside_is_far() {
-        let field = DisplacementField::from_arrays(10, 12, vec![0.0; 120], vec![0.0; 120]).unwrap();
-        let sol = solve(&field, &TileBounds::new(&field), [3.25, 7.5], 2.0);
+        let field = DisplacementField::from_arrays(10, 12, &[0.0; 120], &[0.0; 120]).unwrap();
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), [3.25, 7.5], 2.0);
         assert!((sol.point[0] - 3.25).abs() < 1e-9 && (sol.point[1] - 7.5).abs() < 1e-9);
-        let sol = solve(&field, &TileBounds::new(&field), [-5.0, 4.0], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), [-5.0, 4.0], 2.0);
         assert!((sol.residual - 5.0).abs() < 1e-9);
         assert!(sol.point[0] == 0.0 && (sol.point[1] - 4.0).abs() < 1e-9);
     }
@@ -696,7 +697,7 @@ mod tests {
     fn uniform_shift_is_inverted() {
         let (h, w) = (20, 30);
         let field = DisplacementField::uniform(h, w, 2.5, -1.25);
-        let sol = solve(&field, &TileBounds::new(&field), [10.0, 10.0], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), [10.0, 10.0], 2.0);
         assert!((sol.point[0] - 7.5).abs() < 1e-9 && (sol.point[1] - 11.25).abs() < 1e-9);
     }
 
@@ -708,7 +709,7 @@ mod tests {
         let dx: Vec<f32> = (0..h * w)
             .map(|i| (25.0 * ((i % w) as f64 / 6.0).sin()) as f32)
             .collect();
-        let field = DisplacementField::from_arrays(h, w, dx.clone(), vec![0.0; h * w]).unwrap();
+        let field = DisplacementField::from_arrays(h, w, &dx, &vec![0.0; h * w]).unwrap();
         let target = [30.0, 1.0];
         // Crossings of the piecewise-linear P(x) - 30 on row 1, in closed form per cell.
         let p = |x: usize| x as f64 + dx[w + x] as f64 - target[0];
@@ -723,7 +724,7 @@ mod tests {
             .min_by(|a, b| (a - 30.0).abs().total_cmp(&(b - 30.0).abs()))
             .unwrap();
         assert!((nearest - crossings[0]).abs() > 1.0);
-        let sol = solve(&field, &TileBounds::new(&field), target, 2.0);
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
         assert!(sol.residual < 1e-6, "residual {}", sol.residual);
         assert!(
             (sol.point[0] - nearest).abs() < 1e-3,
@@ -741,7 +742,7 @@ mod tests {
         let imp = sample_impulses(38, 3, 2, alpha, 57579640157).unwrap();
         let field =
             DisplacementField::from_impulses(38, 3, &imp, alpha, 2.0, &Executor::Serial).unwrap();
-        let sol = solve(&field, &TileBounds::new(&field), [0.75, 20.5], 2.0);
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), [0.75, 20.5], 2.0);
         assert!(sol.residual < 0.9412, "residual {}", sol.residual);
         assert_eq!(sol.point[0], 2.0);
     }
@@ -751,7 +752,7 @@ mod tests {
         // H - 1 and W - 1 multiples of TILE: the degenerate last cells open no new tile.
         let (h, w) = (TILE * 7 + 1, TILE * 10 + 2);
         let field = DisplacementField::uniform(h, w, 0.0, 0.0);
-        let tiles = TileBounds::new(&field);
+        let tiles = TileBounds::new(&field).unwrap();
         for target in [
             [3.0, (h - 1) as f64],
             [(w - 1) as f64, 5.0],
@@ -765,11 +766,11 @@ mod tests {
 
     #[test]
     fn single_row_and_column_images_work() {
-        let field = DisplacementField::from_arrays(1, 5, vec![1.0; 5], vec![0.0; 5]).unwrap();
-        let sol = solve(&field, &TileBounds::new(&field), [3.5, 0.0], 2.0);
+        let field = DisplacementField::from_arrays(1, 5, &[1.0; 5], &[0.0; 5]).unwrap();
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), [3.5, 0.0], 2.0);
         assert!((sol.point[0] - 2.5).abs() < 1e-9 && sol.residual < 1e-9);
-        let field = DisplacementField::from_arrays(1, 1, vec![0.0], vec![0.0]).unwrap();
-        let sol = solve(&field, &TileBounds::new(&field), [0.5, 0.0], 2.0);
+        let field = DisplacementField::from_arrays(1, 1, &[0.0], &[0.0]).unwrap();
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), [0.5, 0.0], 2.0);
         assert_eq!(sol.point, [0.0, 0.0]);
         assert!((sol.residual - 0.5).abs() < 1e-12);
     }

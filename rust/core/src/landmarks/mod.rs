@@ -6,7 +6,7 @@
 pub mod exact;
 pub mod paper;
 
-use crate::error::{Error, Result};
+use crate::error::{try_collect, Error, Result};
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
 
@@ -91,34 +91,34 @@ pub fn recover_landmarks(
     if let Method::Paper { n_candidates } = method {
         Method::parse("paper", n_candidates)?;
     }
-    let items: Vec<([f64; 2], bool)> = landmarks
-        .iter()
-        .copied()
-        .zip(visible.iter().copied())
-        .collect();
+    let items = try_collect(
+        landmarks.iter().copied().zip(visible.iter().copied()),
+        "landmarks",
+    )?;
     let (w, h) = ((field.width() - 1) as f64, (field.height() - 1) as f64);
-    let tiles = exact::TileBounds::new(field);
+    let tiles = exact::TileBounds::new(field)?;
     let work_ns = items.len() as f64 * NS_PER_LANDMARK;
-    Ok(executor.map(&items, work_ns, |&(target, was_visible)| {
+    let recovered = executor.map(&items, work_ns, |&(target, was_visible)| {
         if !(target[0].is_finite() && target[1].is_finite()) {
-            return Recovered {
+            return Ok(Recovered {
                 point: [f64::NAN, f64::NAN],
                 visible: false,
                 residual: f64::NAN,
-            };
+            });
         }
         let solution = exact::solve(field, &tiles, target, max_residual + SEARCH_MARGIN);
         let point = match method {
             Method::Exact => solution.point,
-            Method::Paper { n_candidates } => paper::recover(field, target, n_candidates),
+            Method::Paper { n_candidates } => paper::recover(field, target, n_candidates)?,
         };
         let inside = (0.0..=w).contains(&point[0]) && (0.0..=h).contains(&point[1]);
-        Recovered {
+        Ok(Recovered {
             point,
             visible: was_visible && inside && solution.residual <= max_residual,
             residual: solution.residual,
-        }
-    }))
+        })
+    });
+    recovered.into_iter().collect()
 }
 
 #[cfg(test)]

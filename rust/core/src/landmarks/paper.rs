@@ -4,6 +4,7 @@ use std::collections::HashSet;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
+use crate::error::{try_collect, try_with_capacity, Error, Result};
 use crate::field::DisplacementField;
 
 /// Extra reach (pixels) of the line pruning, far above any rounding of the keys.
@@ -24,13 +25,18 @@ fn smallest(mut ranked: Vec<(u64, u32)>, n: usize) -> Vec<u32> {
 /// Every pixel of line `c` (a column for x) has a key within `|c - t| +- bound`. The
 /// `ceil(n / line_len)` lines nearest to `t` hold `n` pixels with keys `<= upper`, so lines with
 /// `|c - t| > upper + bound` cannot contribute and are skipped.
-fn axis_candidates(field: &DisplacementField, target: f64, axis: usize, n: usize) -> Vec<u32> {
+fn axis_candidates(
+    field: &DisplacementField,
+    target: f64,
+    axis: usize,
+    n: usize,
+) -> Result<Vec<u32>> {
     let (w, h) = (field.width(), field.height());
     let (lines, line_len) = if axis == 0 { (w, h) } else { (h, w) };
     let d = field.displacements();
     let bound = field.bound()[axis];
     let needed_lines = n.div_ceil(line_len).min(lines);
-    let mut distances: Vec<f64> = (0..lines).map(|c| (c as f64 - target).abs()).collect();
+    let mut distances = try_collect((0..lines).map(|c| (c as f64 - target).abs()), "lines")?;
     let (_, kth, _) = distances.select_nth_unstable_by(needed_lines - 1, f64::total_cmp);
     let reach = *kth + 2.0 * bound + PRUNING_SLACK;
     let last = (lines - 1) as f64;
@@ -45,7 +51,7 @@ fn axis_candidates(field: &DisplacementField, target: f64, axis: usize, n: usize
         (0, lines - 1)
     };
     let key = |c: usize, v: [f32; 2]| (c as f64 + v[axis] as f64 - target).abs().to_bits();
-    let mut ranked = Vec::with_capacity((hi + 1 - lo) * line_len);
+    let mut ranked = try_with_capacity((hi + 1 - lo) * line_len, "paper candidates")?;
     if axis == 0 {
         for y in 0..h {
             for x in lo..=hi {
@@ -61,19 +67,30 @@ fn axis_candidates(field: &DisplacementField, target: f64, axis: usize, n: usize
             }
         }
     }
-    smallest(ranked, n)
+    Ok(smallest(ranked, n))
 }
 
 /// The integer pixel chosen by the paper's algorithm for landmark `target` with
 /// `n_candidates` candidates per axis (clipped to the pixel count; must be >= 1).
-pub fn recover(field: &DisplacementField, target: [f64; 2], n_candidates: usize) -> [f64; 2] {
+pub fn recover(
+    field: &DisplacementField,
+    target: [f64; 2],
+    n_candidates: usize,
+) -> Result<[f64; 2]> {
     let w = field.width();
     let n = n_candidates.clamp(1, w * field.height());
-    let x_set = axis_candidates(field, target[0], 0, n);
-    let y_set = axis_candidates(field, target[1], 1, n);
+    let x_set = axis_candidates(field, target[0], 0, n)?;
+    let y_set = axis_candidates(field, target[1], 1, n)?;
     let pixel = |i: u32| [(i as usize % w) as f64, (i as usize / w) as f64];
 
-    let x_members: HashSet<u32> = x_set.iter().copied().collect();
+    let mut x_members: HashSet<u32> = HashSet::new();
+    x_members
+        .try_reserve(x_set.len())
+        .map_err(|_| Error::Allocation {
+            what: "paper candidate set",
+            bytes: x_set.len().saturating_mul(std::mem::size_of::<u32>()),
+        })?;
+    x_members.extend(x_set.iter().copied());
     let residual2 = |i: u32| {
         let (x, y) = (i as usize % w, i as usize / w);
         let s = field.source(x, y);
@@ -86,9 +103,9 @@ pub fn recover(field: &DisplacementField, target: [f64; 2], n_candidates: usize)
         .map(|i| (residual2(i), i))
         .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     if let Some((_, i)) = common {
-        return pixel(i);
+        return Ok(pixel(i));
     }
-    let y_points: Vec<[f64; 2]> = y_set.iter().map(|&i| pixel(i)).collect();
+    let y_points = try_collect(y_set.iter().map(|&i| pixel(i)), "paper candidates")?;
     let squared = |p: [f64; 2], q: &[f64; 2]| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
     let nearest: Box<dyn Fn([f64; 2]) -> f64> =
         match ImmutableKdTree::<f64, 2>::new_from_slice(&y_points) {
@@ -110,7 +127,7 @@ pub fn recover(field: &DisplacementField, target: [f64; 2], n_candidates: usize)
         .iter()
         .map(|&i| (nearest(pixel(i)), i))
         .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
-        .map_or([0.0, 0.0], |(_, i)| pixel(i))
+        .map_or(Ok([0.0, 0.0]), |(_, i)| Ok(pixel(i)))
 }
 
 #[cfg(test)]
@@ -169,7 +186,7 @@ mod tests {
             (0.0, 6300),
         ] {
             for axis in 0..2 {
-                let mut got = axis_candidates(&field, target, axis, n);
+                let mut got = axis_candidates(&field, target, axis, n).unwrap();
                 let mut want = brute_force(&field, target, axis, n);
                 got.sort();
                 want.sort();
@@ -188,16 +205,16 @@ mod tests {
         let target = [20.0, 5.0];
         dx[planted.1 * w + planted.0] = (target[0] - planted.0 as f64) as f32;
         dy[planted.1 * w + planted.0] = (target[1] - planted.1 as f64) as f32;
-        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
         // With n = 1 only the exact pixels qualify on each axis: (20, 5) on both.
-        assert_eq!(recover(&field, target, 200), [20.0, 5.0]);
+        assert_eq!(recover(&field, target, 200).unwrap(), [20.0, 5.0]);
         // Move the natural preimage away: shift everything except the planted pixel.
         let mut dx = vec![100.0f32; h * w];
         let mut dy = vec![100.0f32; h * w];
         dx[planted.1 * w + planted.0] = (target[0] - planted.0 as f64) as f32;
         dy[planted.1 * w + planted.0] = (target[1] - planted.1 as f64) as f32;
-        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
-        assert_eq!(recover(&field, target, 5), [12.0, 30.0]);
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+        assert_eq!(recover(&field, target, 5).unwrap(), [12.0, 30.0]);
     }
 
     #[test]
@@ -210,10 +227,10 @@ mod tests {
         dx[20 * w + 4] = 6.0;
         dx[20 * w + 5] = 5.0;
         dy[3 * w + 9] = 7.0;
-        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
         // n = 1: X = {A} (tie with B, lower index), Y = {C}.
-        assert_eq!(recover(&field, [10.0, 10.0], 1), [4.0, 20.0]);
+        assert_eq!(recover(&field, [10.0, 10.0], 1).unwrap(), [4.0, 20.0]);
         // n = 2: X = {A, B}, Y = {C, (0, 0)}; |B - C|^2 = 305 < |A - C|^2 = 314.
-        assert_eq!(recover(&field, [10.0, 10.0], 2), [5.0, 20.0]);
+        assert_eq!(recover(&field, [10.0, 10.0], 2).unwrap(), [5.0, 20.0]);
     }
 }

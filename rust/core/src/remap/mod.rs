@@ -784,7 +784,7 @@ mod tests {
         };
         let dx: Vec<f32> = (0..h * w).map(&mut shift).collect();
         let dy: Vec<f32> = (0..h * w).map(|i| shift(i + 5)).collect();
-        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
         let mut image = Image::new(&data, h, w, c).unwrap();
         for border in [Border::Constant, Border::Replicate, Border::Reflect] {
             image.vector = vector_kernel_fits(h, w, data.len());
