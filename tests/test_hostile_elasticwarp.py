@@ -376,3 +376,97 @@ def test_demo_refuses_an_image_over_the_pixel_limit(tmp_path):
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr and "--image" in done.stderr, done.stderr
     assert not (tmp_path / "o.png").exists()
+
+
+# ------------------------------------------------------------------ Warp and warp_batch
+
+
+def warp_resized_case(output: str) -> tuple:
+    chain = elasticwarp.Warp(10, 10).resize(2**15, 2**15)
+    if output == "image":
+        return chain.apply_image(np.zeros((10, 10), np.uint8)).shape
+    return chain.source_map(np.float64).shape
+
+
+def warp_shrink_strided_case() -> tuple:
+    image = _big_image(True)
+    return elasticwarp.Warp(*image.shape).resize(1, 1).apply_image(image).shape
+
+
+def warp_pickle_case(input_shape: object, stages: object) -> str:
+    from elasticwarp._warp import _rebuild as rebuild_warp
+
+    return repr(rebuild_warp(input_shape, stages))
+
+
+@pytest.mark.parametrize("output", ["image", "source_map"])
+def test_warp_output_too_large_for_memory_raises_memory_error(output):
+    outcome = run_isolated(warp_resized_case, output, memory_bytes=512 * MiB)
+    _raised(outcome, ("MemoryError",), "cannot allocate")
+
+
+def test_warp_strided_input_too_large_to_copy_raises_memory_error():
+    memory = 2 * BIG_PIXELS + BIG_PIXELS // 2
+    outcome = run_isolated(warp_shrink_strided_case, memory_bytes=memory, timeout_s=120)
+    _raised(outcome, ("MemoryError",), "contiguous copy")
+
+
+@pytest.mark.parametrize(
+    ("stage", "args", "argument"),
+    [
+        ("affine", (np.eye(2, 3), (2**40, 1)), "out_shape[0]"),
+        ("crop", (0.0, 0.0, 2**40, 1), "width"),
+        ("resize", (2**31, 2**31), "height/width"),
+        ("rotate", (1e308,), None),
+    ],
+)
+def test_warp_stages_with_extreme_sizes(stage, args, argument):
+    outcome = run_isolated(warp_chain_case, stage, *args)
+    if argument is None:  # any finite angle is a rotation
+        assert outcome.status == "returned", outcome.describe()
+        return
+    _compact(_raised(outcome, ("ValueError",), argument))
+
+
+def test_warp_elastic_bounds_the_work():
+    outcome = run_isolated(call_case, "Warp", 512, 512, timeout_s=20)
+    assert outcome.status == "returned", outcome.describe()
+    chain = elasticwarp.Warp(512, 512)
+    with pytest.raises(ValueError, match="n_points"):
+        chain.elastic(n_points=2**18, seed=0)
+
+
+@pytest.mark.parametrize(
+    ("input_shape", "stages", "fragment"),
+    [
+        ((10, 10), (5,), "stage 0"),
+        ((10, 10), (("nope", 1),), "stage 0"),
+        ((10, 10), (("resize", 4, 4), ("elastic", ("sampled", 3))), "stage 1"),
+        ((10, 10), (("crop", 0.0, 0.0),), "stage 0 (crop)"),
+        ((10, 10), (("elastic", ("sampled", 3, 500.0, 40.0, -1)),), "seed"),
+        ((-1, 10), (), "input_shape[0]"),
+        ((10, 10), [("resize", 4, 4)], "stages"),
+    ],
+)
+def test_crafted_warp_pickles_are_refused_by_name(input_shape, stages, fragment):
+    outcome = run_isolated(warp_pickle_case, input_shape, stages)
+    _raised(outcome, ("TypeError", "ValueError"), fragment)
+
+
+@pytest.mark.parametrize(
+    ("name", "args", "kwargs"),
+    [
+        ("warp_batch", ([np.zeros((4, 4), np.uint8)],), {"seeds": [0], "fill": 1e300}),
+        ("warp", (np.zeros((4, 4), np.uint16),), {"fill": 1e300}),
+        ("warp_batch", ([np.zeros((4, 4))],), {"seeds": [2**64]}),
+    ],
+)
+def test_batch_and_warp_messages_are_compact(name, args, kwargs):
+    outcome = run_isolated(call_case, name, *args, **kwargs)
+    _compact(_raised(outcome, ("ValueError",), next(iter(kwargs.keys() - {"seeds"}), "seeds")))
+
+
+def test_warp_apply_image_fill_message_is_compact():
+    with pytest.raises(ValueError, match="fill") as error:
+        elasticwarp.Warp(4, 4).apply_image(np.zeros((4, 4), np.float32), fill=1e300)
+    _compact(str(error.value))

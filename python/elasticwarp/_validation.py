@@ -21,8 +21,8 @@ MAX_SIDE = 2**31
 
 
 def compact(value: float | int) -> str:
-    """A number for a message: ints up to 16 digits as they are, others like %g (``1e+300``)."""
-    if isinstance(value, int) and abs(value) < 10**16:
+    """A number for a message: ints up to 20 digits as they are, others like %g (``1e+300``)."""
+    if isinstance(value, int) and abs(value) < 10**20:
         return str(value)
     return f"{value:.6g}"
 

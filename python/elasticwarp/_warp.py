@@ -264,10 +264,34 @@ class Warp:
         return sources if dtype == np.float64 else sources.astype(np.float32)
 
 
+#: Arguments of each stage in a pickle (an elastic stage holds a field or a seed record).
+_STAGE_ARITY = {"affine": 2, "rotate": 3, "crop": 4, "resize": 2, "elastic": 1}
+
+
+def _stage(stage: object, index: int) -> tuple:
+    """A pickled stage checked for its shape: (kind, *args) with a known kind and arity."""
+    if not isinstance(stage, tuple) or not stage or stage[0] not in _STAGE_ARITY:
+        raise ValueError(f"Warp pickle: stage {index} is not a known stage: {stage!r:.80}")
+    kind, *args = stage
+    if len(args) != _STAGE_ARITY[kind]:
+        raise ValueError(
+            f"Warp pickle: stage {index} ({kind}) has {len(args)} arguments, expected "
+            f"{_STAGE_ARITY[kind]}"
+        )
+    field = args[0] if kind == "elastic" else None
+    if isinstance(field, tuple) and (len(field) != 5 or field[0] != "sampled"):
+        raise ValueError(f"Warp pickle: stage {index} has a malformed field record {field!r:.80}")
+    return stage
+
+
 def _rebuild(input_shape: tuple[int, int], stages: tuple) -> Warp:
-    """Unpickling: replays the stages (sampled fields from their seeds)."""
-    warp = Warp(*input_shape)
-    for kind, *args in stages:
+    """Unpickling: replays the stages (sampled fields from their seeds); every stage is checked
+    as the public method checks it."""
+    if not isinstance(stages, tuple):
+        raise TypeError(f"Warp pickle: stages must be a tuple, got {type(stages).__name__}")
+    warp = Warp(*check.shape(input_shape, "input_shape"))
+    for index, stage in enumerate(stages):
+        kind, *args = _stage(stage, index)
         if kind == "affine":
             matrix, out_shape = args
             warp = warp.affine(np.reshape(matrix, (2, 3)), out_shape)
@@ -285,6 +309,4 @@ def _rebuild(input_shape: tuple[int, int], stages: tuple) -> Warp:
                 warp = warp.elastic(n_points=n_points, alpha=alpha, sigma=sigma, seed=seed)
             else:
                 warp = warp.elastic(field)
-        else:  # pragma: no cover - only pickles of this module reach here
-            raise ValueError(f"unknown Warp stage {kind!r} in a pickle")
     return warp

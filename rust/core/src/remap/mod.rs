@@ -22,7 +22,7 @@ pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
 
 use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
-use crate::error::{try_filled, Error, Result};
+use crate::error::{compact, try_filled, Error, Result};
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
 
@@ -199,9 +199,10 @@ pub fn expand_fill<T: Sample>(fill: &[f64], channels: usize) -> Result<Vec<f64>>
         return Err(Error::invalid(
             "fill",
             format!(
-                "must be finite and within [{}, {}] for this dtype, got {bad}",
-                T::MIN,
-                T::MAX
+                "must be finite and within [{}, {}] for this dtype, got {}",
+                compact(T::MIN),
+                compact(T::MAX),
+                compact(*bad)
             ),
         ));
     }
