@@ -22,7 +22,7 @@ pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
 
 use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
-use crate::error::{try_filled, Error, Result};
+use crate::error::{compact, try_filled, Error, Result};
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
 
@@ -199,9 +199,10 @@ pub fn expand_fill<T: Sample>(fill: &[f64], channels: usize) -> Result<Vec<f64>>
         return Err(Error::invalid(
             "fill",
             format!(
-                "must be finite and within [{}, {}] for this dtype, got {bad}",
-                T::MIN,
-                T::MAX
+                "must be finite and within [{}, {}] for this dtype, got {}",
+                compact(T::MIN),
+                compact(T::MAX),
+                compact(*bad)
             ),
         ));
     }
@@ -784,7 +785,7 @@ mod tests {
         };
         let dx: Vec<f32> = (0..h * w).map(&mut shift).collect();
         let dy: Vec<f32> = (0..h * w).map(|i| shift(i + 5)).collect();
-        let field = DisplacementField::from_arrays(h, w, dx, dy).unwrap();
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
         let mut image = Image::new(&data, h, w, c).unwrap();
         for border in [Border::Constant, Border::Replicate, Border::Reflect] {
             image.vector = vector_kernel_fits(h, w, data.len());
