@@ -31,6 +31,7 @@ import kornia.augmentation as K  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torchvision  # noqa: E402
+from bench_warp import cpu_model  # noqa: E402  (benches/ is the script's folder)
 from torchvision import tv_tensors  # noqa: E402
 from torchvision.transforms import v2  # noqa: E402
 
@@ -62,17 +63,6 @@ NOTES = (
     "(it moves no keypoints). Keypoints: ours by the exact inverse; albumentations' default "
     "'mask' remapping; torchvision's inverse = identity - displacement."
 )
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def median_ms(call, repeats: int) -> tuple[float, int]:
