@@ -19,9 +19,11 @@ from __future__ import annotations
 import multiprocessing
 import os
 import resource
+import struct
 import sys
 import time
 import traceback
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -155,3 +157,15 @@ def run_isolated(
         "raised", error_type=error_type, message=message, attributes=attributes,
         traceback=trace, exitcode=process.exitcode, seconds=seconds,
     )  # fmt: skip
+
+
+def png_header(width: int, height: int) -> bytes:
+    """A PNG whose IHDR declares width x height RGB (with a tiny IDAT)."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        body = kind + data
+        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = zlib.compress(b"\0" * 64)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")

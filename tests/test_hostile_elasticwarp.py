@@ -7,14 +7,12 @@ from __future__ import annotations
 
 import json
 import re
-import struct
 import subprocess
 import sys
-import zlib
 
 import numpy as np
 import pytest
-from hostile import run_isolated
+from hostile import png_header, run_isolated
 
 import elasticwarp
 from elasticwarp._field import MAX_IMPULSE_WORK, _rebuild
@@ -332,18 +330,6 @@ def test_rebuild_keeps_a_valid_seed():
 # ------------------------------------------------------------------ demo CLI
 
 
-def _png_header(width: int, height: int) -> bytes:
-    """A PNG whose IHDR declares width x height RGB (with a tiny IDAT)."""
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        body = kind + data
-        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
-
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    idat = zlib.compress(b"\0" * 64)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
-
-
 def _demo(tmp_path, *args) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "elasticwarp", "demo", "--out", str(tmp_path / "o.png")]
     return subprocess.run([*command, *args], capture_output=True, text=True, timeout=120)
@@ -371,7 +357,7 @@ def test_demo_refuses_landmarks_outside_the_image(tmp_path, small_png, entry):
 def test_demo_refuses_an_image_over_the_pixel_limit(tmp_path):
     pytest.importorskip("cv2")
     path = tmp_path / "big.png"
-    path.write_bytes(_png_header(40000, 30000))
+    path.write_bytes(png_header(40000, 30000))
     done = _demo(tmp_path, "--image", str(path))
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr and "--image" in done.stderr, done.stderr

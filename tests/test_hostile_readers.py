@@ -8,13 +8,12 @@ from __future__ import annotations
 import os
 import pickle
 import struct
-import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from hostile import run_isolated
+from hostile import png_header, run_isolated
 from reader_fixtures import (
     DF_FILES,
     IMAGE_HEIGHT,
@@ -98,18 +97,6 @@ def _rename_image(root: Path, old: str, new: str) -> None:
     for name in DF_FILES:
         path = root / name
         path.write_text(path.read_text().replace(old, new))
-
-
-def _png_header(width: int, height: int) -> bytes:
-    """A PNG whose IHDR declares width x height RGB (with a tiny IDAT)."""
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        body = kind + data
-        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
-
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    idat = zlib.compress(b"\0" * 64)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
 
 def _jpeg_with_size(path: Path, width: int, height: int) -> bytes:
@@ -320,7 +307,7 @@ def test_image_header_declaring_40000_by_30000_is_refused_before_decoding(tmp_pa
     root = write_deepfashion(tmp_path)
     image = root / "Img" / TEE
     if fmt == "png":
-        image.write_bytes(_png_header(40000, 30000))
+        image.write_bytes(png_header(40000, 30000))
     else:
         image.write_bytes(_jpeg_with_size(image, 40000, 30000))
     outcome = _strict_error(image_case, str(image))

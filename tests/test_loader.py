@@ -47,11 +47,14 @@ def _batches(loader, epochs=(0,)):
     return out
 
 
-def _assert_same(a, b):
+EVALUATION_KEYS = ("image", "landmarks", "visible", "bbox")  # no heatmaps in evaluation
+
+
+def _assert_same(a, b, keys=("image", "landmarks", "visible", "heatmaps")):
     assert len(a) == len(b)
     for x, y in zip(a, b, strict=True):
         assert x["path"] == y["path"]
-        for key in ("image", "landmarks", "visible", "heatmaps"):
+        for key in keys:
             torch.testing.assert_close(x[key], y[key], rtol=0, atol=0)
 
 
@@ -140,22 +143,14 @@ def test_evaluation_batches_are_the_same_for_any_worker_count_and_draw_from_a_se
         return _batches(loader)
 
     serial = run(0)
-    _assert_same_images(serial, run(0))
-    _assert_same_images(serial, run(2))
+    _assert_same(serial, run(0), EVALUATION_KEYS)
+    _assert_same(serial, run(2), EVALUATION_KEYS)
 
     def refuse(*args, **kwargs):
         raise AssertionError("numpy's global RNG was drawn from")
 
     for name in ("random", "rand", "randint", "uniform", "normal", "randn", "random_sample"):
         monkeypatch.setattr(np.random, name, refuse)
-    _assert_same_images(serial, run(0))
+    _assert_same(serial, run(0), EVALUATION_KEYS)
     augmented = make_loader(_augment(base), batch_size=4, shuffle=True, seed=3)
     assert len(_batches(augmented)) == N // 4
-
-
-def _assert_same_images(a, b):
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        assert x["path"] == y["path"]
-        for key in ("image", "landmarks", "visible", "bbox"):
-            torch.testing.assert_close(x[key], y[key], rtol=0, atol=0)
