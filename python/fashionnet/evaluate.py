@@ -71,14 +71,38 @@ def run_evaluation(
     gather: bool = False,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """Metrics of ``model`` (a FashionNet) over ``loader``'s batches.
+    """Metrics of ``model`` (a FashionNet, or any object with ``input_size`` and ``predict``)
+    over ``loader``'s batches.
 
     With ``gather`` the per-sample results of all processes are combined first, so every rank
     returns the metrics of the whole (sharded) set.
     """
+    options = {"allowed": allowed, "symmetric": symmetric, "gather": gather}
+    return _score([model], loader, device, precision, progress, **options)[0]
+
+
+def evaluate_with_mean_layout(
+    model, layout, loader, device: torch.device, **options
+) -> dict[str, Any]:
+    """``run_evaluation`` of ``model`` plus the mean-layout baseline at the model's input size,
+    scored in the same pass over ``loader`` with the same options (key ``mean_layout``, with
+    ``n_train``)."""
+    precision, progress = options.pop("precision", None), options.pop("progress", False)
+    predictors = [model, MeanLayoutPredictor(layout, model.input_size)]
+    metrics, baseline = _score(predictors, loader, device, precision, progress, **options)
+    baseline["n_train"] = layout.n_train
+    return {**metrics, BASELINE_KEY: baseline}
+
+
+def _score(
+    predictors, loader, device, precision, progress, *, allowed=None, symmetric=False, gather=False
+) -> list[dict[str, Any]]:
+    """The metrics of each predictor over one pass of ``loader``'s batches."""
     precision = precision or Precision.for_device(device)
-    size = model.input_size
-    accumulator = EvaluationAccumulator(size, size, allowed=allowed, symmetric=symmetric)
+    accumulators = [
+        EvaluationAccumulator(p.input_size, p.input_size, allowed=allowed, symmetric=symmetric)
+        for p in predictors
+    ]
     batches = loader
     if progress:
         from tqdm import tqdm
@@ -86,28 +110,20 @@ def run_evaluation(
         batches = tqdm(loader, total=len(loader), desc="evaluate", leave=False)
     for batch in batches:
         batch = to_device(batch, device, precision)
-        with precision.autocast(device):
-            prediction = model.predict(batch["image"])
-        accumulator.update(
-            prediction["landmarks"],
-            prediction["category_probs"],
-            prediction["attribute_probs"],
-            {k: v for k, v in batch.items() if isinstance(v, torch.Tensor)},
-        )
+        truth = {k: v for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        for predictor, accumulator in zip(predictors, accumulators, strict=True):
+            with precision.autocast(device):
+                prediction = predictor.predict(batch["image"])
+            accumulator.update(
+                prediction["landmarks"],
+                prediction["category_probs"],
+                prediction["attribute_probs"],
+                truth,
+            )
     if gather:
-        accumulator.merge(dist.all_gather_objects(accumulator.state()))
-    return accumulator.compute()
-
-
-def with_mean_layout(
-    metrics: dict[str, Any], layout, input_size: int, loader, device, **options
-) -> dict[str, Any]:
-    """``metrics`` plus the mean-layout baseline at ``input_size`` px scored on the same
-    ``loader`` with the same ``run_evaluation`` options (key ``mean_layout``, with
-    ``n_train``)."""
-    baseline = run_evaluation(MeanLayoutPredictor(layout, input_size), loader, device, **options)
-    baseline["n_train"] = layout.n_train
-    return {**metrics, BASELINE_KEY: baseline}
+        for accumulator in accumulators:
+            accumulator.merge(dist.all_gather_objects(accumulator.state()))
+    return [accumulator.compute() for accumulator in accumulators]
 
 
 def write_report(
@@ -197,9 +213,8 @@ def evaluate_checkpoint(
     )
     allowed = allowed_classes(mask, reader_fmt, samples.records)
     options = {"precision": precision, "allowed": allowed, "symmetric": symmetric}
-    metrics = run_evaluation(model, loader, ctx.device, **options)
     layout = layout_for_checkpoint(state, checkpoint)
-    metrics = with_mean_layout(metrics, layout, model.input_size, loader, ctx.device, **options)
+    metrics = evaluate_with_mean_layout(model, layout, loader, ctx.device, **options)
     kind = "paper" if state["model_hparams"].get("rotation_invariant", True) else "baseline"
     text = write_report(
         metrics, out_dir, label=MODEL_LABELS[kind], source=f"{root} ({reader_fmt}, split {split})"

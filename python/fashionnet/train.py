@@ -44,7 +44,7 @@ from fashionnet.atomic import remove_stale_temps
 from fashionnet.baselines import STATE_KEY as LAYOUT_KEY
 from fashionnet.baselines import MeanLayout
 from fashionnet.estimate import TrainingEstimate, seconds_per_call
-from fashionnet.evaluate import run_evaluation, with_mean_layout, write_report
+from fashionnet.evaluate import evaluate_with_mean_layout, run_evaluation, write_report
 from fashionnet.inputs import (
     data_format,
     evaluation_set,
@@ -646,9 +646,8 @@ def _finish(trainer: Trainer, figures: bool) -> TrainResult:
         pin_memory=ctx.device.type == "cuda",
     )
     options = {"precision": trainer.precision, "gather": True}
-    metrics = run_evaluation(trainer.model, loader, ctx.device, **options)
-    metrics = with_mean_layout(
-        metrics, trainer.layout, config.model.input_size, loader, ctx.device, **options
+    metrics = evaluate_with_mean_layout(
+        trainer.model, trainer.layout, loader, ctx.device, **options
     )
     written: list[Path] = []
     report = ""
