@@ -63,6 +63,15 @@ def _absolute_path(text: str) -> str:
     return os.path.abspath(os.path.expanduser(text))
 
 
+def _box(text: str) -> tuple[float, float, float, float]:
+    from fashionnet.predict import parse_box
+
+    try:
+        return parse_box(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _data_source(text: str) -> str:
     return text if text == SYNTHETIC_SOURCE else _absolute_path(text)
 
@@ -148,8 +157,18 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _predict(args: argparse.Namespace) -> int:
-    from fashionnet.predict import PREDICTIONS_JSON, predict_images
+    from fashionnet.predict import PREDICTIONS_JSON, boxes_for_images, predict_images, read_boxes
 
+    given = [option for option in ("bbox", "boxes", "localiser") if getattr(args, option)]
+    if len(given) > 1:
+        raise ValueError(f"--{given[0]} and --{given[1]} exclude each other: give one box source")
+    bboxes, option = None, "--bbox"
+    if args.bbox is not None:
+        bboxes = [args.bbox] * len(args.images)
+        option = f"--bbox {','.join(f'{v:g}' for v in args.bbox)}"
+    elif args.boxes is not None:
+        option = f"--boxes {args.boxes}"
+        bboxes = boxes_for_images(args.images, read_boxes(args.boxes), option)
     records = predict_images(
         args.checkpoint,
         args.images,
@@ -159,11 +178,17 @@ def _predict(args: argparse.Namespace) -> int:
         threshold=args.threshold,
         figures=args.figures,
         force=args.force,
+        bboxes=bboxes,
+        bbox_option=option,
+        localiser=args.localiser,
     )
     for record in records:
         top = ", ".join(f"{c['name']} {c['probability']:.2f}" for c in record["categories"])
         visible = sum(lm["visible"] for lm in record["landmarks"])
         line = f"{record['image']}: {top}; {visible}/8 landmarks visible"
+        if record["bbox_source"] != "full-frame":
+            box = ",".join(f"{v:.1f}" for v in record["bbox"])
+            line += f"; bbox {box} ({record['bbox_source']})"
         if "overlay" in record:
             line += f"; figure: {record['overlay']}"
         print(line)
@@ -262,6 +287,24 @@ def _add_predict(subparsers) -> None:
     parser.add_argument("checkpoint")
     parser.add_argument("images", nargs="+", metavar="IMAGE")
     parser.add_argument("--out", default="predictions", help="output folder")
+    parser.add_argument(
+        "--bbox",
+        type=_box,
+        metavar="X1,Y1,X2,Y2",
+        help="the garment's box in frame pixels (every image); cropped as evaluate crops",
+    )
+    parser.add_argument(
+        "--boxes",
+        type=_absolute_path,
+        metavar="FILE",
+        help="a box per image: CSV (header image,x1,y1,x2,y2) or JSON {image: [x1,y1,x2,y2]}",
+    )
+    parser.add_argument(
+        "--localiser",
+        type=_absolute_path,
+        metavar="PATH",
+        help="a localiser file: boxes predicted on the full frames (default: the full frame)",
+    )
     parser.add_argument("--topk", type=positive_int, default=DEFAULT_TOPK)
     parser.add_argument(
         "--threshold",

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import torch
 
+from fashionnet import boxes
 from fashionnet.atomic import write_atomic
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_SHORT
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
@@ -41,6 +42,8 @@ def prediction_overlay(
     *,
     visible: np.ndarray | None = None,
     title: str | None = None,
+    bbox: np.ndarray | None = None,
+    bbox_label: str | None = None,
 ) -> Path:
     """Draw ``heatmaps`` in red over ``image`` and a blue cross at each landmark.
 
@@ -52,6 +55,9 @@ def prediction_overlay(
         path: PNG to write (folders are created).
         visible: (K,) bool; crosses of False entries are drawn faint (default all solid).
         title: text above the picture.
+        bbox: (x1, y1, x2, y2) image pixels of the box the network saw (None: the whole
+            image): the heatmaps cover its crop (``fashionnet.boxes``) and it is drawn in
+            green with ``bbox_label``.
     """
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -64,9 +70,23 @@ def prediction_overlay(
         raise ValueError(f"landmarks must be ({heatmaps.shape[0]}, 2), got {landmarks.shape}")
     mask = np.ones(len(landmarks), bool) if visible is None else np.asarray(visible, bool)
     inches = figure_inches(*image.shape[1::-1])
-    image, landmarks = _fit(image, landmarks, max(inches) * DPI)
+    whole = boxes.full_frame(*image.shape[1::-1])
+    box = whole if bbox is None else np.asarray(bbox, dtype=np.float64)
+    image, landmarks, factors = _fit(image, landmarks, max(inches) * DPI)
     height, width = image.shape[:2]
-    strength = cv2.resize(heatmaps.max(axis=0), (width, height), interpolation=cv2.INTER_LINEAR)
+    peak = heatmaps.max(axis=0)
+    if np.array_equal(box, whole):
+        strength = cv2.resize(peak, (width, height), interpolation=cv2.INTER_LINEAR)
+    else:  # heatmap px -> image px (the box's crop) -> drawn px (pixel-centre aligned)
+        (scale_x, _), (offset_x, _) = boxes.crop_affine(box, peak.shape[1])
+        (_, scale_y), (_, offset_y) = boxes.crop_affine(box, peak.shape[0])
+        matrix = np.array(
+            [
+                [scale_x * factors[0], 0.0, (offset_x + 0.5) * factors[0] - 0.5],
+                [0.0, scale_y * factors[1], (offset_y + 0.5) * factors[1] - 0.5],
+            ]
+        )
+        strength = cv2.warpAffine(peak, matrix, (width, height), flags=cv2.INTER_LINEAR)
     red = np.zeros((height, width, 4), np.float32)
     red[..., 0] = 1.0
     red[..., 3] = np.clip(strength, 0.0, 1.0) * HEATMAP_ALPHA
@@ -95,6 +115,14 @@ def prediction_overlay(
             fontsize=7,
             alpha=1.0 if shown else HIDDEN_ALPHA,
         )
+    if bbox is not None:
+        x1, y1, x2, y2 = ((box.reshape(2, 2) + 0.5) * factors - 0.5).reshape(-1)
+        axes.add_patch(
+            plt.Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, edgecolor="lime", linewidth=2)
+        )
+        if bbox_label:
+            axes.annotate(bbox_label, (x1, y1), xytext=(2, -10), textcoords="offset points",
+                          color="lime", fontsize=8)  # fmt: skip
     axes.set_xlim(-0.5, width - 0.5)
     axes.set_ylim(height - 0.5, -0.5)
     axes.axis("off")
@@ -114,15 +142,16 @@ def figure_inches(width: int, height: int) -> tuple[float, float]:
 
 def _fit(image: np.ndarray, landmarks: np.ndarray, pixels: float):
     """``image`` shrunk (INTER_AREA) so its longer side is at most ``pixels`` (the figure
-    cannot show more; the overlay's memory stays bounded), and ``landmarks`` with it."""
+    cannot show more; the overlay's memory stays bounded), ``landmarks`` with it, and the
+    (x, y) shrink factors."""
     height, width = image.shape[:2]
     scale = pixels / max(height, width)
     if scale >= 1:
-        return image, landmarks
+        return image, landmarks, np.ones(2)
     size = (max(1, round(width * scale)), max(1, round(height * scale)))
     factors = np.array([size[0] / width, size[1] / height])
     shrunk = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    return shrunk, (landmarks + 0.5) * factors - 0.5
+    return shrunk, (landmarks + 0.5) * factors - 0.5, factors
 
 
 def denormalize(image: torch.Tensor) -> np.ndarray:

@@ -108,12 +108,19 @@ def evaluation_set(dataset, size: int):
 
 def whole_image_sample(image: np.ndarray) -> dict:
     """A sample of a picture without annotations, as ``fashionnet predict`` feeds it to
-    :func:`evaluation_set`: the bbox is the full frame, no landmark is in the picture."""
+    :func:`evaluation_set` when no box is given: the bbox is the full frame."""
     height, width = image.shape[:2]
+    return frame_sample(image, np.array([0.0, 0.0, width - 1.0, height - 1.0]))
+
+
+def frame_sample(image: np.ndarray, bbox: np.ndarray) -> dict:
+    """A sample of a picture without annotations whose bbox is ``bbox`` (x1, y1, x2, y2 frame
+    pixels, checked by the caller): :func:`evaluation_set` crops it as an annotated sample;
+    no landmark is in the picture."""
     count = len(LANDMARK_NAMES)
     return {
         "image": image,
-        "bbox": np.array([0.0, 0.0, width - 1.0, height - 1.0]),
+        "bbox": np.asarray(bbox, dtype=np.float64),
         "landmarks": np.zeros((count, 2)),
         "visible": np.zeros(count, dtype=bool),
         "in_picture": np.zeros(count, dtype=bool),

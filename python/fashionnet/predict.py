@@ -1,37 +1,43 @@
 """Landmarks and categories for image files: ``fashionnet predict CHECKPOINT IMAGE...``.
 
-Each picture is taken as the garment's crop (crop to the garment first for best results): it
-goes through the evaluation path (``fashionnet.inputs.evaluation_set``) as a sample whose
-bbox is the full frame, i.e. one ``elasticwarp.Warp`` resizes it to the network input (S x S,
-OpenCV's pixel-centre convention, antialiased when it shrinks) and it is normalised as in
-evaluation; the predictions are mapped back to the picture's pixels with
-``x = (x_in + 0.5) * W / S - 0.5`` (likewise y with H). The JSON (``predictions.json``) lists,
-per image: the path, image size, 8 landmarks (name, x, y in image pixels, score = heatmap
-maximum in [0, 1], visible = score >= ``threshold``), the top-k categories with probabilities
-and the top-k attributes; an overlay PNG per image as in the paper's Fig. 1.
+Each picture goes through :class:`fashionnet.Predictor` (the one inference path): cropped to
+its box exactly as evaluation crops a sample to its annotated bbox
+(``fashionnet.inputs.evaluation_set``; one ``elasticwarp.Warp`` resizes the crop to the
+network input S x S, OpenCV's pixel-centre convention, antialiased when it shrinks) and
+normalised as in evaluation; the predictions are mapped back to the picture's pixels
+(``fashionnet.boxes.to_frame``; for the full frame ``x = (x_in + 0.5) * W / S - 0.5``). The
+box is the one given (``--bbox`` / ``--boxes``), else the localiser's (``--localiser``),
+else the full frame. The JSON (``predictions.json``) lists, per image: the path, image
+size, the bbox (x1, y1, x2, y2 frame pixels) and its source ("given", "localiser",
+"full-frame"), 8 landmarks (name, x, y in image pixels, score = heatmap maximum in [0, 1],
+visible = score >= ``threshold``), the top-k categories with probabilities and the top-k
+attributes; an overlay PNG per image as in the paper's Fig. 1, with the box drawn.
 """
 
 from __future__ import annotations
 
+import csv
+import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from fashionnet import checkpoint as ckpt
-from fashionnet import distributed as dist
+from fashionnet import boxes
 from fashionnet._checks import check_int
 from fashionnet.data import read_image
-from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
+from fashionnet.data.images import image_size
 from fashionnet.figures import prediction_overlay
 from fashionnet.inputs import evaluation_set, whole_image_sample
+from fashionnet.predictor import DEFAULT_TOPK, VISIBLE_THRESHOLD, Predictor
 from fashionnet.rundir import write_json_atomic
-from fashionnet.runtime import model_from_checkpoint
+
+__all__ = ["DEFAULT_TOPK", "PREDICTIONS_JSON", "VISIBLE_THRESHOLD", "predict_images"]
 
 PREDICTIONS_JSON = "predictions.json"
-DEFAULT_TOPK = 3
-VISIBLE_THRESHOLD = 0.5
+BOXES_CSV_HEADER = ("image", "x1", "y1", "x2", "y2")
 
 
 def preprocess(image: np.ndarray, size: int) -> torch.Tensor:
@@ -41,9 +47,82 @@ def preprocess(image: np.ndarray, size: int) -> torch.Tensor:
 
 
 def to_image_pixels(points: np.ndarray, size: int, width: int, height: int) -> np.ndarray:
-    """(K, 2) input-pixel (x, y) -> picture pixels (pixel-centre aligned resize inverse)."""
-    scale = np.array([width / size, height / size])
-    return (np.asarray(points, dtype=np.float64) + 0.5) * scale - 0.5
+    """(K, 2) input-pixel (x, y) of the full-frame crop -> picture pixels."""
+    return boxes.to_frame(points, boxes.full_frame(width, height), size)
+
+
+def parse_box(text: str) -> tuple[float, float, float, float]:
+    """ "x1,y1,x2,y2" -> 4 finite floats with x1 < x2 and y1 < y2 (ValueError naming the
+    text otherwise; the frame bounds are checked once the image is read)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"box must be 4 numbers x1,y1,x2,y2, got {text!r}") from None
+    if len(values) != 4:
+        raise ValueError(f"box must be 4 numbers x1,y1,x2,y2, got {len(values)} in {text!r}")
+    if not np.isfinite(values).all():
+        raise ValueError(f"box must be finite, got {text!r}")
+    if not (values[0] < values[2] and values[1] < values[3]):
+        raise ValueError(f"box is empty (needs x1 < x2 and y1 < y2), got {text!r}")
+    return tuple(values)
+
+
+def read_boxes(path: str | Path) -> dict[str, tuple[float, float, float, float]]:
+    """Boxes per image path from a CSV file (header image,x1,y1,x2,y2) or a ``.json`` file
+    ({"image path": [x1, y1, x2, y2]}); ValueError naming the file and entry otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--boxes file {str(path)!r} does not exist")
+    text = path.read_text(encoding="utf-8")
+    if path.suffix.lower() == ".json":
+        try:
+            entries = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"--boxes {path}: not valid JSON ({error})") from None
+        if not isinstance(entries, dict):
+            raise ValueError(f"--boxes {path}: must hold an object {{image: [x1, y1, x2, y2]}}")
+        items = [
+            (str(k), ",".join(map(str, v)) if isinstance(v, list) else repr(v))
+            for k, v in entries.items()
+        ]
+    else:
+        rows = [row for row in csv.reader(text.splitlines()) if row]
+        header = tuple(c.strip() for c in rows[0]) if rows else ()
+        if header != BOXES_CSV_HEADER:
+            raise ValueError(
+                f"--boxes {path}: the CSV header must be {','.join(BOXES_CSV_HEADER)}, "
+                f"got {','.join(header)!r}"
+            )
+        items = [(row[0].strip(), ",".join(row[1:])) for row in rows[1:]]
+    found: dict[str, tuple[float, float, float, float]] = {}
+    for image, value in items:
+        if image in found:
+            raise ValueError(f"--boxes {path}: image {image!r} has two boxes")
+        try:
+            found[image] = parse_box(value)
+        except ValueError as error:
+            raise ValueError(f"--boxes {path}: image {image!r}: {error}") from None
+    return found
+
+
+def boxes_for_images(
+    images: Sequence[str | Path], table: dict[str, Sequence[float]], source: str
+) -> list[Sequence[float]]:
+    """The box of each image from ``table`` (keys: paths as given or naming the same file);
+    ValueError for an image without a box or an entry naming none of the images."""
+    by_file = {Path(k).resolve(): v for k, v in table.items()}
+    chosen, used = [], set()
+    for image in images:
+        key = Path(image).resolve()
+        if key not in by_file:
+            raise ValueError(f"{source} has no box for image {str(image)!r}")
+        chosen.append(by_file[key])
+        used.add(key)
+    unknown = [k for k in table if Path(k).resolve() not in used]
+    if unknown:
+        raise ValueError(f"{source} names images not given to predict: {', '.join(unknown[:5])}")
+    return chosen
 
 
 def overlay_path(out_dir: Path, index: int, image: Path) -> Path:
@@ -84,10 +163,17 @@ def predict_images(
     threshold: float = VISIBLE_THRESHOLD,
     figures: bool = True,
     force: bool = False,
+    bboxes: Sequence[Sequence[float] | None] | None = None,
+    bbox_option: str = "bbox",
+    localiser: Any = None,
 ) -> list[dict[str, Any]]:
     """Predict every image; write out_dir/predictions.json and overlays; return the records.
 
-    Existing outputs are replaced only with ``force``; an input image never is."""
+    ``bboxes``: None, or one box (x1, y1, x2, y2 frame pixels) or None per image; images
+    without one are cropped to the ``localiser``'s box (see :class:`Predictor`), else taken
+    whole. Every box is checked against its image before anything is predicted (errors name
+    ``bbox_option`` and the value). Existing outputs are replaced only with ``force``; an
+    input image never is."""
     check_int("topk", topk, 1)
     if not images:
         raise ValueError("images must name at least one image file, got none")
@@ -95,59 +181,38 @@ def predict_images(
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"image files do not exist: {', '.join(missing)}")
+    if bboxes is None:
+        bboxes = [None] * len(paths)
+    if len(bboxes) != len(paths):
+        raise ValueError(f"bboxes must hold one entry per image ({len(paths)}), got {len(bboxes)}")
+    bboxes = [
+        None
+        if box is None
+        else boxes.check_box(f"{bbox_option} for {path}", box, *image_size(path))
+        for path, box in zip(paths, bboxes, strict=True)
+    ]
     check_outputs(paths, Path(out_dir), figures, force)
-    checkpoint = Path(checkpoint)
-    state = ckpt.load(checkpoint)
-    torch_device = dist.resolve_device(device)
-    model = model_from_checkpoint(state, checkpoint).to(torch_device).eval()
-    size = model.input_size
+    predictor = Predictor(checkpoint, device=device, localiser=localiser, topk=topk,
+                          threshold=threshold)  # fmt: skip
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     records = []
-    for index, path in enumerate(paths):
+    for index, (path, box) in enumerate(zip(paths, bboxes, strict=True)):
         image = read_image(path)
-        height, width = image.shape[:2]
-        prediction = model.predict(preprocess(image, size).unsqueeze(0).to(torch_device))
-        points = to_image_pixels(prediction["landmarks"][0].cpu().numpy(), size, width, height)
-        scores = prediction["landmark_scores"][0].float().cpu().numpy()
-        probs = prediction["category_probs"][0].cpu()
-        k = min(topk, probs.numel())
-        top = torch.topk(probs, k)
-        attr = torch.topk(prediction["attribute_probs"][0].cpu(), k)
-        record = {
-            "image": str(path),
-            "width": width,
-            "height": height,
-            "landmarks": [
-                {
-                    "name": name,
-                    "x": float(x),
-                    "y": float(y),
-                    "score": float(score),
-                    "visible": bool(score >= threshold),
-                }
-                for name, (x, y), score in zip(LANDMARK_NAMES, points, scores, strict=True)
-            ],
-            "categories": [
-                {"index": int(i), "name": CATEGORY_NAMES[int(i)], "probability": float(p)}
-                for p, i in zip(top.values, top.indices, strict=True)
-            ],
-            "attributes": [
-                {"index": int(i), "probability": float(p)}
-                for p, i in zip(attr.values, attr.indices, strict=True)
-            ],
-        }
+        result = predictor(image, box)
+        record = {"image": str(path), **result.to_record()}
         if figures:
-            heatmaps = prediction["heatmaps"][0].float().cpu().numpy()
             overlay = overlay_path(out_dir, index, path)
-            best = record["categories"][0]
+            best = result.categories[0]
             prediction_overlay(
                 image,
-                heatmaps,
-                points,
+                result.heatmaps,
+                result.landmarks,
                 overlay,
-                visible=scores >= threshold,
-                title=f"{best['name']} ({best['probability']:.2f})",
+                visible=result.visible,
+                title=f"{best.name} ({best.probability:.2f})",
+                bbox=np.array(result.bbox),
+                bbox_label=result.bbox_source,
             )
             record["overlay"] = str(overlay)
         records.append(record)
