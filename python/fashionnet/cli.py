@@ -150,6 +150,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         synthetic_style=args.synthetic_style,
         synthetic_n=args.synthetic_n,
         force=args.force,
+        bbox=args.bbox,
+        localiser=args.localiser,
     )
     print(result.report)
     print(f"wrote {result.out_dir / 'metrics.json'} and {result.out_dir / 'metrics.md'}")
@@ -248,7 +250,7 @@ def _add_train(subparsers) -> None:
 
 def _add_evaluate(subparsers) -> None:
     from fashionnet.data.labels import SPLITS
-    from fashionnet.evaluate import ALL_SPLITS, MASKS
+    from fashionnet.evaluate import ALL_SPLITS, BBOX_MODES, MASKS
 
     parser = subparsers.add_parser(
         "evaluate",
@@ -269,6 +271,15 @@ def _add_evaluate(subparsers) -> None:
         "--symmetric", action="store_true", help="score L/R-swapped landmarks too (robot views)"
     )
     parser.add_argument("--mask", choices=MASKS, default="auto", help="class masking")
+    parser.add_argument(
+        "--bbox",
+        choices=BBOX_MODES,
+        default=BBOX_MODES[0],
+        help="crop to the annotated boxes, the --localiser's boxes (auto) or the full frames",
+    )
+    parser.add_argument(
+        "--localiser", type=_absolute_path, metavar="PATH", help="localiser file (--bbox auto)"
+    )
     parser.add_argument("--batch-size", type=positive_int)
     parser.add_argument("--workers", type=non_negative_int, default=0)
     parser.add_argument("--device", choices=DEVICES, default="auto")

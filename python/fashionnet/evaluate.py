@@ -6,6 +6,13 @@
 training set's mean-layout baseline (``fashionnet.baselines``) scored beside the network
 (metrics.json key ``mean_layout``).
 
+Boxes (``bbox``): "annotated" crops every sample to its annotated bbox (the paper's protocol);
+"auto" to the box a localiser predicts on the full frame and "full" to the full frame, as a
+robot without annotations would. The landmarks are then mapped from that crop's network input
+to frame pixels and on into the annotated crop's, so the NE is still normalised by the
+annotated bbox; metrics.json gains ``bbox`` (mode, mean IoU of the used boxes with the
+annotated ones and the fractions with IoU >= 0.5 and >= 0.75; ``fashionnet.boxes.box_iou``).
+
 Class masking (``mask``): "auto" = none for DeepFashion (and synthetic garments), the union of
 the CTU mapping of SPEC §2.4 for CTU, and the union of the classes present in the split for
 the in-lab set; "none", "dataset" (union over the split) and "ctu" force one choice.
@@ -20,20 +27,38 @@ from typing import Any
 import numpy as np
 import torch
 
+from fashionnet import boxes
 from fashionnet import checkpoint as ckpt
 from fashionnet import config as cfg
 from fashionnet import distributed as dist
 from fashionnet._checks import check_choice
 from fashionnet.baselines import MeanLayoutPredictor, comparison_report, layout_for_checkpoint
+from fashionnet.data.images import image_size
 from fashionnet.data.labels import CTU_CATEGORY_SETS, category_set_mask
-from fashionnet.inputs import data_format, evaluation_set, open_split, resolve_data_root
+from fashionnet.inputs import (
+    EVAL_SEED,
+    data_format,
+    evaluation_set,
+    make_transform,
+    open_split,
+    resolve_data_root,
+)
 from fashionnet.loader import make_loader
 from fashionnet.metrics import EvaluationAccumulator, report
+from fashionnet.predictor import load_localiser
 from fashionnet.rundir import write_json_atomic, write_text_atomic
 from fashionnet.runtime import Precision, model_from_checkpoint, to_device
 from fashionnet.vocab import MODEL_LABELS, SYNTHETIC_SOURCE
 
 BASELINE_KEY = "mean_layout"
+BBOX_KEY = "bbox"
+BBOX_MODES = ("annotated", "auto", "full")
+#: IoU levels whose reach metrics.json reports (key ``iou_ge_<level>``).
+IOU_LEVELS = (0.5, 0.75)
+LOCATE_BATCH = 16
+#: Batch key of the per-sample (scale, offset) taking network-input landmarks of the crop
+#: the network saw to the annotated crop's input pixels (absent: the annotated crop itself).
+SCORE_MAP = "score_map"
 MASKS = ("auto", "none", "dataset", "ctu")
 ALL_SPLITS = "all"
 METRICS_JSON = "metrics.json"
@@ -114,8 +139,12 @@ def _score(
         for predictor, accumulator in zip(predictors, accumulators, strict=True):
             with precision.autocast(device):
                 prediction = predictor.predict(batch["image"])
+            landmarks = prediction["landmarks"]
+            if SCORE_MAP in batch:
+                scale, offset = batch[SCORE_MAP][:, None, 0], batch[SCORE_MAP][:, None, 1]
+                landmarks = (landmarks.double() * scale + offset).to(landmarks.dtype)
             accumulator.update(
-                prediction["landmarks"],
+                landmarks,
                 prediction["category_probs"],
                 prediction["attribute_probs"],
                 truth,
@@ -140,8 +169,85 @@ def write_report(
 def _tables(metrics: dict[str, Any], label: str, fmt: str = "markdown") -> str:
     baseline = metrics.get(BASELINE_KEY)
     if baseline is None:
-        return report(metrics, label, fmt=fmt)
-    return comparison_report(metrics, label, baseline, baseline["n_train"], fmt=fmt)
+        text = report(metrics, label, fmt=fmt)
+    else:
+        text = comparison_report(metrics, label, baseline, baseline["n_train"], fmt=fmt)
+    used = metrics.get(BBOX_KEY)
+    if used is None:
+        return text
+    reach = ", ".join(f"IoU >= {level}: {used[_iou_key(level)]:.1%}" for level in IOU_LEVELS)
+    return (
+        f"{text.rstrip()}\n\nBoxes: {used['mode']} (crops of the boxes {used['source']}); mean "
+        f"IoU with the annotated boxes {used['mean_iou']:.3f} over {used['n']} images ({reach}); "
+        "NE normalised by the annotated boxes.\n"
+    )
+
+
+def _iou_key(level: float) -> str:
+    return f"iou_ge_{level}"
+
+
+def used_boxes(samples, mode: str, localiser: Any = None) -> np.ndarray:
+    """(N, 4) boxes (frame pixels) the crops of ``samples`` are taken from under ``mode``:
+    the full frames ("full") or the localiser's boxes on the full frames ("auto")."""
+    check_choice("bbox", mode, BBOX_MODES[1:])
+    records = samples.records
+    if mode == "full":
+        return np.stack([boxes.full_frame(*image_size(r["path"])) for r in records])
+    from tqdm import tqdm
+
+    found = []
+    for start in tqdm(range(0, len(records), LOCATE_BATCH), desc="locate", disable=None):
+        frames = [
+            samples.load(i)["image"] for i in range(start, min(start + LOCATE_BATCH, len(records)))
+        ]
+        located = np.asarray(localiser.locate(frames), dtype=np.float64)
+        if located.shape != (len(frames), 4):
+            raise ValueError(
+                f"the localiser must return ({len(frames)}, 4) boxes, got {located.shape}"
+            )
+        for offset, (frame, box) in enumerate(zip(frames, located, strict=True)):
+            name = f"the localiser's box of {records[start + offset]['path']}"
+            found.append(boxes.check_box(name, box, frame.shape[1], frame.shape[0]))
+    return np.stack(found)
+
+
+def box_report(used: np.ndarray, annotated: np.ndarray, mode: str, source: str) -> dict[str, Any]:
+    """metrics.json's ``bbox``: IoU of the ``used`` boxes with the ``annotated`` ones."""
+    iou = boxes.box_iou(used, annotated)
+    levels = {_iou_key(level): float((iou >= level).mean()) for level in IOU_LEVELS}
+    return {"mode": mode, "source": source, "n": len(iou), "mean_iou": float(iou.mean()), **levels}
+
+
+class ReboxedSet(torch.utils.data.Dataset):
+    """Evaluation samples whose network input is the crop of another box.
+
+    Sample i is ``evaluation_set(samples, size)[i]`` (truth in the annotated crop's input
+    pixels) with "image" the evaluation crop of ``used[i]`` instead and ``score_map`` the
+    (2, 2) float64 [scale, offset] with annotated-input = used-input * scale + offset (through
+    frame pixels, ``fashionnet.boxes``). Each image is decoded once."""
+
+    def __init__(self, samples, used: np.ndarray, size: int) -> None:
+        if len(used) != len(samples):
+            raise ValueError(f"used must hold {len(samples)} boxes, got {len(used)}")
+        self.samples, self.used, self.size = samples, np.asarray(used, np.float64), size
+        self.transform = make_transform("none", size)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        sample = self.samples[index]
+        seed = [EVAL_SEED, 0, index]  # evaluation_set's rng (preset "none" draws nothing)
+        out = self.transform(sample, np.random.default_rng(seed))
+        box = self.used[index]
+        out["image"] = self.transform({**sample, "bbox": box}, np.random.default_rng(seed))["image"]
+        scale_used, offset_used = boxes.crop_affine(box, self.size)
+        scale_ann, offset_ann = boxes.crop_affine(sample["bbox"], self.size)
+        out[SCORE_MAP] = torch.from_numpy(
+            np.stack([scale_used / scale_ann, (offset_used - offset_ann) / scale_ann])
+        )
+        return out
 
 
 @dataclass
@@ -166,14 +272,26 @@ def evaluate_checkpoint(
     synthetic_style: str | None = None,
     synthetic_n: int | None = None,
     force: bool = False,
+    bbox: str = "annotated",
+    localiser: Any = None,
 ) -> EvaluationResult:
     """Score a checkpoint on a split and write the report (see the module docstring).
 
+    ``bbox`` "annotated", "auto" (needs ``localiser``: a localiser file or an object with
+    ``locate(frames)``, see fashionnet.predictor) or "full" picks the boxes the crops come
+    from.
+
     ``split`` "all" scores every image of the dataset. ``data`` "synthetic" means the
     synthetic garments of the checkpoint's config (style and count overridable). ``out_dir``
-    defaults to ``<checkpoint folder>/eval-<data>-<split>``; an existing report there is only
-    replaced with ``force``.
+    defaults to ``<checkpoint folder>/eval-<data>-<split>`` (``-bbox-<bbox>`` appended unless
+    annotated); an existing report there is only replaced with ``force``.
     """
+    check_choice("bbox", bbox, BBOX_MODES)
+    if (bbox == "auto") != (localiser is not None):
+        raise ValueError(
+            f"--bbox auto needs --localiser PATH and --localiser needs --bbox auto (got --bbox "
+            f"{bbox}{'' if localiser is None else ' and a localiser'})"
+        )
     checkpoint = Path(checkpoint)
     state = ckpt.load(checkpoint)
     saved = cfg.from_dict(state["config"], where=str(checkpoint))
@@ -187,7 +305,9 @@ def evaluate_checkpoint(
         data_cfg.format = fmt
         name = Path(data).name or "data"
     data_cfg = cfg.from_dict({"data": asdict(data_cfg)}, where="evaluate options").data
-    out_dir = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval-{name}-{split}"
+    suffix = "" if bbox == BBOX_MODES[0] else f"-bbox-{bbox}"
+    default_out = checkpoint.parent / f"eval-{name}-{split}{suffix}"
+    out_dir = Path(out_dir) if out_dir is not None else default_out
     existing = [p.name for p in (out_dir / METRICS_JSON, out_dir / METRICS_MD) if p.exists()]
     if existing and not force:
         raise OutputExistsError(
@@ -202,7 +322,13 @@ def evaluate_checkpoint(
     reader_fmt = data_format(data_cfg)
     reader_split = None if split == ALL_SPLITS else split
     samples = open_split(root, reader_fmt, reader_split)
-    dataset = evaluation_set(samples, model.input_size)
+    annotated = np.stack([record["bbox"] for record in samples.records])
+    if bbox == BBOX_MODES[0]:
+        dataset = evaluation_set(samples, model.input_size)
+    else:
+        located = load_localiser(localiser, ctx.device) if bbox == "auto" else None
+        used = used_boxes(samples, bbox, located)
+        dataset = ReboxedSet(samples, used, model.input_size)
     loader = make_loader(
         dataset,
         batch_size=batch_size or saved.train.val_batch_size,
@@ -215,6 +341,9 @@ def evaluate_checkpoint(
     options = {"precision": precision, "allowed": allowed, "symmetric": symmetric}
     layout = layout_for_checkpoint(state, checkpoint)
     metrics = evaluate_with_mean_layout(model, layout, loader, ctx.device, **options)
+    if bbox != BBOX_MODES[0]:
+        source = "of the full frames" if bbox == "full" else f"of localiser {localiser}"
+        metrics[BBOX_KEY] = box_report(used, annotated, bbox, source)
     kind = "paper" if state["model_hparams"].get("rotation_invariant", True) else "baseline"
     text = write_report(
         metrics, out_dir, label=MODEL_LABELS[kind], source=f"{root} ({reader_fmt}, split {split})"

@@ -196,7 +196,7 @@ class Predictor:
 def _top(probs: np.ndarray, k: int, names: Sequence[str] | None) -> tuple[Ranked, ...]:
     top = torch.topk(torch.from_numpy(probs), k)
     return tuple(
-        Ranked(int(i), names[int(i)] if names else str(int(i)), float(p))
+        Ranked(int(i), names[int(i)] if names and int(i) < len(names) else str(int(i)), float(p))
         for p, i in zip(top.values, top.indices, strict=True)
     )
 
