@@ -177,7 +177,7 @@ def _tables(metrics: dict[str, Any], label: str, fmt: str = "markdown") -> str:
         return text
     reach = ", ".join(f"IoU >= {level}: {used[_iou_key(level)]:.1%}" for level in IOU_LEVELS)
     return (
-        f"{text.rstrip()}\n\nBoxes: {used['mode']} (crops of the boxes {used['source']}); mean "
+        f"{text.rstrip()}\n\nBoxes: {used['mode']} ({used['source']}); mean "
         f"IoU with the annotated boxes {used['mean_iou']:.3f} over {used['n']} images ({reach}); "
         "NE normalised by the annotated boxes.\n"
     )
@@ -342,7 +342,8 @@ def evaluate_checkpoint(
     layout = layout_for_checkpoint(state, checkpoint)
     metrics = evaluate_with_mean_layout(model, layout, loader, ctx.device, **options)
     if bbox != BBOX_MODES[0]:
-        source = "of the full frames" if bbox == "full" else f"of localiser {localiser}"
+        named = localiser if isinstance(localiser, str | Path) else type(localiser).__name__
+        source = "the full frames" if bbox == "full" else f"localiser {named}"
         metrics[BBOX_KEY] = box_report(used, annotated, bbox, source)
     kind = "paper" if state["model_hparams"].get("rotation_invariant", True) else "baseline"
     text = write_report(
