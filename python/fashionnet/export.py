@@ -223,3 +223,39 @@ def export_predictor(
     finally:
         localiser.train(modes[0])
         model.train(modes[1])
+
+
+def export_predictor_onnx(
+    localiser: nn.Module,
+    model: FashionNet,
+    frame_size: tuple[int, int],
+    path: str | Path,
+    supersample: int = DEFAULT_SUPERSAMPLE,
+) -> Path:
+    """Write the eval-mode :class:`PredictorGraph` for (width, height) ``frame_size`` frames to
+    an ONNX file (dynamo exporter, dynamic batch). Input "frame" (B, 3, H, W) float32 in
+    [0, 1]; outputs PREDICTOR_OUTPUT_NAMES. Returns the path written."""
+    path = Path(path)
+    if path.suffix != ".onnx":
+        raise ValueError(f"path must end in .onnx, got {str(path)!r}")
+    graph = PredictorGraph(localiser, model, supersample)
+    modes = (localiser.training, model.training)
+    graph.eval()
+    example, dynamic = _predictor_example(graph, frame_size)
+    try:
+        program = torch.onnx.export(
+            graph,
+            (example,),
+            dynamo=True,
+            verbose=False,
+            input_names=[FRAME_NAME],
+            output_names=list(PREDICTOR_OUTPUT_NAMES),
+            dynamic_shapes=dynamic,
+            external_data=False,
+        )
+    finally:
+        localiser.train(modes[0])
+        model.train(modes[1])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    program.save(str(path))
+    return path
