@@ -32,7 +32,7 @@ import torch
 import elasticwarp
 from fashionnet import Predictor
 from fashionnet import config as cfg
-from fashionnet.boxes import to_frame
+from fashionnet.boxes import crop_affine, to_frame
 from fashionnet.data.held import draw_held
 from fashionnet.export import crop_frames, normalise
 from fashionnet.heatmaps import heatmap_argmax
@@ -115,10 +115,11 @@ def bench(predictor: Predictor, scenes, repeats: int, warmup: int, use_box: bool
     return total, time_calls(network, repeats, warmup)
 
 
-def crop_agreement(predictor: Predictor, scenes) -> tuple[float, float]:
-    """(median, p95) px distance between the landmarks of the elasticwarp path and of the
-    torch-crop graph path (crop_frames, 2 x 2 supersampling) on the scenes' boxes."""
-    distances = []
+def crop_agreement(predictor: Predictor, scenes) -> str:
+    """Median and p95 frame-px distance between the landmarks of the elasticwarp path and of
+    the torch-crop graph path (crop_frames, 2 x 2 supersampling) on the scenes' boxes, and the
+    share within one network-input pixel."""
+    distances, near = [], []
     size = predictor.input_size
     for frame, box in scenes:
         result = predictor(frame, box)
@@ -127,8 +128,13 @@ def crop_agreement(predictor: Predictor, scenes) -> tuple[float, float]:
         with torch.inference_mode():
             heatmaps = predictor.model(normalise(crop_frames(x, boxes, size)))["heatmaps"]
         coords = heatmap_argmax(heatmaps.float())[0][0].cpu().numpy() * (size / heatmaps.shape[-1])
-        distances.extend(np.linalg.norm(to_frame(coords, box, size) - result.landmarks, axis=1))
-    return statistics.median(distances), percentile(distances, 95)
+        apart = np.abs(to_frame(coords, box, size) - result.landmarks)
+        near.extend((apart <= crop_affine(box, size)[0] + 1e-6).all(axis=1))
+        distances.extend(np.linalg.norm(apart, axis=1))
+    return (
+        f"{statistics.median(distances):.1f} / {percentile(distances, 95):.1f}; "
+        f"{np.mean(near):.0%} within 1 input px"
+    )
 
 
 def main() -> None:
@@ -155,7 +161,7 @@ def main() -> None:
     )
     print(
         "\n| config | input | threads | median ms | p95 ms | network median ms | frames/s "
-        "| torch-crop vs elasticwarp landmarks (median / p95 px) |"
+        "| torch-crop vs elasticwarp landmarks (median / p95 frame px) |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for name in names:
@@ -163,7 +169,7 @@ def main() -> None:
                               localiser=args.localiser)  # fmt: skip
         agreement = "n/a (untrained)"
         if args.checkpoint:
-            agreement = "{:.1f} / {:.1f}".format(*crop_agreement(predictor, scenes))
+            agreement = crop_agreement(predictor, scenes)
         for count_threads in threads:
             if count_threads:
                 torch.set_num_threads(count_threads)

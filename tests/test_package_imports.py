@@ -16,6 +16,7 @@ LOCAL_IMPORTS_ALLOWED = {
     "fashionnet": "lazy FashionNet, so that `import fashionnet.heatmaps` builds no model",
     "fashionnet.cli": "subcommand handlers import their module when they run",
     "fashionnet.experiment.commands": "the handler imports the ablation runner when it runs",
+    "fashionnet.predictor": "fashionnet.localiser is imported only when a localiser file is given",
 }
 
 
@@ -129,5 +130,6 @@ def test_first_party_imports_inside_functions_only_where_start_up_needs_them(nam
 def test_training_evaluation_and_prediction_share_helpers_below_them():
     for name in ("fashionnet.evaluate", "fashionnet.predict", "fashionnet.runtime"):
         assert "fashionnet.train" not in GRAPH[name]
-    for name in ("fashionnet.train", "fashionnet.evaluate", "fashionnet.predict"):
+    for name in ("fashionnet.train", "fashionnet.evaluate", "fashionnet.predictor"):
         assert "fashionnet.runtime" in GRAPH[name]
+    assert "fashionnet.predictor" in GRAPH["fashionnet.predict"]  # one inference path
