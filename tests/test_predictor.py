@@ -282,6 +282,7 @@ def test_predict_boxes_outside_the_frame_or_files_that_do_not_fit_are_errors(
     assert _predict(checkpoint, paths[:1], folder, "--bbox", "0,0,200,30") == cli.EXIT_ERROR
     err = capsys.readouterr().err
     assert "--bbox 0,0,200,30" in err and "outside the 64 x 64 frame" in err
+    assert _predict(checkpoint, paths[:1], tmp_path / "in", "--bbox=-4,0,30,30") == 0  # margin
     cases = {
         "unknown.csv": ("image,x1,y1,x2,y2\n" + "".join(f"{p},1,1,9,9\n" for p in paths)
                         + "/no/such.jpg,1,1,9,9\n", "names images not given"),

@@ -302,7 +302,8 @@ def _add_predict(subparsers) -> None:
         "--bbox",
         type=_box,
         metavar="X1,Y1,X2,Y2",
-        help="the garment's box in frame pixels (every image); cropped as evaluate crops",
+        help="the garment's box in frame pixels (every image); cropped as evaluate crops "
+        "(a negative x1: --bbox=-4,10,300,400)",
     )
     parser.add_argument(
         "--boxes",

@@ -11,7 +11,8 @@ else the full frame. The JSON (``predictions.json``) lists, per image: the path,
 size, the bbox (x1, y1, x2, y2 frame pixels) and its source ("given", "localiser",
 "full-frame"), 8 landmarks (name, x, y in image pixels, score = heatmap maximum in [0, 1],
 visible = score >= ``threshold``), the top-k categories with probabilities and the top-k
-attributes; an overlay PNG per image as in the paper's Fig. 1, with the box drawn.
+attributes; an overlay PNG per image as in the paper's Fig. 1, with the box drawn (unless
+it is the full frame).
 """
 
 from __future__ import annotations
@@ -204,6 +205,7 @@ def predict_images(
         if figures:
             overlay = overlay_path(out_dir, index, path)
             best = result.categories[0]
+            whole = result.bbox_source == boxes.FULL_FRAME  # drawn as before: no box
             prediction_overlay(
                 image,
                 result.heatmaps,
@@ -211,7 +213,7 @@ def predict_images(
                 overlay,
                 visible=result.visible,
                 title=f"{best.name} ({best.probability:.2f})",
-                bbox=np.array(result.bbox),
+                bbox=None if whole else np.array(result.bbox),
                 bbox_label=result.bbox_source,
             )
             record["overlay"] = str(overlay)
