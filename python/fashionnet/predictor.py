@@ -86,7 +86,8 @@ class Prediction:
 
 
 class Predictor:
-    """A FashionNet (a checkpoint path, or a model) ready for frames; see the module docstring.
+    """A FashionNet (a checkpoint path, or a model: moved to ``device`` and put in eval mode
+    in place) ready for frames; see the module docstring.
 
     ``device`` "cpu", "cuda" or "auto" (CUDA when available); on CUDA the network runs in
     channels_last under autocast as in evaluation. ``topk`` classes are reported;
@@ -146,7 +147,10 @@ class Predictor:
             if box is not None:
                 chosen[i] = (boxes.check_box(f"bboxes[{i}]", box, *frame.shape[1::-1]), boxes.GIVEN)
         missing = [i for i, item in enumerate(chosen) if item is None]
-        if missing and self.localiser is not None:
+        if self.localiser is None:
+            for i in missing:
+                chosen[i] = (boxes.full_frame(*frames[i].shape[1::-1]), boxes.FULL_FRAME)
+        elif missing:
             found = np.asarray(self.localiser.locate([frames[i] for i in missing]), np.float64)
             if found.shape != (len(missing), 4):
                 raise ValueError(
@@ -155,8 +159,6 @@ class Predictor:
             for i, box in zip(missing, found, strict=True):
                 name = f"the localiser's box of frames[{i}]"
                 chosen[i] = (boxes.check_box(name, box, *frames[i].shape[1::-1]), boxes.LOCALISER)
-        for i in missing if self.localiser is None else ():
-            chosen[i] = (boxes.full_frame(*frames[i].shape[1::-1]), boxes.FULL_FRAME)
         return chosen
 
     def _predict(self, frames, chosen) -> list[Prediction]:
