@@ -1,5 +1,5 @@
-"""The ``fashionnet`` command line (SPEC §2.5): synth, check-data, train, evaluate, predict and,
-when installed, experiment.
+"""The ``fashionnet`` command line (SPEC §2.5): synth, check-data, train, evaluate, predict,
+train-localiser and, when installed, experiment.
 
 Every subcommand's handler takes the parsed namespace and returns the exit code; expected
 failures (bad config, missing dataset, unusable run folder or checkpoint, full disk) print one
@@ -32,6 +32,9 @@ EXIT_ERROR = 1
 EXIT_INTERRUPTED = 130
 DEFAULT_CONFIG = "paper"
 RUNS_DIR = "runs"
+#: Files `fashionnet train-localiser` writes in --out.
+LOCALISER_FILE = "localiser.pt"
+LOCALISER_REPORT = "localiser.json"
 #: train flag (argparse dest) -> config key it overrides.
 TRAIN_OVERRIDES = {
     "data": "data.source",
@@ -171,6 +174,63 @@ def _predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_localiser(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from fashionnet.atomic import write_bytes_atomic
+    from fashionnet.localiser import DEFAULTS, train_localiser
+
+    given = {"n": args.n, "seed": args.seed, "input_size": args.size, "epochs": args.epochs}
+    given["device"] = args.device
+    settings = dataclasses.replace(DEFAULTS, **{k: v for k, v in given.items() if v is not None})
+    result = train_localiser(settings, progress=args.progress)
+    out = Path(args.out)
+    path = result.localiser.save(out / LOCALISER_FILE)
+    report = {
+        "settings": dataclasses.asdict(settings),
+        "val_iou": result.val_iou,
+        "best_epoch": result.best_epoch,
+        "val_ious": result.val_ious,
+        "losses": result.losses,
+        "seconds": result.seconds,
+    }
+    write_bytes_atomic(out / LOCALISER_REPORT, json.dumps(report, indent=2).encode())
+    print(
+        f"synthetic held validation ({settings.val_n} scenes): mean IoU {result.val_iou:.3f} "
+        f"(epoch {result.best_epoch}/{settings.epochs}); trained in {result.seconds:.0f} s"
+    )
+    print(f"wrote {path} and {out / LOCALISER_REPORT}")
+    return 0
+
+
+def _add_train_localiser(subparsers) -> None:
+    from fashionnet.localiser import DEFAULTS
+
+    parser = subparsers.add_parser(
+        "train-localiser",
+        help="train the garment localiser (box regressor for full frames) on synthetic scenes",
+        description="Render synthetic held robot-lab scenes, train the localiser's box head on "
+        "a frozen ImageNet EfficientNet-Lite0 (needs the 'pretrained' extra) and keep the "
+        "epoch with the best synthetic validation IoU. Writes OUT/localiser.pt (for predict "
+        "--localiser and evaluate --bbox auto) and OUT/localiser.json.",
+    )
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--n", type=positive_int, help=f"training scenes (default {DEFAULTS.n})")
+    parser.add_argument("--seed", type=seed, help=f"default {DEFAULTS.seed}")
+    parser.add_argument(
+        "--size",
+        type=positive_int,
+        help=f"input px, multiple of 32 (default {DEFAULTS.input_size})",
+    )
+    parser.add_argument("--epochs", type=positive_int, help=f"default {DEFAULTS.epochs}")
+    parser.add_argument("--device", choices=DEVICES, help=f"default {DEFAULTS.device}")
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, help="tqdm bars (default: on a tty)"
+    )
+    parser.set_defaults(func=_train_localiser)
+
+
 def _add_train(subparsers) -> None:
     parser = subparsers.add_parser(
         "train",
@@ -292,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(subparsers)
     _add_evaluate(subparsers)
     _add_predict(subparsers)
+    _add_train_localiser(subparsers)
     for name in PLUGINS:
         try:
             module = importlib.import_module(name)

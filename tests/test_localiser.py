@@ -1,0 +1,224 @@
+"""The garment localiser (fashionnet.localiser): forward's box invariants, preprocess and
+locate's pixel mapping on hand-made cases, the file round trip and its errors, and a tiny
+training run on synthetic held scenes (needs the ImageNet weights of the [pretrained] extra)
+that must beat a constant box and repeat exactly with the same seed."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fashionnet import backbones as bb
+from fashionnet import localiser as loc
+from fashionnet.cli import main
+from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
+
+SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def weights_path():
+    try:
+        return bb.default_weights_path()
+    except ImportError as error:
+        pytest.skip(f"the ImageNet weights wheel is not installed (extra [pretrained]): {error}")
+
+
+def _random_localiser(seed: int = 0) -> loc.Localiser:
+    torch.manual_seed(seed)
+    return loc.Localiser(input_size=SIZE, head_channels=8, hidden=16)
+
+
+def _fixed_box(model: loc.Localiser, parts_x, parts_y) -> loc.Localiser:
+    """Make the head output the softmax splits ``parts_x`` / ``parts_y`` (before, extent,
+    after) whatever the input: zero last-layer weights, log-probability biases."""
+    last = model.head.fc[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.log(torch.tensor([*parts_x, *parts_y], dtype=torch.float32)))
+    return model
+
+
+def _expected(parts) -> tuple[float, float]:
+    low = loc.BOX_EPS + (1 - 3 * loc.BOX_EPS) * parts[0]
+    high = 1 - (loc.BOX_EPS + (1 - 3 * loc.BOX_EPS) * parts[2])
+    return low, high
+
+
+def test_forward_boxes_are_ordered_fractions_even_for_extreme_logits():
+    model = _random_localiser()
+    x = torch.randn(5, 3, SIZE, SIZE) * 3
+    for scale in (1.0, 1e4):  # 1e4: saturated softmax splits
+        with torch.no_grad():
+            model.head.fc[-1].weight.mul_(scale)
+            boxes = model(x)
+        assert boxes.shape == (5, 4) and boxes.dtype == torch.float32
+        assert torch.isfinite(boxes).all()
+        assert (boxes >= 0).all() and (boxes <= 1).all()
+        assert (boxes[:, 2] - boxes[:, 0] >= loc.BOX_EPS * 0.99).all()
+        assert (boxes[:, 3] - boxes[:, 1] >= loc.BOX_EPS * 0.99).all()
+
+
+def test_the_backbone_stays_frozen_and_in_eval_mode():
+    model = _random_localiser()
+    model.train(True)
+    assert not model.stem.training and not model.blocks.training and model.head.training
+    trainable = {name for name, p in model.named_parameters() if p.requires_grad}
+    assert trainable and all(name.startswith("head.") for name in trainable)
+
+
+def test_preprocess_is_the_evaluation_resize_and_imagenet_normalisation():
+    model = _random_localiser()
+    colour = np.array([200, 30, 90], np.uint8)
+    flat = np.broadcast_to(colour, (30, 50, 3)).copy()
+    batch = model.preprocess([flat, np.zeros((7, 11, 3), np.uint8)])
+    assert batch.shape == (2, 3, SIZE, SIZE) and batch.dtype == torch.float32
+    expected = (colour / 255.0 - np.array(IMAGENET_MEAN)) / np.array(IMAGENET_STD)
+    np.testing.assert_allclose(batch[0].mean(dim=(1, 2)).numpy(), expected, atol=1e-5)
+    np.testing.assert_allclose(batch[0].std(dim=(1, 2)).numpy(), 0, atol=1e-5)
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (72, 96, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(
+        model.preprocess([frame])[0].numpy(),
+        loc.normalise(loc.resize_frame(frame, SIZE)[None])[0].numpy(),
+    )
+
+
+@pytest.mark.parametrize(
+    ("frames", "error", "match"),
+    [
+        (np.zeros((2, 8, 8, 3), np.uint8), TypeError, "sequence"),
+        ([], ValueError, "at least one"),
+        ([np.zeros((8, 8, 3), np.float32)], TypeError, r"frames\[0\].*float32"),
+        ([np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8), np.uint8)], ValueError, r"frames\[1\]"),
+        ([np.zeros((8, 8, 4), np.uint8)], ValueError, "shape"),
+    ],
+)
+def test_bad_frames_are_rejected_naming_the_frame(frames, error, match):
+    with pytest.raises(error, match=match):
+        _random_localiser().preprocess(frames)
+
+
+def test_locate_scales_fractions_by_each_frames_size_minus_one():
+    parts_x, parts_y = (0.2, 0.5, 0.3), (0.1, 0.6, 0.3)
+    model = _fixed_box(_random_localiser(), parts_x, parts_y)
+    frames = [np.zeros((50, 100, 3), np.uint8), np.full((720, 960, 3), 128, np.uint8)]
+    boxes = model.locate(frames)
+    assert boxes.shape == (2, 4) and boxes.dtype == np.float64
+    (x1, x2), (y1, y2) = _expected(parts_x), _expected(parts_y)
+    for box, (height, width) in zip(boxes, [(50, 100), (720, 960)], strict=True):
+        np.testing.assert_allclose(
+            box, [x1 * (width - 1), y1 * (height - 1), x2 * (width - 1), y2 * (height - 1)],
+            rtol=1e-6,
+        )  # fmt: skip
+
+
+def test_box_iou_on_hand_made_boxes():
+    a = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [0, 0, 10, 10]], float)
+    b = np.array([[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30]], float)
+    np.testing.assert_allclose(loc.box_iou(a, b), [1.0, 50 / 150, 0.0])
+
+
+def test_view_target_maps_the_box_into_the_window_and_clips():
+    box = np.array([10.0, 20.0, 50.0, 60.0])
+    np.testing.assert_allclose(loc.view_target(box, (0, 0, 101, 81)), [0.1, 0.25, 0.5, 0.75])
+    np.testing.assert_allclose(loc.view_target(box, (30, 40, 11, 11)), [0, 0, 1, 1])
+
+
+def test_save_load_round_trip_gives_bit_identical_boxes(tmp_path):
+    model = _random_localiser(3)
+    frames = [np.random.default_rng(1).integers(0, 256, (60, 80, 3), dtype=np.uint8)]
+    path = model.save(tmp_path / "loc.pt")
+    loaded = loc.Localiser.load(path)
+    assert loaded.input_size == SIZE and not loaded.training
+    np.testing.assert_array_equal(loaded.locate(frames), model.locate(frames))
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic write left no temporary file
+
+
+def test_load_rejects_bad_files_clearly(tmp_path):
+    with pytest.raises(FileNotFoundError, match="not found"):
+        loc.Localiser.load(tmp_path / "missing.pt")
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="not a loadable torch file"):
+        loc.Localiser.load(garbage)
+    other = tmp_path / "other.pt"
+    torch.save({"model": {}}, other)
+    with pytest.raises(ValueError, match="not a fashionnet localiser"):
+        loc.Localiser.load(other)
+    model = _random_localiser()
+    path = model.save(tmp_path / "loc.pt")
+    payload = torch.load(path, weights_only=True)
+    for change, match in (
+        ({"version": 99}, "version 99"),
+        ({"arch": {"input_size": 64, "bogus": 1}}, "unknown localiser arch"),
+        ({"arch": {**payload["arch"], "hidden": 7}}, "weights of another network"),
+        ({"state_dict": None}, "lacks"),
+    ):
+        bad = tmp_path / "bad.pt"
+        torch.save({**payload, **change}, bad)
+        with pytest.raises(ValueError, match=match):
+            loc.Localiser.load(bad)
+
+
+@pytest.mark.parametrize("size", [0, 48, 65])
+def test_input_size_must_be_a_multiple_of_32(size):
+    with pytest.raises(ValueError, match="input_size"):
+        loc.Localiser(input_size=size)
+
+
+def test_cli_reports_a_bad_size_as_one_error_line(tmp_path, capsys):
+    assert main(["train-localiser", "--out", str(tmp_path), "--size", "100"]) == 1
+    assert "input_size must be a positive multiple of 32" in capsys.readouterr().err
+    assert not (tmp_path / "localiser.pt").exists()
+
+
+TINY = dataclasses.replace(
+    loc.DEFAULTS,
+    input_size=SIZE,
+    views=2,
+    epochs=40,
+    batch_size=16,
+    lr=1e-3,
+    head_channels=16,
+    hidden=32,
+    dropout=0.0,
+    device="cpu",
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_scenes():
+    scenes = loc.render_scenes(12, "train", 5, 96, progress=False)
+    return scenes, scenes  # validation on the training scenes: this checks fitting only
+
+
+@pytest.fixture(scope="module")
+def tiny_result(weights_path, tiny_scenes):
+    return loc.train_localiser(TINY, weights=weights_path, scenes=tiny_scenes, progress=False)
+
+
+def test_training_reduces_the_loss_and_beats_a_constant_box(tiny_result, tiny_scenes):
+    result = tiny_result
+    assert len(result.losses) == TINY.epochs and all(map(math.isfinite, result.losses))
+    assert np.mean(result.losses[-5:]) < 0.5 * np.mean(result.losses[:2])
+    scenes = tiny_scenes[0]
+    frames = [image for image, _ in scenes]
+    truth = np.stack([box for _, box in scenes])
+    found = result.localiser.locate(frames)
+    mean_box = truth.mean(axis=0, keepdims=True).repeat(len(truth), axis=0)
+    iou, constant = loc.box_iou(found, truth).mean(), loc.box_iou(mean_box, truth).mean()
+    assert iou > constant + 0.05, (iou, constant)
+    assert result.val_iou == pytest.approx(max(result.val_ious))
+
+
+def test_same_seed_same_weights(tiny_result, weights_path, tiny_scenes):
+    again = loc.train_localiser(TINY, weights=weights_path, scenes=tiny_scenes, progress=False)
+    first, second = tiny_result.localiser.state_dict(), again.localiser.state_dict()
+    assert first.keys() == second.keys()
+    for key in first:
+        assert torch.equal(first[key], second[key]), key
