@@ -222,3 +222,18 @@ def test_same_seed_same_weights(tiny_result, weights_path, tiny_scenes):
     assert first.keys() == second.keys()
     for key in first:
         assert torch.equal(first[key], second[key]), key
+
+
+def test_giou_loss_on_hand_made_boxes_and_against_torchvision():
+    a = torch.tensor([[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]])
+    b = torch.tensor([[0.0, 0.0, 1.0, 1.0], [0.5, 0.0, 1.5, 1.0], [2.0, 0.0, 3.0, 1.0]])
+    # identical: 0; half overlap: 1 - 1/3; disjoint, hull 3 x 1 with union 2: 1 - (0 - 1/3)
+    np.testing.assert_allclose(loc.giou_loss(a, b).numpy(), [0, 2 / 3, 4 / 3], atol=1e-6)
+    ops = pytest.importorskip("torchvision.ops", reason="torchvision (extra) absent")
+    rng = torch.Generator().manual_seed(0)
+    low, size = torch.rand(50, 2, generator=rng), torch.rand(50, 2, generator=rng) + 0.01
+    c = torch.cat([low, low + size], 1)
+    low, size = torch.rand(50, 2, generator=rng), torch.rand(50, 2, generator=rng) + 0.01
+    d = torch.cat([low, low + size], 1)
+    expected = ops.generalized_box_iou_loss(c, d, reduction="none")
+    torch.testing.assert_close(loc.giou_loss(c, d), expected)

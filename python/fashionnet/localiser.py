@@ -325,13 +325,25 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area(a) + area(b) - inter, 1e-12)
 
 
-def box_loss(pred: torch.Tensor, target: torch.Tensor, settings: LocaliserSettings):
-    """Mean of l1_weight * L1 + giou_weight * (1 - GIoU) over (N, 4) fraction boxes."""
-    from torchvision.ops import generalized_box_iou_loss
+def giou_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-7) -> torch.Tensor:
+    """Per-box 1 - GIoU (Rezatofighi et al. 2019) of (N, 4) x1, y1, x2, y2 boxes, (N,)."""
+    px1, py1, px2, py2 = pred.unbind(dim=-1)
+    tx1, ty1, tx2, ty2 = target.unbind(dim=-1)
+    inter = (torch.minimum(px2, tx2) - torch.maximum(px1, tx1)).clamp(min=0) * (
+        torch.minimum(py2, ty2) - torch.maximum(py1, ty1)
+    ).clamp(min=0)
+    union = (px2 - px1) * (py2 - py1) + (tx2 - tx1) * (ty2 - ty1) - inter + eps
+    hull = (torch.maximum(px2, tx2) - torch.minimum(px1, tx1)) * (
+        torch.maximum(py2, ty2) - torch.minimum(py1, ty1)
+    )
+    return 1 - (inter / union - (hull - union) / (hull + eps))
 
+
+def box_loss(pred: torch.Tensor, target: torch.Tensor, settings: LocaliserSettings):
+    """Mean over (N, 4) fraction boxes of l1_weight * L1 (summed over the 4 coordinates) +
+    giou_weight * (1 - GIoU)."""
     l1 = (pred - target).abs().sum(dim=1).mean()
-    giou = generalized_box_iou_loss(pred, target, reduction="mean")
-    return settings.l1_weight * l1 + settings.giou_weight * giou
+    return settings.l1_weight * l1 + settings.giou_weight * giou_loss(pred, target).mean()
 
 
 # -- synthetic training data --------------------------------------------------------------
