@@ -349,6 +349,11 @@ def box_loss(pred: torch.Tensor, target: torch.Tensor, settings: LocaliserSettin
 # -- synthetic training data --------------------------------------------------------------
 
 
+def _quiet(progress: bool | None) -> bool | None:
+    """tqdm's ``disable`` for ``progress`` (None: bars only on a terminal)."""
+    return None if progress is None else not progress
+
+
 def render_scenes(
     n: int, split: str, seed: int, size: int, progress: bool | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -357,7 +362,7 @@ def render_scenes(
     names = [CATEGORIES[i % len(CATEGORIES)] for i in range(n)]
     series = held.HeldSeries(seed, size, names, [split] * n)
     out = []
-    for i in tqdm(range(n), desc=f"held scenes ({split})", unit="img", disable=progress is False):
+    for i in tqdm(range(n), desc=f"held scenes ({split})", unit="img", disable=_quiet(progress)):
         picture = series.picture(i)
         out.append((picture.image, picture.bbox.astype(np.float64)))
     return out
@@ -427,7 +432,7 @@ def _features(model: Localiser, views: list[np.ndarray], batch: int, desc: str, 
     out = []
     starts = range(0, len(views), batch)
     with torch.no_grad():
-        for start in tqdm(starts, desc=desc, unit="batch", disable=progress is False):
+        for start in tqdm(starts, desc=desc, unit="batch", disable=_quiet(progress)):
             x = normalise(np.stack(views[start : start + batch])).to(model.device)
             out.append(model.features(x).cpu())
     return torch.cat(out)
@@ -537,7 +542,7 @@ def train_localiser(
     result = TrainResult(model, -1.0, 0)
     best_state = None
     bar = tqdm(
-        range(settings.epochs), desc="localiser head", unit="epoch", disable=progress is False
+        range(settings.epochs), desc="localiser head", unit="epoch", disable=_quiet(progress)
     )
     for epoch in bar:
         head.train(True)
