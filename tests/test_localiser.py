@@ -237,3 +237,13 @@ def test_giou_loss_on_hand_made_boxes_and_against_torchvision():
     d = torch.cat([low, low + size], 1)
     expected = ops.generalized_box_iou_loss(c, d, reduction="none")
     torch.testing.assert_close(loc.giou_loss(c, d), expected)
+
+
+def test_render_scenes_from_an_offset_are_the_same_pictures_of_the_series():
+    tail = loc.render_scenes(2, "val", 3, 64, progress=False, first=3)
+    whole = loc.render_scenes(5, "val", 3, 64, progress=False)
+    for (image, box), (expected, expected_box) in zip(tail, whole[3:], strict=True):
+        np.testing.assert_array_equal(image, expected)
+        np.testing.assert_array_equal(box, expected_box)
+    train = loc.render_scenes(2, "train", 3, 64, progress=False)
+    assert not np.array_equal(train[0][0], whole[0][0])  # other split: other drapes

@@ -22,7 +22,8 @@ Design (docs/design.md, "Garment localiser"):
   plain full frame; the frozen backbone's features are computed once and cached, then only
   the head trains (AdamW, cosine schedule, L1 + GIoU box loss), so a run takes minutes on
   one CPU thread. The epoch with the best mean IoU on a synthetic validation split (held
-  drapes never seen in training, plain full frames) is kept. No real image is used.
+  drapes and picture seeds never used in training, plain full frames) is kept.
+  No real image is used.
 """
 
 from __future__ import annotations
@@ -355,14 +356,17 @@ def _quiet(progress: bool | None) -> bool | None:
 
 
 def render_scenes(
-    n: int, split: str, seed: int, size: int, progress: bool | None = None
+    n: int, split: str, seed: int, size: int, progress: bool | None = None, first: int = 0
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``n`` held scenes (image (size, 4/3 size, 3) uint8, bbox (4,) px) of ``split``'s
-    drapes, seeded from ``seed`` (categories cycle through the synthetic set)."""
-    names = [CATEGORIES[i % len(CATEGORIES)] for i in range(n)]
-    series = held.HeldSeries(seed, size, names, [split] * n)
+    """Held scenes ``first`` .. ``first + n - 1`` (image (size, 4/3 size, 3) uint8, bbox (4,)
+    px) of ``split``'s drapes: picture i draws from ``default_rng([seed, i])``, so disjoint
+    index ranges share no scene, light, camera or placement (categories cycle through the
+    synthetic set)."""
+    names = [CATEGORIES[i % len(CATEGORIES)] for i in range(first + n)]
+    series = held.HeldSeries(seed, size, names, [split] * (first + n))
     out = []
-    for i in tqdm(range(n), desc=f"held scenes ({split})", unit="img", disable=_quiet(progress)):
+    pictures = range(first, first + n)
+    for i in tqdm(pictures, desc=f"held scenes ({split})", unit="img", disable=_quiet(progress)):
         picture = series.picture(i)
         out.append((picture.image, picture.bbox.astype(np.float64)))
     return out
@@ -506,8 +510,8 @@ def train_localiser(
         train_scenes = render_scenes(
             settings.n, "train", settings.seed, settings.scene_size, progress
         )
-        val_scenes = render_scenes(
-            settings.val_n, "val", settings.seed, settings.scene_size, progress
+        val_scenes = render_scenes(  # other drapes and other picture seeds than training
+            settings.val_n, "val", settings.seed, settings.scene_size, progress, settings.n
         )
     else:
         train_scenes, val_scenes = scenes
