@@ -16,6 +16,7 @@ Use it for any input a hostile user could give (files, arguments, checkpoints):
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import resource
@@ -69,9 +70,24 @@ def _address_space_bytes() -> int:
     raise OSError("no VmSize in /proc/self/status")
 
 
+#: glibc's mallopt parameter for the number of malloc arenas
+M_ARENA_MAX = -8
+
+
+def _one_malloc_arena() -> None:
+    """Keep every thread of the child on glibc's main malloc arena: each thread arena reserves
+    64 MiB of address space, which RLIMIT_AS counts, so whether worker threads (rayon) made
+    their own arenas decided whether a case fit its cap (a 512 MiB output grew the address
+    space by 725 MiB with arenas, 528 MiB without). No-op off glibc."""
+    mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
+    if mallopt is not None:
+        mallopt(M_ARENA_MAX, 1)
+
+
 def _cap_memory(memory_bytes: int | None) -> None:
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     if memory_bytes is not None and sys.platform.startswith("linux"):
+        _one_malloc_arena()
         soft = _address_space_bytes() + memory_bytes
         hard = resource.getrlimit(resource.RLIMIT_AS)[1]
         if hard != resource.RLIM_INFINITY:

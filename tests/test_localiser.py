@@ -14,6 +14,7 @@ import torch
 
 from fashionnet import backbones as bb
 from fashionnet import localiser as loc
+from fashionnet.boxes import box_iou
 from fashionnet.cli import main
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
@@ -120,7 +121,7 @@ def test_locate_scales_fractions_by_each_frames_size_minus_one():
 def test_box_iou_on_hand_made_boxes():
     a = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [0, 0, 10, 10]], float)
     b = np.array([[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30]], float)
-    np.testing.assert_allclose(loc.box_iou(a, b), [1.0, 50 / 150, 0.0])
+    np.testing.assert_allclose(box_iou(a, b), [1.0, 50 / 150, 0.0])
 
 
 def test_view_target_maps_the_box_into_the_window_and_clips():
@@ -211,7 +212,7 @@ def test_training_reduces_the_loss_and_beats_a_constant_box(tiny_result, tiny_sc
     truth = np.stack([box for _, box in scenes])
     found = result.localiser.locate(frames)
     mean_box = truth.mean(axis=0, keepdims=True).repeat(len(truth), axis=0)
-    iou, constant = loc.box_iou(found, truth).mean(), loc.box_iou(mean_box, truth).mean()
+    iou, constant = box_iou(found, truth).mean(), box_iou(mean_box, truth).mean()
     assert iou > constant + 0.05, (iou, constant)
     assert result.val_iou == pytest.approx(max(result.val_ious))
 

@@ -44,6 +44,7 @@ from tqdm.auto import tqdm
 import elasticwarp
 from fashionnet.atomic import write_atomic
 from fashionnet.backbones import LITE0_STAGES, EfficientNetLite0, read_lite0_state_dict
+from fashionnet.boxes import box_iou
 from fashionnet.data import held
 from fashionnet.data.synthetic import CATEGORIES
 from fashionnet.vocab import DEVICES, IMAGENET_MEAN, IMAGENET_STD, MAX_SEED
@@ -314,16 +315,6 @@ class Localiser(nn.Module):
 
 
 # -- metrics and losses -------------------------------------------------------------------
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Element-wise IoU of (N, 4) boxes x1, y1, x2, y2 (areas (x2 - x1) (y2 - y1))."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
-    h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
-    inter = w * h
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    return inter / np.maximum(area(a) + area(b) - inter, 1e-12)
 
 
 def giou_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-7) -> torch.Tensor:
