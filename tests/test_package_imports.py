@@ -16,7 +16,6 @@ LOCAL_IMPORTS_ALLOWED = {
     "fashionnet": "lazy FashionNet, so that `import fashionnet.heatmaps` builds no model",
     "fashionnet.cli": "subcommand handlers import their module when they run",
     "fashionnet.experiment.commands": "the handler imports the ablation runner when it runs",
-    "fashionnet.predictor": "fashionnet.localiser is imported only when a localiser file is given",
 }
 
 

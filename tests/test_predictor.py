@@ -5,7 +5,6 @@ frames and boxes are clear errors; ``fashionnet predict --bbox / --boxes``."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from fashionnet.data import SampleDataset, open_dataset, read_image
 from fashionnet.data.labels import NUM_CATEGORIES, NUM_LANDMARKS
 from fashionnet.inputs import evaluation_set
 from fashionnet.loader import make_loader
+from fashionnet.localiser import Localiser
 from fashionnet.model import FashionNet
 
 
@@ -165,13 +165,19 @@ def test_a_localiser_boxes_the_frames_without_a_given_box(garments, predictor):
         bad(frames[0])
 
 
-def test_a_localiser_file_needs_the_localiser_module(garments, tmp_path):
-    if importlib.util.find_spec("fashionnet.localiser") is not None:
-        pytest.skip("fashionnet.localiser is installed: its own tests load its files")
-    with pytest.raises(ValueError, match="fashionnet.localiser"):
-        fashionnet.Predictor(garments[0], localiser=tmp_path / "loc.pt")
+def test_a_localiser_file_is_loaded_and_boxes_the_frames(garments, predictor, tmp_path):
+    checkpoint, samples = garments
+    frames = [read_image(r["path"]) for r in samples.records[:2]]
+    torch.manual_seed(0)
+    localiser = Localiser(input_size=64, head_channels=8, hidden=16)
+    path = localiser.save(tmp_path / "loc.pt")
+    results = fashionnet.Predictor(checkpoint, localiser=path)(frames)
+    for result, frame, box in zip(results, frames, localiser.locate(frames), strict=True):
+        assert result.bbox_source == "localiser"
+        np.testing.assert_allclose(result.bbox, box)
+        np.testing.assert_allclose(result.landmarks, predictor(frame, tuple(box)).landmarks)
     with pytest.raises(TypeError, match="locate"):
-        fashionnet.Predictor(garments[0], localiser=42)
+        fashionnet.Predictor(checkpoint, localiser=42)
 
 
 @pytest.mark.parametrize(

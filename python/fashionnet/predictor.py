@@ -27,6 +27,7 @@ from fashionnet import distributed as dist
 from fashionnet._checks import check_int
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
 from fashionnet.inputs import evaluation_set, frame_sample
+from fashionnet.localiser import Localiser
 from fashionnet.model import FashionNet
 from fashionnet.runtime import Precision, model_from_checkpoint
 
@@ -221,8 +222,7 @@ def check_frame(name: str, frame: object) -> np.ndarray:
 
 
 def load_localiser(localiser: Any, device: torch.device) -> Any:
-    """None, an object with ``locate``, or a localiser file (fashionnet.localiser, imported
-    only here: without it a file is a clear error)."""
+    """None, an object with ``locate``, or a file ``Localiser.save`` wrote (loaded here)."""
     if localiser is None or callable(getattr(localiser, "locate", None)):
         return localiser
     if not isinstance(localiser, str | Path):
@@ -230,12 +230,4 @@ def load_localiser(localiser: Any, device: torch.device) -> Any:
             "localiser must be None, a file path or an object with locate(frames), got "
             f"{type(localiser).__name__}"
         )
-    try:
-        from fashionnet.localiser import Localiser
-    except ModuleNotFoundError as error:
-        if error.name != "fashionnet.localiser":
-            raise
-        raise ValueError(
-            f"localiser {str(localiser)!r}: this fashionnet has no fashionnet.localiser module"
-        ) from None
     return Localiser.load(localiser, device=str(device))
