@@ -1,7 +1,8 @@
-//! AVX2 version of the uint8 three-channel interior kernel of [`crate::remap`], eight output
-//! pixels at a time, selected at run time. It computes exactly the integer formula of
-//! `<u8 as Sample>::blend` (and the same coordinate rounding), so its output is bit-identical
-//! to the portable path; a test compares both on random inputs.
+//! AVX2 builds of the remap kernels, selected at run time: the uint8 three-channel interior
+//! kernel of [`crate::remap`], eight output pixels at a time, and the nearest-neighbour tap
+//! arithmetic. The former computes exactly the integer formula of `<u8 as Sample>::blend`
+//! (and the same coordinate rounding), the latter is the portable code compiled for AVX2, so
+//! both are bit-identical to the portable paths; tests compare them on random inputs.
 
 use std::arch::x86_64::*;
 
@@ -303,4 +304,34 @@ unsafe fn blend_groups(
         done += LANES;
     }
     (done, borders)
+}
+
+/// `pixel::nearest_taps_sources` compiled for AVX2 (the same arithmetic, so the same taps).
+///
+/// # Safety
+/// The CPU must support AVX2 ([`available`]).
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn nearest_taps_sources(
+    sources: &[[f64; 2]],
+    width: usize,
+    height: usize,
+    taps: &mut [i32],
+) {
+    super::pixel::nearest_taps_sources(sources, width, height, taps)
+}
+
+/// `pixel::nearest_taps_displaced` compiled for AVX2 (the same arithmetic, so the same taps).
+///
+/// # Safety
+/// The CPU must support AVX2 ([`available`]).
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn nearest_taps_displaced(
+    row: &[[f32; 2]],
+    x_start: usize,
+    y: usize,
+    width: usize,
+    height: usize,
+    taps: &mut [i32],
+) {
+    super::pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
 }

@@ -11,8 +11,8 @@
 //! fixed-point for uint8), any other pixel the border path.
 //!
 //! Modules: `pixel` (sample types, their arithmetic, the uint8 fixed-point format) and
-//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step); this file drives
-//! them row by row. Imports run one way: mod -> avx2 -> pixel.
+//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step, and the nearest
+//! taps); this file drives them row by row. Imports run one way: mod -> avx2 -> pixel.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
@@ -71,6 +71,20 @@ pub enum Coordinates<'a> {
         x_start: usize,
         y: usize,
     },
+}
+
+impl Coordinates<'_> {
+    /// Source `(x, y)` of pixel `i` of the run (the bits of [`SourceMap::source`]).
+    #[inline(always)]
+    pub fn at(&self, i: usize) -> [f64; 2] {
+        match *self {
+            Coordinates::Sources(sources) => sources[i],
+            Coordinates::Displaced { row, x_start, y } => {
+                let d = row[i];
+                [(x_start + i) as f64 + d[0] as f64, y as f64 + d[1] as f64]
+            }
+        }
+    }
 }
 
 /// Whether the AVX2 kernel can serve an image of this size on this CPU (it needs two rows and
@@ -443,18 +457,20 @@ pub fn remap<T: Sample, M: SourceMap>(
             let mut border = [0u16; CHUNK];
             for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
                 let (x_start, n) = (k * CHUNK, pixels.len() / channels);
-                let (done, listed) = if sampler.image.vector {
-                    map.with_coordinates(x_start, y, n, |coordinates| {
+                // The chunk's coordinates serve the vector kernel and then the pixels it
+                // leaves (border taps, the tail, or all of them without it).
+                map.with_coordinates(x_start, y, n, |coordinates| {
+                    let (done, listed) = if sampler.image.vector {
                         vector_groups::<T, C>(&sampler.image, coordinates, pixels, &mut border)
-                    })
-                } else {
-                    (0, 0)
-                };
-                let listed = border[..listed].iter().map(|&i| usize::from(i));
-                for i in listed.chain(done..n) {
-                    let [sx, sy] = map.source(x_start + i, y);
-                    sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
-                }
+                    } else {
+                        (0, 0)
+                    };
+                    let listed = border[..listed].iter().map(|&i| usize::from(i));
+                    for i in listed.chain(done..n) {
+                        let [sx, sy] = coordinates.at(i);
+                        sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
+                    }
+                });
             }
         });
     }
@@ -517,27 +533,121 @@ pub fn remap_nearest<T: Sample, M: SourceMap>(
         .and_then(|n| n.checked_mul(channels))
         .ok_or_else(|| Error::invalid("image", "output too large"))?;
     let mut out = try_filled(len, fill[0], "output image")?;
-    let work_ns = len as f64 * NEAREST_NS_PER_VALUE;
-    let (width, height) = (image.width, image.height);
-    let nearest = |v: f64| pixel::floor_i64(clamp_coordinate(v) + 0.5);
-    executor.for_each_row(&mut out, out_width * channels, work_ns, |y, row| {
-        for (x, pixel) in row.chunks_exact_mut(channels).enumerate() {
-            let [sx, sy] = map.source(x, y);
-            let tap = border_index(nearest(sx), width, border).zip(border_index(
-                nearest(sy),
-                height,
-                border,
-            ));
-            match tap {
-                Some((tx, ty)) => {
-                    let start = (ty * width + tx) * channels;
-                    pixel.copy_from_slice(&image.data[start..start + channels]);
+    let vector = vector_taps_available();
+    let (o, w, f, e) = (&mut out, out_width, &fill[..], executor);
+    match channels {
+        1 => nearest_rows::<T, M, 1>(image, o, w, map, border, f, vector, e),
+        3 => nearest_rows::<T, M, 3>(image, o, w, map, border, f, vector, e),
+        4 => nearest_rows::<T, M, 4>(image, o, w, map, border, f, vector, e),
+        _ => nearest_rows::<T, M, 0>(image, o, w, map, border, f, vector, e),
+    }
+    Ok(out)
+}
+
+/// `pixel[..] = source[..pixel.len()]`, with a length known at compile time for `C > 0`
+/// (`C` channels, or 0 for "as long as `pixel`").
+#[inline(always)]
+fn copy_pixel<T: Copy, const C: usize>(pixel: &mut [T], source: &[T]) {
+    if C == 0 {
+        pixel.copy_from_slice(&source[..pixel.len()]);
+    } else {
+        pixel[..C].copy_from_slice(&source[..C]);
+    }
+}
+
+/// Whether the AVX2 build of the nearest-tap arithmetic may run (this CPU has it).
+fn vector_taps_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return avx2::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// The interior taps of a run of nearest-neighbour samples (`pixel::nearest_taps_sources`),
+/// with the AVX2 build of the same arithmetic when `vector`.
+fn nearest_taps(
+    coordinates: Coordinates<'_>,
+    width: usize,
+    height: usize,
+    taps: &mut [i32],
+    vector: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if vector {
+        // SAFETY: `vector` is set only where the CPU has AVX2 (vector_taps_available).
+        unsafe {
+            match coordinates {
+                Coordinates::Sources(sources) => {
+                    avx2::nearest_taps_sources(sources, width, height, taps)
                 }
-                None => pixel.copy_from_slice(&fill),
+                Coordinates::Displaced { row, x_start, y } => {
+                    avx2::nearest_taps_displaced(row, x_start, y, width, height, taps)
+                }
             }
         }
+        return;
+    }
+    let _ = vector;
+    match coordinates {
+        Coordinates::Sources(sources) => pixel::nearest_taps_sources(sources, width, height, taps),
+        Coordinates::Displaced { row, x_start, y } => {
+            pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
+        }
+    }
+}
+
+/// The rows of [`remap_nearest`], a chunk of coordinates at a time (`C` channels, or 0 for
+/// "read it from the image"): the interior taps of the chunk first ([`nearest_taps`], AVX2
+/// when `vector`), then the copies, with the border mode for the taps outside.
+#[allow(clippy::too_many_arguments)]
+fn nearest_rows<T: Sample, M: SourceMap, const C: usize>(
+    image: Image<'_, T>,
+    out: &mut [T],
+    out_width: usize,
+    map: &M,
+    border: Border,
+    fill: &[T],
+    vector: bool,
+    executor: &Executor,
+) {
+    let channels = if C == 0 { image.channels } else { C };
+    let (width, height) = (image.width, image.height);
+    // Pixel indices of the taps are i32.
+    let indexed = height * width < i32::MAX as usize;
+    let nearest = |v: f64| pixel::floor_i64(clamp_coordinate(v) + 0.5);
+    let work_ns = out.len() as f64 * NEAREST_NS_PER_VALUE;
+    executor.for_each_row(out, out_width * channels, work_ns, |y, row| {
+        let data = image.data;
+        let mut taps = [pixel::NO_TAP; CHUNK];
+        for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
+            let n = pixels.len() / channels;
+            let taps = &mut taps[..n];
+            map.with_coordinates(k * CHUNK, y, n, |coordinates| {
+                if indexed {
+                    nearest_taps(coordinates, width, height, taps, vector);
+                }
+                for (i, &tap) in taps.iter().enumerate() {
+                    let pixel = &mut pixels[i * channels..(i + 1) * channels];
+                    if tap >= 0 {
+                        // `tap` is a pixel index of the image (nearest_tap).
+                        copy_pixel::<T, C>(pixel, &data[tap as usize * channels..]);
+                        continue;
+                    }
+                    let [sx, sy] = coordinates.at(i);
+                    let tap = border_index(nearest(sx), width, border).zip(border_index(
+                        nearest(sy),
+                        height,
+                        border,
+                    ));
+                    let source = match tap {
+                        Some((tx, ty)) => &data[(ty * width + tx) * channels..],
+                        None => fill,
+                    };
+                    copy_pixel::<T, C>(pixel, source);
+                }
+            });
+        }
     });
-    Ok(out)
 }
 
 /// Warps `image` (same size as the field) through the field: `out(p) = in(p + d(p))`.
@@ -794,6 +904,120 @@ mod tests {
             let portable = warp_image(image, &field, border, &[3.0], &Executor::Serial).unwrap();
             assert_eq!(fast, portable, "{border:?}");
         }
+    }
+
+    /// `remap_nearest` of one pixel as SPEC defines it (floor(x + 0.5) per axis, then the
+    /// border mode), for the kernels' tests.
+    fn nearest_reference<T: Sample>(
+        image: &Image<'_, T>,
+        [sx, sy]: [f64; 2],
+        border: Border,
+        fill: &[T],
+    ) -> Vec<T> {
+        let nearest = |v: f64| floor_i64(clamp_coordinate(v) + 0.5);
+        let tap = border_index(nearest(sx), image.width, border).zip(border_index(
+            nearest(sy),
+            image.height,
+            border,
+        ));
+        match tap {
+            Some((tx, ty)) => {
+                let start = (ty * image.width + tx) * image.channels;
+                image.data[start..start + image.channels].to_vec()
+            }
+            None => fill.to_vec(),
+        }
+    }
+
+    #[test]
+    fn nearest_vector_taps_are_bit_identical_to_the_portable_ones_and_the_definition() {
+        let (h, w) = (23, 31);
+        let mut rng = crate::rng::PortableRng::new(29);
+        let (out_h, out_w) = (19, 300);
+        // Half steps (the rounding boundary) and their neighbours, the edges, outside, NaN
+        // and extreme sources.
+        let table: Vec<[f64; 2]> = (0..out_h * out_w)
+            .map(|i| {
+                let (x, y) = (rng.next_f64(), rng.next_f64());
+                let half = |v: f64, n: usize| (v * n as f64).floor() - 0.5;
+                match i % 13 {
+                    0 => [half(x, w), half(y, h)],
+                    1 => [next_up(half(x, w)), next_down64(half(y, h))],
+                    2 => [w as f64 - 0.5, h as f64 - 0.5],
+                    3 => [next_down64(w as f64 - 0.5), -0.5],
+                    4 => [f64::NAN, y],
+                    5 => [1e300, -1e300],
+                    6 => [x * (w as f64 + 20.0) - 10.0, y * (h as f64 + 20.0) - 10.0],
+                    _ => [x * (w - 1) as f64, y * (h - 1) as f64],
+                }
+            })
+            .collect();
+        let map = TableMap {
+            width: out_w,
+            sources: &table,
+        };
+        let dx: Vec<f32> = (0..h * w)
+            .map(|i| ((i * 7919 % 97) as f32 - 48.0) / 8.0)
+            .collect();
+        let dy: Vec<f32> = (0..h * w)
+            .map(|i| ((i * 104729 % 89) as f32 - 44.0) / 4.0 + 0.5)
+            .collect();
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+        let field_sources: Vec<[f64; 2]> = (0..h * w).map(|i| field.source(i % w, i / w)).collect();
+        for c in [1, 2, 3, 4] {
+            let data: Vec<u8> = (0..h * w * c)
+                .map(|_| (rng.next_f64() * 256.0) as u8)
+                .collect();
+            let image = Image::new(&data, h, w, c).unwrap();
+            let fill: Vec<u8> = (0..c).map(|k| 200 + k as u8).collect();
+            for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+                let run = |vector: bool, elastic: bool| {
+                    let (oh, ow) = if elastic { (h, w) } else { (out_h, out_w) };
+                    let mut out = vec![0u8; oh * ow * c];
+                    let e = &Executor::Serial;
+                    match (c, elastic) {
+                        (1, false) => nearest_rows::<u8, _, 1>(
+                            image, &mut out, ow, &map, border, &fill, vector, e,
+                        ),
+                        (3, false) => nearest_rows::<u8, _, 3>(
+                            image, &mut out, ow, &map, border, &fill, vector, e,
+                        ),
+                        (_, false) => nearest_rows::<u8, _, 0>(
+                            image, &mut out, ow, &map, border, &fill, vector, e,
+                        ),
+                        (_, true) => {
+                            let map = ElasticMap(&field);
+                            nearest_rows::<u8, _, 0>(
+                                image, &mut out, ow, &map, border, &fill, vector, e,
+                            )
+                        }
+                    }
+                    out
+                };
+                for (elastic, sources) in [(false, &table), (true, &field_sources)] {
+                    let expected: Vec<u8> = sources
+                        .iter()
+                        .flat_map(|&s| nearest_reference(&image, s, border, &fill))
+                        .collect();
+                    if vector_taps_available() {
+                        assert_eq!(run(true, elastic), expected, "{c} {border:?} {elastic}");
+                    }
+                    assert_eq!(run(false, elastic), expected, "{c} {border:?} {elastic}");
+                }
+            }
+        }
+    }
+
+    fn next_up(v: f64) -> f64 {
+        if v >= 0.0 {
+            f64::from_bits(v.to_bits() + 1)
+        } else {
+            f64::from_bits(v.to_bits() - 1)
+        }
+    }
+
+    fn next_down64(v: f64) -> f64 {
+        -next_up(-v)
     }
 
     fn next_down(v: f32) -> f32 {

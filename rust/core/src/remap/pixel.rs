@@ -379,3 +379,57 @@ impl Sample for f64 {
         value
     }
 }
+
+/// The tap of a nearest-neighbour sample that [`nearest_taps_sources`] leaves to the border
+/// path.
+pub(crate) const NO_TAP: i32 = -1;
+
+/// The pixel index `ty * width + tx` of the nearest tap `(floor(sx + 0.5), floor(sy + 0.5))`
+/// when it lies inside the `height x width` image, else [`NO_TAP`] (also for NaN). The image
+/// must have fewer than `i32::MAX` pixels. Plain arithmetic without branches, so that it
+/// vectorises where it is compiled for AVX2.
+#[inline(always)]
+fn nearest_tap(sx: f64, sy: f64, width: usize, height: usize) -> i32 {
+    let (fx, fy) = (sx + 0.5, sy + 0.5);
+    let inside = fx >= 0.0 && fx < width as f64 && fy >= 0.0 && fy < height as f64;
+    let (fx, fy) = if inside { (fx, fy) } else { (0.0, 0.0) };
+    // SAFETY: 0 <= fx < width and 0 <= fy < height (or both 0), within i32; for those the
+    // truncation is the floor.
+    let (tx, ty) = unsafe { (fx.to_int_unchecked::<i32>(), fy.to_int_unchecked::<i32>()) };
+    if inside {
+        ty * width as i32 + tx
+    } else {
+        NO_TAP
+    }
+}
+
+/// [`nearest_tap`] of explicit sources `(x, y)` into `taps` (as long as `sources`).
+#[inline(always)]
+pub(crate) fn nearest_taps_sources(
+    sources: &[[f64; 2]],
+    width: usize,
+    height: usize,
+    taps: &mut [i32],
+) {
+    for (t, s) in taps.iter_mut().zip(sources) {
+        *t = nearest_tap(s[0], s[1], width, height);
+    }
+}
+
+/// [`nearest_tap`] of the sources `(x_start + i, y) + row[i]` (in f64, as
+/// `DisplacementField::source`) into `taps` (as long as `row`).
+#[inline(always)]
+pub(crate) fn nearest_taps_displaced(
+    row: &[[f32; 2]],
+    x_start: usize,
+    y: usize,
+    width: usize,
+    height: usize,
+    taps: &mut [i32],
+) {
+    let yf = y as f64;
+    for (i, (t, d)) in taps.iter_mut().zip(row).enumerate() {
+        let sx = (x_start + i) as f64 + d[0] as f64;
+        *t = nearest_tap(sx, yf + d[1] as f64, width, height);
+    }
+}
