@@ -25,6 +25,74 @@ const WINDOW_MARGIN: f64 = 1.0;
 /// Estimated single-thread time (ns) per output pixel tested for a box.
 const NS_PER_TESTED_PIXEL: f64 = 5.0;
 
+/// Output pixels evaluated together while a box's window is searched (small, as a search
+/// stops at its first hit).
+const SCAN_RUN: usize = 64;
+
+/// The first (`from_left`) or last pixel `x` of `xs` (inclusive bounds, `lo <= hi`) on row `y`
+/// whose source `S(x, y)` lies in the closed box `b`, evaluating the sources a run at a time.
+fn first_hit<M: SourceMap>(
+    map: &M,
+    b: &[f64; 4],
+    y: usize,
+    (lo, hi): (usize, usize),
+    from_left: bool,
+) -> Option<usize> {
+    let inside = |s: [f64; 2]| s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3];
+    let runs = (hi - lo) / SCAN_RUN + 1;
+    for k in 0..runs {
+        let (start, n) = if from_left {
+            let start = lo + k * SCAN_RUN;
+            (start, SCAN_RUN.min(hi + 1 - start))
+        } else {
+            let end = hi - k * SCAN_RUN;
+            let n = SCAN_RUN.min(end + 1 - lo);
+            (end + 1 - n, n)
+        };
+        let hit = map.with_coordinates(start, y, n, |coordinates| {
+            if from_left {
+                (0..n).find(|&i| inside(coordinates.at(i)))
+            } else {
+                (0..n).rev().find(|&i| inside(coordinates.at(i)))
+            }
+        });
+        if let Some(i) = hit {
+            return Some(start + i);
+        }
+    }
+    None
+}
+
+/// The hull `[x1, y1, x2, y2]` of the pixels of `window` (`[x_lo, x_hi, y_lo, y_hi]`,
+/// inclusive) whose source lies in box `b`, or None. Exactly the hull of a scan of every
+/// pixel, but the scan stops early: the top and bottom rows with a hit are searched from
+/// each end to their extreme hits, and the rows between only beyond the columns found so far.
+fn box_hull<M: SourceMap>(map: &M, b: &[f64; 4], window: [usize; 4]) -> Option<[f64; 4]> {
+    let [x_lo, x_hi, y_lo, y_hi] = window;
+    let hit = |y: usize, xs: (usize, usize), from_left: bool| first_hit(map, b, y, xs, from_left);
+    let (top, mut left) = (y_lo..=y_hi).find_map(|y| Some((y, hit(y, (x_lo, x_hi), true)?)))?;
+    let mut right = hit(top, (left, x_hi), false).expect("the row has a hit at `left`");
+    let (bottom, last) = (top..=y_hi)
+        .rev()
+        .find_map(|y| Some((y, hit(y, (x_lo, x_hi), false)?)))
+        .expect("row `top` has a hit");
+    right = right.max(last);
+    left = left.min(hit(bottom, (x_lo, last), true).expect("the row has a hit at `last`"));
+    for y in top + 1..bottom {
+        if left > x_lo {
+            if let Some(x) = hit(y, (x_lo, left - 1), true) {
+                left = x;
+            }
+        }
+        if right < x_hi {
+            if let Some(x) = hit(y, (right + 1, x_hi), false) {
+                right = x;
+            }
+        }
+    }
+    Some([left as f64, top as f64, right as f64, bottom as f64])
+}
+
 fn inside_frame(p: [f64; 2], shape: (usize, usize)) -> bool {
     let (h, w) = shape;
     (0.0..=(w - 1) as f64).contains(&p[0]) && (0.0..=(h - 1) as f64).contains(&p[1])
@@ -119,30 +187,7 @@ impl Chain {
         Ok(executor.map(
             &items,
             tested as f64 * NS_PER_TESTED_PIXEL,
-            |(b, window)| {
-                let [x_lo, x_hi, y_lo, y_hi] = (*window)?;
-                let mut hull = [
-                    f64::INFINITY,
-                    f64::INFINITY,
-                    f64::NEG_INFINITY,
-                    f64::NEG_INFINITY,
-                ];
-                for y in y_lo..=y_hi {
-                    for x in x_lo..=x_hi {
-                        let s = map.source(x, y);
-                        if s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3] {
-                            let (xf, yf) = (x as f64, y as f64);
-                            hull = [
-                                hull[0].min(xf),
-                                hull[1].min(yf),
-                                hull[2].max(xf),
-                                hull[3].max(yf),
-                            ];
-                        }
-                    }
-                }
-                (hull[0] <= hull[2]).then_some(hull)
-            },
+            |(b, window)| box_hull(&map, b, (*window)?),
         ))
     }
 
@@ -238,6 +283,63 @@ mod tests {
             .unwrap();
         assert!(out[0].1 && (out[0].0[0] - 7.5).abs() < 1e-9 && (out[0].0[1] - 11.0).abs() < 1e-9);
         assert!(!out[1].1);
+    }
+
+    /// The hull of a scan of every pixel of the window (the definition `box_hull` shortens).
+    fn scanned_hull<M: SourceMap>(map: &M, b: &[f64; 4], window: [usize; 4]) -> Option<[f64; 4]> {
+        let [x_lo, x_hi, y_lo, y_hi] = window;
+        let mut hull: Option<[f64; 4]> = None;
+        for y in y_lo..=y_hi {
+            for x in x_lo..=x_hi {
+                let s = map.source(x, y);
+                if s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3] {
+                    let (xf, yf) = (x as f64, y as f64);
+                    hull = Some(hull.map_or([xf, yf, xf, yf], |h| {
+                        [h[0].min(xf), h[1].min(yf), h[2].max(xf), h[3].max(yf)]
+                    }));
+                }
+            }
+        }
+        hull
+    }
+
+    #[test]
+    fn early_exit_hull_equals_the_full_scan() {
+        let e = &Executor::Serial;
+        let mut rng = crate::rng::PortableRng::new(41);
+        let imp = crate::rng::sample_impulses(90, 150, 4, 400.0, 6).unwrap();
+        let field = DisplacementField::from_impulses(90, 150, &imp, 400.0, 12.0, e).unwrap();
+        let chains = [
+            Chain::new(120, 160)
+                .unwrap()
+                .rotate(37.0, None, true)
+                .unwrap()
+                .crop(20.5, 10.0, 150, 90)
+                .unwrap(),
+            Chain::new(120, 160)
+                .unwrap()
+                .rotate(-75.0, Some([30.0, 40.0]), false)
+                .unwrap()
+                .crop(5.0, 15.0, 150, 90)
+                .unwrap()
+                .elastic(Arc::new(field))
+                .unwrap()
+                .resize(70, 300)
+                .unwrap(),
+        ];
+        for chain in &chains {
+            let map = chain.composed();
+            let (h, w) = chain.shape();
+            for _ in 0..60 {
+                let (x, y) = (rng.next_f64() * 200.0 - 20.0, rng.next_f64() * 160.0 - 20.0);
+                let b = [x, y, x + rng.next_f64() * 120.0, y + rng.next_f64() * 90.0];
+                let window = [0, w - 1, 0, h - 1];
+                let expected = scanned_hull(&map, &b, window);
+                assert_eq!(box_hull(&map, &b, window), expected, "{b:?}");
+                let found = chain.apply_boxes(&[b], e).unwrap()[0];
+                assert_eq!(found, expected, "{b:?}");
+            }
+        }
     }
 
     #[test]
