@@ -371,38 +371,63 @@ impl<T: Sample> Sampler<'_, T> {
             return;
         }
         let weights = float_weights(T::frac(fx), T::frac(fy));
-        self.sample_border(x0, y0, weights, out);
+        self.sample_border::<C>(x0, y0, weights, out);
     }
 
     /// The border path of [`Self::sample`]: taps outside the image follow the border mode.
     #[inline(never)]
-    fn sample_border(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
-        let channels = self.image.channels;
+    fn sample_border<const C: usize>(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
+        let channels = if C == 0 { self.image.channels } else { C };
+        let (width, height) = (self.image.width, self.image.height);
         let data = self.image.data;
         let xs = [
-            border_index(x0, self.image.width, self.border),
-            border_index(x0 + 1, self.image.width, self.border),
+            border_index(x0, width, self.border),
+            border_index(x0 + 1, width, self.border),
         ];
         let ys = [
-            border_index(y0, self.image.height, self.border),
-            border_index(y0 + 1, self.image.height, self.border),
+            border_index(y0, height, self.border),
+            border_index(y0 + 1, height, self.border),
         ];
+        // The first value of each tap (top-left, top-right, bottom-left, bottom-right), None
+        // where it reads the fill.
+        let tap = |ty: Option<usize>, tx: Option<usize>| Some((ty? * width + tx?) * channels);
         let taps = [
-            (ys[0], xs[0]),
-            (ys[0], xs[1]),
-            (ys[1], xs[0]),
-            (ys[1], xs[1]),
+            tap(ys[0], xs[0]),
+            tap(ys[0], xs[1]),
+            tap(ys[1], xs[0]),
+            tap(ys[1], xs[1]),
         ];
+        if C > 0 {
+            // Tap by tap across the channels (the same sums as below, in the same order per
+            // channel), which the compiler vectorises.
+            let mut v = [T::Acc::ZERO; C];
+            for (weight, tap) in weights.iter().zip(&taps) {
+                let mut values = [T::Acc::ZERO; C];
+                match tap {
+                    Some(start) => {
+                        for (value, sample) in values.iter_mut().zip(&data[*start..][..C]) {
+                            *value = sample.widen();
+                        }
+                    }
+                    None => values.copy_from_slice(&self.fill[..C]),
+                }
+                for (v, value) in v.iter_mut().zip(values) {
+                    *v = *v + *weight * value;
+                }
+            }
+            for (out, v) in out[..C].iter_mut().zip(v) {
+                *out = T::narrow(v);
+            }
+            return;
+        }
         for (c, out) in out[..channels].iter_mut().enumerate() {
             let mut v = T::Acc::ZERO;
-            for (k, (ty, tx)) in taps.iter().enumerate() {
-                let value = match (ty, tx) {
-                    (Some(ty), Some(tx)) => {
-                        data[(ty * self.image.width + tx) * channels + c].widen()
-                    }
-                    _ => self.fill[c],
+            for (weight, tap) in weights.iter().zip(&taps) {
+                let value = match tap {
+                    Some(start) => data[start + c].widen(),
+                    None => self.fill[c],
                 };
-                v = v + weights[k] * value;
+                v = v + *weight * value;
             }
             *out = T::narrow(v);
         }
