@@ -12,7 +12,7 @@ use super::pixel::{
 };
 
 /// Pixels per step.
-const LANES: usize = 8;
+pub(crate) const LANES: usize = 8;
 /// Channels the kernel handles.
 const CHANNELS: usize = 3;
 /// The movemask of a group whose pixels are all interior.
@@ -334,4 +334,74 @@ pub(crate) unsafe fn nearest_taps_displaced(
     taps: &mut [i32],
 ) {
     super::pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
+}
+
+/// The border path's float arithmetic (`Sampler::sample_border` for uint8, three channels) on
+/// eight pixels at once, bit-identical to it: per pixel the fixed-point fractions `fx`, `fy`
+/// (in 0..WEIGHT_ONE), the byte offsets of its four taps in tap order (top-left, top-right,
+/// bottom-left, bottom-right; -1 where the tap reads `fill`), and the result in `out`. The
+/// weights and sums are float32 in the portable order, without fused operations.
+///
+/// # Safety
+/// The CPU must support AVX2 ([`available`]); every offset is -1 or the first byte of a pixel
+/// of `data` (a multiple of 3 below `data.len()`), and `data.len() >= 4`.
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn border_blend(
+    data: &[u8],
+    fx: &[i32; LANES],
+    fy: &[i32; LANES],
+    taps: &[[i32; LANES]; 4],
+    fill: [f32; CHANNELS],
+    out: &mut [[u8; CHANNELS]; LANES],
+) {
+    debug_assert!(data.len() >= 4);
+    let load = |v: &[i32; LANES]| _mm256_loadu_si256(v.as_ptr().cast());
+    let one = _mm256_set1_ps(1.0);
+    let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
+    let ax = _mm256_div_ps(_mm256_cvtepi32_ps(load(fx)), scale);
+    let ay = _mm256_div_ps(_mm256_cvtepi32_ps(load(fy)), scale);
+    let (bx, by) = (_mm256_sub_ps(one, ax), _mm256_sub_ps(one, ay));
+    let weights = [
+        _mm256_mul_ps(bx, by),
+        _mm256_mul_ps(ax, by),
+        _mm256_mul_ps(bx, ay),
+        _mm256_mul_ps(ax, ay),
+    ];
+    let zero = _mm256_setzero_si256();
+    let byte = _mm256_set1_epi32(0xff);
+    let mut sums = [_mm256_setzero_ps(); CHANNELS];
+    for (weight, offsets) in weights.iter().zip(taps) {
+        let offsets = load(offsets);
+        let reads_fill = _mm256_castsi256_ps(_mm256_cmpgt_epi32(zero, offsets));
+        // A dword from one byte before the tap (so the last pixel's read ends at the last
+        // byte), shifted down by that byte; offset 0 and the fill lanes read from byte 0.
+        let before = _mm256_cmpgt_epi32(offsets, zero);
+        let start = _mm256_max_epi32(_mm256_add_epi32(offsets, before), zero);
+        let shift = _mm256_and_si256(before, _mm256_set1_epi32(8));
+        let dwords = _mm256_i32gather_epi32::<1>(data.as_ptr().cast(), start);
+        let values = _mm256_srlv_epi32(dwords, shift);
+        for (c, sum) in sums.iter_mut().enumerate() {
+            let channel = _mm256_and_si256(
+                _mm256_srlv_epi32(values, _mm256_set1_epi32(8 * c as i32)),
+                byte,
+            );
+            let tap = _mm256_blendv_ps(
+                _mm256_cvtepi32_ps(channel),
+                _mm256_set1_ps(fill[c]),
+                reads_fill,
+            );
+            *sum = _mm256_add_ps(*sum, _mm256_mul_ps(*weight, tap));
+        }
+    }
+    // Rounded half up and saturated as `<u8 as Sample>::narrow` (the sums are finite, >= 0).
+    let half = _mm256_set1_ps(0.5);
+    for (c, sum) in sums.iter().enumerate() {
+        let v = _mm256_cvttps_epi32(_mm256_add_ps(*sum, half));
+        let v = _mm256_min_epi32(_mm256_max_epi32(v, zero), byte);
+        let mut lanes = [0i32; LANES];
+        _mm256_storeu_si256(lanes.as_mut_ptr().cast(), v);
+        for (pixel, value) in out.iter_mut().zip(lanes) {
+            pixel[c] = value as u8;
+        }
+    }
 }

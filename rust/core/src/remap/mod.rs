@@ -132,6 +132,65 @@ fn vector_groups<T: Sample, const C: usize>(
     (0, 0)
 }
 
+/// The border path of the AVX2 kernel's image (uint8, three channels) on the leading whole
+/// groups of eight of the `listed` pixels of a run: the taps and fractions per pixel as
+/// `Sampler::sample_border` finds them, the arithmetic by `avx2::border_blend`; returns how
+/// many of `listed` it wrote (0 elsewhere).
+#[inline(always)]
+fn vector_border<T: Sample, const C: usize>(
+    sampler: &Sampler<'_, T>,
+    coordinates: Coordinates<'_>,
+    listed: &[u16],
+    out: &mut [T],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if C == 3 && sampler.image.vector {
+        if let (Some(data), Some(out)) = (T::bytes(sampler.image.data), T::bytes_mut(out)) {
+            use avx2::LANES;
+            let (width, height, border) =
+                (sampler.image.width, sampler.image.height, sampler.border);
+            let fill = [0, 1, 2].map(|c| sampler.fill[c].to_f64() as f32);
+            let groups = listed.chunks_exact(LANES);
+            let blended = listed.len() - groups.remainder().len();
+            for group in groups {
+                let (mut fx, mut fy) = ([0i32; LANES], [0i32; LANES]);
+                let mut taps = [[-1i32; LANES]; 4];
+                for (lane, &i) in group.iter().enumerate() {
+                    let [sx, sy] = coordinates.at(usize::from(i));
+                    let (x0, wx) = <u8 as Sample>::split(clamp_coordinate(sx));
+                    let (y0, wy) = <u8 as Sample>::split(clamp_coordinate(sy));
+                    (fx[lane], fy[lane]) = (wx as i32, wy as i32);
+                    let xs = [
+                        border_index(x0, width, border),
+                        border_index(x0 + 1, width, border),
+                    ];
+                    let ys = [
+                        border_index(y0, height, border),
+                        border_index(y0 + 1, height, border),
+                    ];
+                    for (k, tap) in taps.iter_mut().enumerate() {
+                        if let (Some(ty), Some(tx)) = (ys[k / 2], xs[k % 2]) {
+                            tap[lane] = ((ty * width + tx) * 3) as i32;
+                        }
+                    }
+                }
+                let mut pixels = [[0u8; 3]; LANES];
+                // SAFETY: `vector` was set only where the CPU has AVX2 and the image has
+                // fewer than i32::MAX bytes and at least 2 x 2 pixels (Image::new); the
+                // offsets are -1 or the first bytes of pixels of the image.
+                unsafe { avx2::border_blend(data, &fx, &fy, &taps, fill, &mut pixels) };
+                for (&i, pixel) in group.iter().zip(pixels) {
+                    let i = usize::from(i);
+                    out[3 * i..3 * i + 3].copy_from_slice(&pixel);
+                }
+            }
+            return blended;
+        }
+    }
+    let _ = (sampler, coordinates, listed, out);
+    0
+}
+
 /// A borrowed row-major `height x width x channels` image.
 #[derive(Debug, Clone, Copy)]
 pub struct Image<'a, T> {
@@ -490,7 +549,9 @@ pub fn remap<T: Sample, M: SourceMap>(
                     } else {
                         (0, 0)
                     };
-                    let listed = border[..listed].iter().map(|&i| usize::from(i));
+                    let listed = &border[..listed];
+                    let blended = vector_border::<T, C>(&sampler, coordinates, listed, pixels);
+                    let listed = listed[blended..].iter().map(|&i| usize::from(i));
                     for i in listed.chain(done..n) {
                         let [sx, sy] = coordinates.at(i);
                         sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);

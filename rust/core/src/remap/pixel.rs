@@ -26,6 +26,8 @@ pub trait Accumulator:
     const ONE: Self;
     /// Narrowing (or identity) conversion from f64.
     fn from_f64(value: f64) -> Self;
+    /// Widening (or identity) conversion to f64.
+    fn to_f64(self) -> f64;
 }
 
 impl Accumulator for f32 {
@@ -35,6 +37,10 @@ impl Accumulator for f32 {
     fn from_f64(value: f64) -> Self {
         value as f32
     }
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
 }
 
 impl Accumulator for f64 {
@@ -43,6 +49,10 @@ impl Accumulator for f64 {
     #[inline]
     fn from_f64(value: f64) -> Self {
         value
+    }
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
     }
 }
 
