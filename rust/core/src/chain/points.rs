@@ -11,7 +11,8 @@
 //! lies in the (closed) box: the whole warped region, folds and parts pushed out of the frame
 //! included, exact at pixel-centre resolution and inside the frame by construction. The
 //! pixels are searched in the window the box's forward image can reach (affine stages map
-//! its corners, elastic ones widen it by their field's bound).
+//! its corners, elastic ones widen it by their field's bound), a row run at a time, and the
+//! search stops at the hull's extreme pixels (`box_hull`): the same hull as a full scan.
 
 use crate::error::{Error, Result};
 use crate::landmarks::{recover_landmarks, Method};
