@@ -11,8 +11,8 @@
 //! fixed-point for uint8), any other pixel the border path.
 //!
 //! Modules: `pixel` (sample types, their arithmetic, the uint8 fixed-point format) and
-//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step); this file drives
-//! them row by row. Imports run one way: mod -> avx2 -> pixel.
+//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step, and the nearest
+//! taps); this file drives them row by row. Imports run one way: mod -> avx2 -> pixel.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
@@ -73,6 +73,20 @@ pub enum Coordinates<'a> {
     },
 }
 
+impl Coordinates<'_> {
+    /// Source `(x, y)` of pixel `i` of the run (the bits of [`SourceMap::source`]).
+    #[inline(always)]
+    pub fn at(&self, i: usize) -> [f64; 2] {
+        match *self {
+            Coordinates::Sources(sources) => sources[i],
+            Coordinates::Displaced { row, x_start, y } => {
+                let d = row[i];
+                [(x_start + i) as f64 + d[0] as f64, y as f64 + d[1] as f64]
+            }
+        }
+    }
+}
+
 /// Whether the AVX2 kernel can serve an image of this size on this CPU (it needs two rows and
 /// columns and i32 byte offsets).
 fn vector_kernel_fits(height: usize, width: usize, len: usize) -> bool {
@@ -116,6 +130,65 @@ fn vector_groups<T: Sample, const C: usize>(
     }
     let _ = (image, coordinates, out, border);
     (0, 0)
+}
+
+/// The border path of the AVX2 kernel's image (uint8, three channels) on the leading whole
+/// groups of eight of the `listed` pixels of a run: the taps and fractions per pixel as
+/// `Sampler::sample_border` finds them, the arithmetic by `avx2::border_blend`; returns how
+/// many of `listed` it wrote (0 elsewhere).
+#[inline(always)]
+fn vector_border<T: Sample, const C: usize>(
+    sampler: &Sampler<'_, T>,
+    coordinates: Coordinates<'_>,
+    listed: &[u16],
+    out: &mut [T],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if C == 3 && sampler.image.vector {
+        if let (Some(data), Some(out)) = (T::bytes(sampler.image.data), T::bytes_mut(out)) {
+            use avx2::LANES;
+            let (width, height, border) =
+                (sampler.image.width, sampler.image.height, sampler.border);
+            let fill = [0, 1, 2].map(|c| sampler.fill[c].to_f64() as f32);
+            let groups = listed.chunks_exact(LANES);
+            let blended = listed.len() - groups.remainder().len();
+            for group in groups {
+                let (mut fx, mut fy) = ([0i32; LANES], [0i32; LANES]);
+                let mut taps = [[-1i32; LANES]; 4];
+                for (lane, &i) in group.iter().enumerate() {
+                    let [sx, sy] = coordinates.at(usize::from(i));
+                    let (x0, wx) = <u8 as Sample>::split(clamp_coordinate(sx));
+                    let (y0, wy) = <u8 as Sample>::split(clamp_coordinate(sy));
+                    (fx[lane], fy[lane]) = (wx as i32, wy as i32);
+                    let xs = [
+                        border_index(x0, width, border),
+                        border_index(x0 + 1, width, border),
+                    ];
+                    let ys = [
+                        border_index(y0, height, border),
+                        border_index(y0 + 1, height, border),
+                    ];
+                    for (k, tap) in taps.iter_mut().enumerate() {
+                        if let (Some(ty), Some(tx)) = (ys[k / 2], xs[k % 2]) {
+                            tap[lane] = ((ty * width + tx) * 3) as i32;
+                        }
+                    }
+                }
+                let mut pixels = [[0u8; 3]; LANES];
+                // SAFETY: `vector` was set only where the CPU has AVX2 and the image has
+                // fewer than i32::MAX bytes and at least 2 x 2 pixels (Image::new); the
+                // offsets are -1 or the first bytes of pixels of the image.
+                unsafe { avx2::border_blend(data, &fx, &fy, &taps, fill, &mut pixels) };
+                for (&i, pixel) in group.iter().zip(pixels) {
+                    let i = usize::from(i);
+                    out[3 * i..3 * i + 3].copy_from_slice(&pixel);
+                }
+            }
+            return blended;
+        }
+    }
+    let _ = (sampler, coordinates, listed, out);
+    0
 }
 
 /// A borrowed row-major `height x width x channels` image.
@@ -357,38 +430,63 @@ impl<T: Sample> Sampler<'_, T> {
             return;
         }
         let weights = float_weights(T::frac(fx), T::frac(fy));
-        self.sample_border(x0, y0, weights, out);
+        self.sample_border::<C>(x0, y0, weights, out);
     }
 
     /// The border path of [`Self::sample`]: taps outside the image follow the border mode.
     #[inline(never)]
-    fn sample_border(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
-        let channels = self.image.channels;
+    fn sample_border<const C: usize>(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
+        let channels = if C == 0 { self.image.channels } else { C };
+        let (width, height) = (self.image.width, self.image.height);
         let data = self.image.data;
         let xs = [
-            border_index(x0, self.image.width, self.border),
-            border_index(x0 + 1, self.image.width, self.border),
+            border_index(x0, width, self.border),
+            border_index(x0 + 1, width, self.border),
         ];
         let ys = [
-            border_index(y0, self.image.height, self.border),
-            border_index(y0 + 1, self.image.height, self.border),
+            border_index(y0, height, self.border),
+            border_index(y0 + 1, height, self.border),
         ];
+        // The first value of each tap (top-left, top-right, bottom-left, bottom-right), None
+        // where it reads the fill.
+        let tap = |ty: Option<usize>, tx: Option<usize>| Some((ty? * width + tx?) * channels);
         let taps = [
-            (ys[0], xs[0]),
-            (ys[0], xs[1]),
-            (ys[1], xs[0]),
-            (ys[1], xs[1]),
+            tap(ys[0], xs[0]),
+            tap(ys[0], xs[1]),
+            tap(ys[1], xs[0]),
+            tap(ys[1], xs[1]),
         ];
+        if C > 0 {
+            // Tap by tap across the channels (the same sums as below, in the same order per
+            // channel), which the compiler vectorises.
+            let mut v = [T::Acc::ZERO; C];
+            for (weight, tap) in weights.iter().zip(&taps) {
+                let mut values = [T::Acc::ZERO; C];
+                match tap {
+                    Some(start) => {
+                        for (value, sample) in values.iter_mut().zip(&data[*start..][..C]) {
+                            *value = sample.widen();
+                        }
+                    }
+                    None => values.copy_from_slice(&self.fill[..C]),
+                }
+                for (v, value) in v.iter_mut().zip(values) {
+                    *v = *v + *weight * value;
+                }
+            }
+            for (out, v) in out[..C].iter_mut().zip(v) {
+                *out = T::narrow(v);
+            }
+            return;
+        }
         for (c, out) in out[..channels].iter_mut().enumerate() {
             let mut v = T::Acc::ZERO;
-            for (k, (ty, tx)) in taps.iter().enumerate() {
-                let value = match (ty, tx) {
-                    (Some(ty), Some(tx)) => {
-                        data[(ty * self.image.width + tx) * channels + c].widen()
-                    }
-                    _ => self.fill[c],
+            for (weight, tap) in weights.iter().zip(&taps) {
+                let value = match tap {
+                    Some(start) => data[start + c].widen(),
+                    None => self.fill[c],
                 };
-                v = v + weights[k] * value;
+                v = v + *weight * value;
             }
             *out = T::narrow(v);
         }
@@ -443,18 +541,22 @@ pub fn remap<T: Sample, M: SourceMap>(
             let mut border = [0u16; CHUNK];
             for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
                 let (x_start, n) = (k * CHUNK, pixels.len() / channels);
-                let (done, listed) = if sampler.image.vector {
-                    map.with_coordinates(x_start, y, n, |coordinates| {
+                // The chunk's coordinates serve the vector kernel and then the pixels it
+                // leaves (border taps, the tail, or all of them without it).
+                map.with_coordinates(x_start, y, n, |coordinates| {
+                    let (done, listed) = if sampler.image.vector {
                         vector_groups::<T, C>(&sampler.image, coordinates, pixels, &mut border)
-                    })
-                } else {
-                    (0, 0)
-                };
-                let listed = border[..listed].iter().map(|&i| usize::from(i));
-                for i in listed.chain(done..n) {
-                    let [sx, sy] = map.source(x_start + i, y);
-                    sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
-                }
+                    } else {
+                        (0, 0)
+                    };
+                    let listed = &border[..listed];
+                    let blended = vector_border::<T, C>(&sampler, coordinates, listed, pixels);
+                    let listed = listed[blended..].iter().map(|&i| usize::from(i));
+                    for i in listed.chain(done..n) {
+                        let [sx, sy] = coordinates.at(i);
+                        sampler.sample::<C>(sx, sy, &mut pixels[i * channels..]);
+                    }
+                });
             }
         });
     }
@@ -517,27 +619,121 @@ pub fn remap_nearest<T: Sample, M: SourceMap>(
         .and_then(|n| n.checked_mul(channels))
         .ok_or_else(|| Error::invalid("image", "output too large"))?;
     let mut out = try_filled(len, fill[0], "output image")?;
-    let work_ns = len as f64 * NEAREST_NS_PER_VALUE;
-    let (width, height) = (image.width, image.height);
-    let nearest = |v: f64| pixel::floor_i64(clamp_coordinate(v) + 0.5);
-    executor.for_each_row(&mut out, out_width * channels, work_ns, |y, row| {
-        for (x, pixel) in row.chunks_exact_mut(channels).enumerate() {
-            let [sx, sy] = map.source(x, y);
-            let tap = border_index(nearest(sx), width, border).zip(border_index(
-                nearest(sy),
-                height,
-                border,
-            ));
-            match tap {
-                Some((tx, ty)) => {
-                    let start = (ty * width + tx) * channels;
-                    pixel.copy_from_slice(&image.data[start..start + channels]);
+    let vector = vector_taps_available();
+    let (o, w, f, e) = (&mut out, out_width, &fill[..], executor);
+    match channels {
+        1 => nearest_rows::<T, M, 1>(image, o, w, map, border, f, vector, e),
+        3 => nearest_rows::<T, M, 3>(image, o, w, map, border, f, vector, e),
+        4 => nearest_rows::<T, M, 4>(image, o, w, map, border, f, vector, e),
+        _ => nearest_rows::<T, M, 0>(image, o, w, map, border, f, vector, e),
+    }
+    Ok(out)
+}
+
+/// `pixel[..] = source[..pixel.len()]`, with a length known at compile time for `C > 0`
+/// (`C` channels, or 0 for "as long as `pixel`").
+#[inline(always)]
+fn copy_pixel<T: Copy, const C: usize>(pixel: &mut [T], source: &[T]) {
+    if C == 0 {
+        pixel.copy_from_slice(&source[..pixel.len()]);
+    } else {
+        pixel[..C].copy_from_slice(&source[..C]);
+    }
+}
+
+/// Whether the AVX2 build of the nearest-tap arithmetic may run (this CPU has it).
+fn vector_taps_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return avx2::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// The interior taps of a run of nearest-neighbour samples (`pixel::nearest_taps_sources`),
+/// with the AVX2 build of the same arithmetic when `vector`.
+fn nearest_taps(
+    coordinates: Coordinates<'_>,
+    width: usize,
+    height: usize,
+    taps: &mut [i32],
+    vector: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if vector {
+        // SAFETY: `vector` is set only where the CPU has AVX2 (vector_taps_available).
+        unsafe {
+            match coordinates {
+                Coordinates::Sources(sources) => {
+                    avx2::nearest_taps_sources(sources, width, height, taps)
                 }
-                None => pixel.copy_from_slice(&fill),
+                Coordinates::Displaced { row, x_start, y } => {
+                    avx2::nearest_taps_displaced(row, x_start, y, width, height, taps)
+                }
             }
         }
+        return;
+    }
+    let _ = vector;
+    match coordinates {
+        Coordinates::Sources(sources) => pixel::nearest_taps_sources(sources, width, height, taps),
+        Coordinates::Displaced { row, x_start, y } => {
+            pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
+        }
+    }
+}
+
+/// The rows of [`remap_nearest`], a chunk of coordinates at a time (`C` channels, or 0 for
+/// "read it from the image"): the interior taps of the chunk first ([`nearest_taps`], AVX2
+/// when `vector`), then the copies, with the border mode for the taps outside.
+#[allow(clippy::too_many_arguments)]
+fn nearest_rows<T: Sample, M: SourceMap, const C: usize>(
+    image: Image<'_, T>,
+    out: &mut [T],
+    out_width: usize,
+    map: &M,
+    border: Border,
+    fill: &[T],
+    vector: bool,
+    executor: &Executor,
+) {
+    let channels = if C == 0 { image.channels } else { C };
+    let (width, height) = (image.width, image.height);
+    // Pixel indices of the taps are i32.
+    let indexed = height * width < i32::MAX as usize;
+    let nearest = |v: f64| pixel::floor_i64(clamp_coordinate(v) + 0.5);
+    let work_ns = out.len() as f64 * NEAREST_NS_PER_VALUE;
+    executor.for_each_row(out, out_width * channels, work_ns, |y, row| {
+        let data = image.data;
+        let mut taps = [pixel::NO_TAP; CHUNK];
+        for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
+            let n = pixels.len() / channels;
+            let taps = &mut taps[..n];
+            map.with_coordinates(k * CHUNK, y, n, |coordinates| {
+                if indexed {
+                    nearest_taps(coordinates, width, height, taps, vector);
+                }
+                for (i, &tap) in taps.iter().enumerate() {
+                    let pixel = &mut pixels[i * channels..(i + 1) * channels];
+                    if tap >= 0 {
+                        // `tap` is a pixel index of the image (nearest_tap).
+                        copy_pixel::<T, C>(pixel, &data[tap as usize * channels..]);
+                        continue;
+                    }
+                    let [sx, sy] = coordinates.at(i);
+                    let tap = border_index(nearest(sx), width, border).zip(border_index(
+                        nearest(sy),
+                        height,
+                        border,
+                    ));
+                    let source = match tap {
+                        Some((tx, ty)) => &data[(ty * width + tx) * channels..],
+                        None => fill,
+                    };
+                    copy_pixel::<T, C>(pixel, source);
+                }
+            });
+        }
     });
-    Ok(out)
 }
 
 /// Warps `image` (same size as the field) through the field: `out(p) = in(p + d(p))`.
@@ -794,6 +990,120 @@ mod tests {
             let portable = warp_image(image, &field, border, &[3.0], &Executor::Serial).unwrap();
             assert_eq!(fast, portable, "{border:?}");
         }
+    }
+
+    /// `remap_nearest` of one pixel as SPEC defines it (floor(x + 0.5) per axis, then the
+    /// border mode), for the kernels' tests.
+    fn nearest_reference<T: Sample>(
+        image: &Image<'_, T>,
+        [sx, sy]: [f64; 2],
+        border: Border,
+        fill: &[T],
+    ) -> Vec<T> {
+        let nearest = |v: f64| floor_i64(clamp_coordinate(v) + 0.5);
+        let tap = border_index(nearest(sx), image.width, border).zip(border_index(
+            nearest(sy),
+            image.height,
+            border,
+        ));
+        match tap {
+            Some((tx, ty)) => {
+                let start = (ty * image.width + tx) * image.channels;
+                image.data[start..start + image.channels].to_vec()
+            }
+            None => fill.to_vec(),
+        }
+    }
+
+    #[test]
+    fn nearest_vector_taps_are_bit_identical_to_the_portable_ones_and_the_definition() {
+        let (h, w) = (23, 31);
+        let mut rng = crate::rng::PortableRng::new(29);
+        let (out_h, out_w) = (19, 300);
+        // Half steps (the rounding boundary) and their neighbours, the edges, outside, NaN
+        // and extreme sources.
+        let table: Vec<[f64; 2]> = (0..out_h * out_w)
+            .map(|i| {
+                let (x, y) = (rng.next_f64(), rng.next_f64());
+                let half = |v: f64, n: usize| (v * n as f64).floor() - 0.5;
+                match i % 13 {
+                    0 => [half(x, w), half(y, h)],
+                    1 => [next_up(half(x, w)), next_down64(half(y, h))],
+                    2 => [w as f64 - 0.5, h as f64 - 0.5],
+                    3 => [next_down64(w as f64 - 0.5), -0.5],
+                    4 => [f64::NAN, y],
+                    5 => [1e300, -1e300],
+                    6 => [x * (w as f64 + 20.0) - 10.0, y * (h as f64 + 20.0) - 10.0],
+                    _ => [x * (w - 1) as f64, y * (h - 1) as f64],
+                }
+            })
+            .collect();
+        let map = TableMap {
+            width: out_w,
+            sources: &table,
+        };
+        let dx: Vec<f32> = (0..h * w)
+            .map(|i| ((i * 7919 % 97) as f32 - 48.0) / 8.0)
+            .collect();
+        let dy: Vec<f32> = (0..h * w)
+            .map(|i| ((i * 104729 % 89) as f32 - 44.0) / 4.0 + 0.5)
+            .collect();
+        let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+        let field_sources: Vec<[f64; 2]> = (0..h * w).map(|i| field.source(i % w, i / w)).collect();
+        for c in [1, 2, 3, 4] {
+            let data: Vec<u8> = (0..h * w * c)
+                .map(|_| (rng.next_f64() * 256.0) as u8)
+                .collect();
+            let image = Image::new(&data, h, w, c).unwrap();
+            let fill: Vec<u8> = (0..c).map(|k| 200 + k as u8).collect();
+            for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+                let run = |vector: bool, elastic: bool| {
+                    let (oh, ow) = if elastic { (h, w) } else { (out_h, out_w) };
+                    let mut out = vec![0u8; oh * ow * c];
+                    let e = &Executor::Serial;
+                    match (c, elastic) {
+                        (1, false) => nearest_rows::<u8, _, 1>(
+                            image, &mut out, ow, &map, border, &fill, vector, e,
+                        ),
+                        (3, false) => nearest_rows::<u8, _, 3>(
+                            image, &mut out, ow, &map, border, &fill, vector, e,
+                        ),
+                        (_, false) => nearest_rows::<u8, _, 0>(
+                            image, &mut out, ow, &map, border, &fill, vector, e,
+                        ),
+                        (_, true) => {
+                            let map = ElasticMap(&field);
+                            nearest_rows::<u8, _, 0>(
+                                image, &mut out, ow, &map, border, &fill, vector, e,
+                            )
+                        }
+                    }
+                    out
+                };
+                for (elastic, sources) in [(false, &table), (true, &field_sources)] {
+                    let expected: Vec<u8> = sources
+                        .iter()
+                        .flat_map(|&s| nearest_reference(&image, s, border, &fill))
+                        .collect();
+                    if vector_taps_available() {
+                        assert_eq!(run(true, elastic), expected, "{c} {border:?} {elastic}");
+                    }
+                    assert_eq!(run(false, elastic), expected, "{c} {border:?} {elastic}");
+                }
+            }
+        }
+    }
+
+    fn next_up(v: f64) -> f64 {
+        if v >= 0.0 {
+            f64::from_bits(v.to_bits() + 1)
+        } else {
+            f64::from_bits(v.to_bits() - 1)
+        }
+    }
+
+    fn next_down64(v: f64) -> f64 {
+        -next_up(-v)
     }
 
     fn next_down(v: f32) -> f32 {
