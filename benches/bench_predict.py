@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from bench_warp import cpu_model  # benches/ is the script's folder
 
 import elasticwarp
 from fashionnet import Predictor
@@ -44,17 +44,6 @@ from fashionnet.vocab import NO_WEIGHTS
 FRAME_HEIGHT = 720  # held frames are 4:3: 960 x 720
 CONFIGS = ("small", "sim2real", "paper")
 GARMENTS = ("Jeans", "Tee", "Hoodie", "Skirt")
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def frames(count: int) -> list[tuple[np.ndarray, np.ndarray]]:

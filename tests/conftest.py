@@ -10,6 +10,8 @@
   session's temporary folder (autouse).
 - ``subprocess_env``: the environment for ``fashionnet`` / ``torchrun`` child processes
   (one OpenMP / MKL thread each, the session's cache).
+- ``weights_path``: the ImageNet EfficientNet-Lite0 weights of the [pretrained] extra; a test
+  asking for it is skipped, with the reason, when the wheel is absent.
 - ``tiny_run``: one tiny training run through the CLI (both stages, evaluation, figures),
   shared by the train, evaluate and predict tests.
 """
@@ -124,3 +126,13 @@ def tiny_run(tmp_path_factory) -> TinyRun:
     code = cli.main(["train", "--config", str(config), "--out", str(run_dir), "--no-progress"])
     assert code == 0
     return TinyRun(config, run_dir, epochs1, epochs2)
+
+
+@pytest.fixture(scope="session")
+def weights_path():
+    from fashionnet import backbones
+
+    try:
+        return backbones.default_weights_path()
+    except ImportError as error:
+        pytest.skip(f"the ImageNet weights wheel is not installed (extra [pretrained]): {error}")

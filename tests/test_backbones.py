@@ -33,14 +33,6 @@ def _two_threads():
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module")
-def weights_path():
-    try:
-        return bb.default_weights_path()
-    except ImportError as error:
-        pytest.skip(f"the ImageNet weights wheel is not installed (extra [pretrained]): {error}")
-
-
 def small_model(**kwargs) -> FashionNet:
     torch.manual_seed(0)
     return FashionNet(**{**SMALL, **kwargs}).eval()

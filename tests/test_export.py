@@ -198,3 +198,17 @@ def test_predictor_export_rejects_bad_arguments(model, localiser, tmp_path):
         PredictorGraph(localiser, model, supersample=0)
     with pytest.raises(ValueError, match=r"\.onnx"):
         export_predictor_onnx(localiser, model, (48, 40), tmp_path / "p.bin")
+
+
+def test_exports_restore_the_modules_training_modes(localiser):
+    torch.manual_seed(2)
+    training = FashionNet(width=0.125, input_size=32, num_categories=5, num_attributes=7).train()
+    export_program(training)
+    assert training.training
+    localiser.train()
+    try:
+        export_predictor(localiser, training, (120, 90))
+        assert training.training and localiser.training
+    finally:
+        localiser.eval()
+    assert not localiser.training

@@ -12,21 +12,12 @@ import numpy as np
 import pytest
 import torch
 
-from fashionnet import backbones as bb
 from fashionnet import localiser as loc
 from fashionnet.boxes import box_iou
 from fashionnet.cli import main
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 SIZE = 64
-
-
-@pytest.fixture(scope="module")
-def weights_path():
-    try:
-        return bb.default_weights_path()
-    except ImportError as error:
-        pytest.skip(f"the ImageNet weights wheel is not installed (extra [pretrained]): {error}")
 
 
 def _random_localiser(seed: int = 0) -> loc.Localiser:

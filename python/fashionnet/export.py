@@ -11,6 +11,7 @@ frame pixels with the logits.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -42,7 +43,7 @@ class InferenceGraph(nn.Module):
 def _prepare(model: FashionNet) -> tuple[InferenceGraph, torch.Tensor, dict]:
     if not isinstance(model, FashionNet):
         raise TypeError(f"model must be a FashionNet, got {type(model).__name__}")
-    graph = InferenceGraph(model).eval()
+    graph = InferenceGraph(model)
     parameter = next(model.parameters())
     size = model.input_size
     example = torch.zeros(
@@ -52,6 +53,50 @@ def _prepare(model: FashionNet) -> tuple[InferenceGraph, torch.Tensor, dict]:
     return graph, example, {"image": {0: batch}}
 
 
+@contextmanager
+def _evaluating(*modules: nn.Module):
+    """Eval mode while exporting; each module's training mode is restored afterwards."""
+    modes = [module.training for module in modules]
+    try:
+        for module in modules:
+            module.eval()
+        yield
+    finally:
+        for module, mode in zip(modules, modes, strict=True):
+            module.train(mode)
+
+
+def _onnx_path(path: str | Path) -> Path:
+    path = Path(path)
+    if path.suffix != ".onnx":
+        raise ValueError(f"path must end in .onnx, got {str(path)!r}")
+    return path
+
+
+def _save_onnx(
+    graph: nn.Module,
+    example: torch.Tensor,
+    dynamic: dict,
+    names: tuple[str, tuple[str, ...]],
+    path: Path,
+) -> Path:
+    """ONNX-export ``graph`` on ``example`` (dynamo exporter; ``names`` = (input, outputs))
+    and write it to ``path``."""
+    program = torch.onnx.export(
+        graph,
+        (example,),
+        dynamo=True,
+        verbose=False,
+        input_names=[names[0]],
+        output_names=list(names[1]),
+        dynamic_shapes=dynamic,
+        external_data=False,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    program.save(str(path))
+    return path
+
+
 def export_program(model: FashionNet) -> torch.export.ExportedProgram:
     """torch.export the eval-mode inference graph (dynamic batch).
 
@@ -59,11 +104,8 @@ def export_program(model: FashionNet) -> torch.export.ExportedProgram:
     ``torch.export.save(program, "model.pt2")``.
     """
     graph, example, dynamic = _prepare(model)
-    was_training = model.training
-    try:
+    with _evaluating(model):
         return torch.export.export(graph, (example,), dynamic_shapes=dynamic)
-    finally:
-        model.train(was_training)
 
 
 def export_onnx(model: FashionNet, path: str | Path) -> Path:
@@ -72,27 +114,10 @@ def export_onnx(model: FashionNet, path: str | Path) -> Path:
     Input "image" (B, 3, S, S) float32; outputs "heatmaps", "category", "attributes".
     Returns the path written.
     """
-    path = Path(path)
-    if path.suffix != ".onnx":
-        raise ValueError(f"path must end in .onnx, got {str(path)!r}")
+    path = _onnx_path(path)
     graph, example, dynamic = _prepare(model)
-    was_training = model.training
-    try:
-        program = torch.onnx.export(
-            graph,
-            (example,),
-            dynamo=True,
-            verbose=False,
-            input_names=[INPUT_NAME],
-            output_names=list(OUTPUT_NAMES),
-            dynamic_shapes=dynamic,
-            external_data=False,
-        )
-    finally:
-        model.train(was_training)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    program.save(str(path))
-    return path
+    with _evaluating(model):
+        return _save_onnx(graph, example, dynamic, (INPUT_NAME, OUTPUT_NAMES), path)
 
 
 #: Outputs of the whole predictor's graph (:class:`PredictorGraph`).
@@ -215,14 +240,9 @@ def export_predictor(
     """torch.export the eval-mode :class:`PredictorGraph` for (width, height) ``frame_size``
     frames (dynamic batch). Run it with ``program.module()(frame)``."""
     graph = PredictorGraph(localiser, model, supersample)
-    modes = (localiser.training, model.training)
-    graph.eval()
-    example, dynamic = _predictor_example(graph, frame_size)
-    try:
+    with _evaluating(localiser, model):
+        example, dynamic = _predictor_example(graph, frame_size)
         return torch.export.export(graph, (example,), dynamic_shapes=dynamic)
-    finally:
-        localiser.train(modes[0])
-        model.train(modes[1])
 
 
 def export_predictor_onnx(
@@ -235,27 +255,9 @@ def export_predictor_onnx(
     """Write the eval-mode :class:`PredictorGraph` for (width, height) ``frame_size`` frames to
     an ONNX file (dynamo exporter, dynamic batch). Input "frame" (B, 3, H, W) float32 in
     [0, 1]; outputs PREDICTOR_OUTPUT_NAMES. Returns the path written."""
-    path = Path(path)
-    if path.suffix != ".onnx":
-        raise ValueError(f"path must end in .onnx, got {str(path)!r}")
+    path = _onnx_path(path)
     graph = PredictorGraph(localiser, model, supersample)
-    modes = (localiser.training, model.training)
-    graph.eval()
-    example, dynamic = _predictor_example(graph, frame_size)
-    try:
-        program = torch.onnx.export(
-            graph,
-            (example,),
-            dynamo=True,
-            verbose=False,
-            input_names=[FRAME_NAME],
-            output_names=list(PREDICTOR_OUTPUT_NAMES),
-            dynamic_shapes=dynamic,
-            external_data=False,
-        )
-    finally:
-        localiser.train(modes[0])
-        model.train(modes[1])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    program.save(str(path))
-    return path
+    with _evaluating(localiser, model):
+        example, dynamic = _predictor_example(graph, frame_size)
+        names = (FRAME_NAME, PREDICTOR_OUTPUT_NAMES)
+        return _save_onnx(graph, example, dynamic, names, path)
