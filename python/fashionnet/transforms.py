@@ -20,6 +20,7 @@ ElasticWarp (SPEC §2.2) is one resampling of the decoded image. The image borde
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -105,16 +106,26 @@ class Transform:
 
 def current_bbox(warp: elasticwarp.Warp, bbox: np.ndarray) -> np.ndarray:
     """The input ``bbox`` (x1, y1, x2, y2) as the stages of ``warp`` so far move it: the
-    axis-aligned hull of its moved corners, clipped to the current frame (SPEC §1.4). Used
-    to place a stage (the crop window, the rotation centre); the sample's final bbox comes
-    from ``Warp.apply_boxes``."""
+    axis-aligned hull of its moved corners, clipped to the current frame (SPEC §1.4); an axis
+    with a NaN corner coordinate is NaN. Used to place a stage (the crop window, the rotation
+    centre); the sample's final bbox comes from ``Warp.apply_boxes``."""
     if len(warp) == 0:
         return np.asarray(bbox, dtype=np.float64)
-    x1, y1, x2, y2 = (float(v) for v in bbox)
-    corners, _ = warp.apply_points(np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]))
+    x1, y1, x2, y2 = np.asarray(bbox, dtype=np.float64).tolist()
+    corners, _ = warp.apply_points(np.array([x1, y1, x2, y1, x1, y2, x2, y2]).reshape(4, 2))
+    xs, ys = corners.T.tolist()  # plain floats: four corners, cheaper than numpy reductions
     height, width = warp.shape
-    box = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
-    return np.clip(box, 0, [width - 1, height - 1, width - 1, height - 1])
+    (left, right), (top, bottom) = _clipped_span(*xs, width - 1.0), _clipped_span(*ys, height - 1.0)
+    return np.array([left, top, right, bottom])
+
+
+def _clipped_span(a: float, b: float, c: float, d: float, last: float) -> tuple[float, float]:
+    """(min, max) of a, b, c, d clipped to [0, last] (a signed zero becomes +0.0); NaN, NaN
+    when any is NaN: exactly what numpy's min/max and clip give."""
+    if a != a or b != b or c != c or d != d:  # NaN
+        return math.nan, math.nan
+    low, high = min(a, b, c, d), max(a, b, c, d)
+    return (min(low, last) if low > 0 else 0.0), (min(high, last) if high > 0 else 0.0)
 
 
 class GeometricTransform(Transform):
@@ -191,7 +202,7 @@ class RandomRotation(GeometricTransform):
     def extend(self, warp, sample, params):
         if not params["apply"]:
             return warp
-        x1, y1, x2, y2 = current_bbox(warp, sample["bbox"])
+        x1, y1, x2, y2 = current_bbox(warp, sample["bbox"]).tolist()
         return warp.rotate(params["angle"], center=((x1 + x2) / 2, (y1 + y2) / 2), expand=True)
 
 
@@ -209,7 +220,7 @@ class BBoxCrop(GeometricTransform):
 
     def window(self, bbox: np.ndarray) -> tuple[float, float, int, int]:
         """(x0, y0, width, height) of the crop for ``bbox``."""
-        x1, y1, x2, y2 = (float(v) for v in bbox)
+        x1, y1, x2, y2 = np.asarray(bbox, dtype=np.float64).tolist()
         width = max(1, round((x2 - x1) * (1 + 2 * self.margin)) + 1)
         height = max(1, round((y2 - y1) * (1 + 2 * self.margin)) + 1)
         return x1 - self.margin * (x2 - x1), y1 - self.margin * (y2 - y1), width, height
