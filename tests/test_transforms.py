@@ -28,6 +28,7 @@ from fashionnet.transforms import (
     RandomRotation,
     Resize,
     ToTensor,
+    current_bbox,
     preset,
 )
 
@@ -210,6 +211,34 @@ def test_one_chain_matches_the_stages_one_by_one():
         diff = np.abs(chained["image"].astype(int) - step["image"].astype(int))
         assert chained["image"].shape == step["image"].shape == (64, 64, 3)
         assert diff.mean() < 1.5 and np.percentile(diff, 99) <= 6, (diff.mean(), diff.max())
+
+
+@pytest.mark.parametrize(
+    "bbox",
+    [BBOX, [-30.0, -0.0, 200.0, 90.0], [-0.0, -0.0, 0.0, 0.0], [np.nan, 16.0, 108.0, 80.0]],
+)
+def test_current_bbox_is_the_clipped_hull_of_the_moved_corners(bbox):
+    """Bit for bit the numpy definition: min/max of the corners ``apply_points`` moves,
+    clipped to the frame (a signed zero comes out +0.0, an axis with a NaN corner is NaN)."""
+    bbox = np.asarray(bbox)
+    for warp in (
+        elasticwarp.Warp(H, W).rotate(33.0, center=(60.5, 41.0)),
+        elasticwarp.Warp(H, W).rotate(-120.0).crop(10.25, 5.5, 70, 60),
+        elasticwarp.Warp(H, W).crop(30.0, 20.0, 40, 30).resize(64, 64),
+        elasticwarp.Warp(H, W).crop(0.0, 0.0, 50, 40),  # -0.0 corners stay -0.0
+    ):
+        x1, y1, x2, y2 = bbox
+        corners, _ = warp.apply_points(np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]))
+        height, width = warp.shape
+        hull = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
+        expected = np.clip(hull, 0, [width - 1, height - 1, width - 1, height - 1])
+        got = current_bbox(warp, bbox)
+        assert got.dtype == np.float64 and got.shape == (4,)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(expected))
+        finite = ~np.isnan(expected)
+        assert got[finite].tobytes() == expected[finite].tobytes(), (warp, got, expected)
+    identity = elasticwarp.Warp(H, W)
+    np.testing.assert_array_equal(current_bbox(identity, bbox), bbox)
 
 
 def test_landmarks_leaving_the_frame_become_invisible():
