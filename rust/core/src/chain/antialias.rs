@@ -532,6 +532,7 @@ fn sum_blocks<S: BoxSum>(sums: &[S], k: usize, c: usize, windows: &mut [S], out:
 mod tests {
     use super::*;
     use crate::chain::Chain;
+    use crate::remap::Accumulator;
 
     #[test]
     fn factors_leave_at_most_twice_the_scale() {
@@ -615,6 +616,50 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Blocks reaching past the image read the fill (constant border): an image of the fill
+    /// value reduces to that value in every reduced pixel, for every sample type.
+    fn constant_image_reduces_to_its_fill<T: Sample + PartialEq + std::fmt::Debug>(value: T) {
+        let (h, w) = (24, 32);
+        let data = vec![value; h * w];
+        // A crop reaching 8 px beyond every edge, shrunk by 6.
+        let chain = Chain::new(h, w)
+            .unwrap()
+            .crop(-8.0, -8.0, 48, 40)
+            .unwrap()
+            .resize(6, 8)
+            .unwrap();
+        let map = chain.composed();
+        let sources = map.sources((6, 8), &Executor::Serial).unwrap();
+        let plan = Plan::new(map.scale(), &sources, 8, (h, w), Border::Constant).unwrap();
+        let image = Image::new(&data, h, w, 1).unwrap();
+        let fill = [value.widen().to_f64()];
+        let reduced = plan
+            .reduce(image, Border::Constant, &fill, &Executor::Serial)
+            .unwrap();
+        let (_, rw) = plan.shape();
+        let [kx, ky] = plan.factors.map(|k| k as i64);
+        let mut outside = 0;
+        for (j, &(start, end)) in plan.spans.iter().enumerate() {
+            for i in start..end {
+                assert_eq!(reduced[j * rw + i], value, "block ({i}, {j})");
+                let (x0, y0) = (
+                    plan.origin[0] + i as i64 * kx,
+                    plan.origin[1] + j as i64 * ky,
+                );
+                outside += usize::from(x0 < 0 || y0 < 0);
+            }
+        }
+        assert!(outside > 0, "no block reads the fill");
+    }
+
+    #[test]
+    fn blocks_outside_read_the_fill_for_every_sample_type() {
+        constant_image_reduces_to_its_fill(5u8);
+        constant_image_reduces_to_its_fill(5000u16);
+        constant_image_reduces_to_its_fill(5.25f32);
+        constant_image_reduces_to_its_fill(-5.25f64);
     }
 
     #[test]

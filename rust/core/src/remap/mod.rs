@@ -1124,6 +1124,30 @@ mod tests {
         assert_eq!(a, b);
     }
 
+    /// The bit-identity tests above compare the vector kernel with the portable one only where
+    /// `Image::new` enables it: it must do so for every uint8 three-channel image of at least
+    /// 2 x 2 pixels on an AVX2 CPU, and for nothing else.
+    #[test]
+    fn the_vector_kernel_serves_every_uint8_rgb_image_of_two_by_two_or_more() {
+        let avx2 = vector_taps_available();
+        for (h, w) in [(2, 2), (2, 9), (9, 2), (37, 53)] {
+            let data = vec![0u8; h * w * 3];
+            assert_eq!(
+                Image::new(&data, h, w, 3).unwrap().vector,
+                avx2,
+                "{h} x {w}"
+            );
+            let single = vec![0u8; h * w];
+            assert!(!Image::new(&single, h, w, 1).unwrap().vector);
+            let wide = vec![0u16; h * w * 3];
+            assert!(!Image::new(&wide, h, w, 3).unwrap().vector);
+        }
+        for (h, w) in [(1, 9), (9, 1), (1, 1)] {
+            let data = vec![0u8; h * w * 3];
+            assert!(!Image::new(&data, h, w, 3).unwrap().vector, "{h} x {w}");
+        }
+    }
+
     #[test]
     fn rejects_bad_fill_and_shapes() {
         let data = [0u8; 12];

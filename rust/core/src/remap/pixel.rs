@@ -57,38 +57,15 @@ impl Accumulator for f64 {
 }
 
 /// An exact sum of samples (the box sums of the antialiasing prefilter).
-pub trait BoxSum: Copy + Default + Send + Sync + AddAssign {
-    /// The sum as f64.
-    fn to_f64(self) -> f64;
-}
+pub trait BoxSum: Copy + Default + Send + Sync + AddAssign {}
 
-impl BoxSum for u16 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-}
+impl BoxSum for u16 {}
 
-impl BoxSum for u32 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-}
+impl BoxSum for u32 {}
 
-impl BoxSum for u64 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-}
+impl BoxSum for u64 {}
 
-impl BoxSum for f64 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self
-    }
-}
+impl BoxSum for f64 {}
 
 /// A box size `n` as the prefilter divides its sums by it.
 #[derive(Debug, Clone, Copy, PartialEq)]
