@@ -1094,6 +1094,29 @@ mod tests {
         }
     }
 
+    #[test]
+    fn remap_nearest_copies_the_nearest_pixel_or_the_fill() {
+        let (h, w, c) = (7, 9, 2);
+        let data: Vec<u16> = (0..h * w * c).map(|i| (i * 811 % 65521) as u16).collect();
+        let image = Image::new(&data, h, w, c).unwrap();
+        let table: Vec<[f64; 2]> = (0..5 * 6)
+            .map(|i| [(i % 6) as f64 * 1.9 - 2.2, (i / 6) as f64 * 1.7 - 1.4])
+            .collect();
+        let map = TableMap {
+            width: 6,
+            sources: &table,
+        };
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            let out =
+                remap_nearest(image, 5, 6, &map, border, &[9.0, 8.0], &Executor::Serial).unwrap();
+            let expected: Vec<u16> = table
+                .iter()
+                .flat_map(|&s| nearest_reference(&image, s, border, &[9, 8]))
+                .collect();
+            assert_eq!(out, expected, "{border:?}");
+        }
+    }
+
     fn next_up(v: f64) -> f64 {
         if v >= 0.0 {
             f64::from_bits(v.to_bits() + 1)
