@@ -1094,6 +1094,29 @@ mod tests {
         }
     }
 
+    #[test]
+    fn remap_nearest_copies_the_nearest_pixel_or_the_fill() {
+        let (h, w, c) = (7, 9, 2);
+        let data: Vec<u16> = (0..h * w * c).map(|i| (i * 811 % 65521) as u16).collect();
+        let image = Image::new(&data, h, w, c).unwrap();
+        let table: Vec<[f64; 2]> = (0..5 * 6)
+            .map(|i| [(i % 6) as f64 * 1.9 - 2.2, (i / 6) as f64 * 1.7 - 1.4])
+            .collect();
+        let map = TableMap {
+            width: 6,
+            sources: &table,
+        };
+        for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+            let out =
+                remap_nearest(image, 5, 6, &map, border, &[9.0, 8.0], &Executor::Serial).unwrap();
+            let expected: Vec<u16> = table
+                .iter()
+                .flat_map(|&s| nearest_reference(&image, s, border, &[9, 8]))
+                .collect();
+            assert_eq!(out, expected, "{border:?}");
+        }
+    }
+
     fn next_up(v: f64) -> f64 {
         if v >= 0.0 {
             f64::from_bits(v.to_bits() + 1)
@@ -1122,6 +1145,30 @@ mod tests {
         let pool = Executor::with_threads(4).unwrap().with_min_work(0.0);
         let b = warp_image(img, &field, Border::Reflect, &[0.0], &pool).unwrap();
         assert_eq!(a, b);
+    }
+
+    /// The bit-identity tests above compare the vector kernel with the portable one only where
+    /// `Image::new` enables it: it must do so for every uint8 three-channel image of at least
+    /// 2 x 2 pixels on an AVX2 CPU, and for nothing else.
+    #[test]
+    fn the_vector_kernel_serves_every_uint8_rgb_image_of_two_by_two_or_more() {
+        let avx2 = vector_taps_available();
+        for (h, w) in [(2, 2), (2, 9), (9, 2), (37, 53)] {
+            let data = vec![0u8; h * w * 3];
+            assert_eq!(
+                Image::new(&data, h, w, 3).unwrap().vector,
+                avx2,
+                "{h} x {w}"
+            );
+            let single = vec![0u8; h * w];
+            assert!(!Image::new(&single, h, w, 1).unwrap().vector);
+            let wide = vec![0u16; h * w * 3];
+            assert!(!Image::new(&wide, h, w, 3).unwrap().vector);
+        }
+        for (h, w) in [(1, 9), (9, 1), (1, 1)] {
+            let data = vec![0u8; h * w * 3];
+            assert!(!Image::new(&data, h, w, 3).unwrap().vector, "{h} x {w}");
+        }
     }
 
     #[test]
