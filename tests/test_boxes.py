@@ -1,5 +1,5 @@
 """fashionnet.boxes on its own: check_box's float64 result and its margin bounds exactly at
-the limit on every side, from_frame inverting to_frame, box_iou of integer-typed boxes."""
+the limit on every side, to_frame's documented mapping, box_iou of integer-typed boxes."""
 
 from __future__ import annotations
 
@@ -31,15 +31,20 @@ def test_check_box_accepts_the_margin_exactly_and_rejects_beyond_it(side):
         boxes.check_box("bbox", box, width, height)
 
 
-def test_from_frame_inverts_to_frame():
+def test_to_frame_is_the_documented_crop_mapping():
     rng = np.random.default_rng(3)
     box = np.array([12.0, 30.5, 140.0, 96.0])
     points = rng.uniform(-5, 40, (7, 2))
-    frame = boxes.to_frame(points, box, 32)
-    assert not np.allclose(frame, points)
-    np.testing.assert_allclose(boxes.from_frame(frame, box, 32), points, rtol=0, atol=1e-12)
+    width, height = round(140.0 - 12.0) + 1, round(96.0 - 30.5) + 1
+    expected = np.column_stack(
+        [
+            12.0 + (points[:, 0] + 0.5) * width / 32 - 0.5,
+            30.5 + (points[:, 1] + 0.5) * height / 32 - 0.5,
+        ]
+    )
+    np.testing.assert_allclose(boxes.to_frame(points, box, 32), expected, rtol=0, atol=1e-12)
     # A list of input pixels maps like the array.
-    np.testing.assert_allclose(boxes.from_frame(frame.tolist(), box, 32), points, atol=1e-12)
+    np.testing.assert_allclose(boxes.to_frame(points.tolist(), box, 32), expected, atol=1e-12)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.int64])

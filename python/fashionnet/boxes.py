@@ -67,13 +67,6 @@ def to_frame(points: np.ndarray, box: np.ndarray, size: int) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) * scale + offset
 
 
-def from_frame(points: np.ndarray, box: np.ndarray, size: int) -> np.ndarray:
-    """(..., 2) frame pixels -> network-input (x, y) of ``box``'s crop (inverse of
-    :func:`to_frame`)."""
-    scale, offset = crop_affine(box, size)
-    return (np.asarray(points, dtype=np.float64) - offset) / scale
-
-
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise IoU of (N, 4) boxes ``a`` and ``b`` (areas (x2 - x1) * (y2 - y1), as
     torchvision.ops.box_iou)."""
