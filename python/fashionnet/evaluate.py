@@ -45,7 +45,7 @@ from fashionnet.inputs import (
 )
 from fashionnet.loader import make_loader
 from fashionnet.metrics import EvaluationAccumulator, report
-from fashionnet.predictor import load_localiser
+from fashionnet.predictor import load_localiser, locate
 from fashionnet.rundir import write_json_atomic, write_text_atomic
 from fashionnet.runtime import Precision, model_from_checkpoint, to_device
 from fashionnet.vocab import MODEL_LABELS, SYNTHETIC_SOURCE
@@ -198,17 +198,9 @@ def used_boxes(samples, mode: str, localiser: Any = None) -> np.ndarray:
 
     found = []
     for start in tqdm(range(0, len(records), LOCATE_BATCH), desc="locate", disable=None):
-        frames = [
-            samples.load(i)["image"] for i in range(start, min(start + LOCATE_BATCH, len(records)))
-        ]
-        located = np.asarray(localiser.locate(frames), dtype=np.float64)
-        if located.shape != (len(frames), 4):
-            raise ValueError(
-                f"the localiser must return ({len(frames)}, 4) boxes, got {located.shape}"
-            )
-        for offset, (frame, box) in enumerate(zip(frames, located, strict=True)):
-            name = f"the localiser's box of {records[start + offset]['path']}"
-            found.append(boxes.check_box(name, box, frame.shape[1], frame.shape[0]))
+        indices = range(start, min(start + LOCATE_BATCH, len(records)))
+        frames = [samples.load(i)["image"] for i in indices]
+        found += locate(localiser, frames, [str(records[i]["path"]) for i in indices])
     return np.stack(found)
 
 

@@ -152,14 +152,10 @@ class Predictor:
             for i in missing:
                 chosen[i] = (boxes.full_frame(*frames[i].shape[1::-1]), boxes.FULL_FRAME)
         elif missing:
-            found = np.asarray(self.localiser.locate([frames[i] for i in missing]), np.float64)
-            if found.shape != (len(missing), 4):
-                raise ValueError(
-                    f"the localiser must return ({len(missing)}, 4) boxes, got {found.shape}"
-                )
+            names = [f"frames[{i}]" for i in missing]
+            found = locate(self.localiser, [frames[i] for i in missing], names)
             for i, box in zip(missing, found, strict=True):
-                name = f"the localiser's box of frames[{i}]"
-                chosen[i] = (boxes.check_box(name, box, *frames[i].shape[1::-1]), boxes.LOCALISER)
+                chosen[i] = (box, boxes.LOCALISER)
         return chosen
 
     def _predict(self, frames, chosen) -> list[Prediction]:
@@ -219,6 +215,18 @@ def check_frame(name: str, frame: object) -> np.ndarray:
     if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3 or 0 in frame.shape:
         raise ValueError(f"{name} must be H x W x 3 uint8 RGB, got {frame.dtype} {frame.shape}")
     return frame
+
+
+def locate(localiser: Any, frames: list[np.ndarray], names: list[str]) -> list[np.ndarray]:
+    """The localiser's boxes of ``frames``, each checked (``boxes.check_box``) against its
+    frame; ``names[i]`` names frame i in the errors."""
+    found = np.asarray(localiser.locate(frames), np.float64)
+    if found.shape != (len(frames), 4):
+        raise ValueError(f"the localiser must return ({len(frames)}, 4) boxes, got {found.shape}")
+    return [
+        boxes.check_box(f"the localiser's box of {name}", box, *frame.shape[1::-1])
+        for name, frame, box in zip(names, frames, found, strict=True)
+    ]
 
 
 def load_localiser(localiser: Any, device: torch.device) -> Any:
