@@ -20,7 +20,7 @@ from fashionnet.export import (
     normalise,
 )
 from fashionnet.heatmaps import heatmap_argmax
-from fashionnet.inputs import evaluation_set, frame_sample, whole_image_sample
+from fashionnet.inputs import evaluation_set, frame_sample
 from fashionnet.vocab import IMAGENET_STD
 
 
@@ -92,7 +92,9 @@ class BoxNet(torch.nn.Module):
         return torch.cat([low, high], dim=1)
 
     def preprocess(self, frames):
-        samples = [whole_image_sample(frame) for frame in frames]
+        samples = [
+            frame_sample(frame, fn_boxes.full_frame(*frame.shape[1::-1])) for frame in frames
+        ]
         dataset = evaluation_set(samples, self.input_size)
         return torch.stack([dataset[i]["image"] for i in range(len(dataset))])
 

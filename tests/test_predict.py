@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fashionnet import boxes, cli, predict
 from fashionnet import checkpoint as ckpt
-from fashionnet import cli, predict
 from fashionnet import config as cfg
 from fashionnet.data import SampleDataset, open_dataset, read_image
 from fashionnet.data.labels import LANDMARK_NAMES
-from fashionnet.inputs import evaluation_set
+from fashionnet.inputs import evaluation_set, frame_sample
 from fashionnet.loader import make_loader
 from fashionnet.runtime import model_from_checkpoint
 
@@ -63,13 +63,14 @@ def test_predict_equals_evaluations_prediction_on_the_same_image(tiny_run, tmp_p
     batch = next(iter(make_loader(dataset, batch_size=1, shuffle=False, seed=0)))
     expected = model.predict(batch["image"])
     torch.testing.assert_close(
-        predict.preprocess(read_image(record["path"]), model.input_size), batch["image"][0],
+        evaluation_set([frame_sample(read_image(record["path"]), boxes.full_frame(width, height))],
+                       model.input_size)[0]["image"], batch["image"][0],
         rtol=0, atol=0,
     )  # fmt: skip
     (found,) = predict.predict_images(checkpoint, [record["path"]], out_dir=tmp_path,
                                       device="cpu", figures=False, topk=3)  # fmt: skip
-    points = predict.to_image_pixels(expected["landmarks"][0].numpy(), model.input_size,
-                                     width, height)  # fmt: skip
+    points = boxes.to_frame(expected["landmarks"][0].numpy(), boxes.full_frame(width, height),
+                            model.input_size)  # fmt: skip
     np.testing.assert_allclose([[lm["x"], lm["y"]] for lm in found["landmarks"]], points)
     top = torch.topk(expected["category_probs"][0], 3)
     assert [c["index"] for c in found["categories"]] == top.indices.tolist()

@@ -106,17 +106,11 @@ def evaluation_set(dataset, size: int):
     return AugmentedDataset(dataset, make_transform("none", size), seed=EVAL_SEED)
 
 
-def whole_image_sample(image: np.ndarray) -> dict:
-    """A sample of a picture without annotations, as ``fashionnet predict`` feeds it to
-    :func:`evaluation_set` when no box is given: the bbox is the full frame."""
-    height, width = image.shape[:2]
-    return frame_sample(image, np.array([0.0, 0.0, width - 1.0, height - 1.0]))
-
-
 def frame_sample(image: np.ndarray, bbox: np.ndarray) -> dict:
     """A sample of a picture without annotations whose bbox is ``bbox`` (x1, y1, x2, y2 frame
-    pixels, checked by the caller): :func:`evaluation_set` crops it as an annotated sample;
-    no landmark is in the picture."""
+    pixels, checked by the caller; the full frame is ``fashionnet.boxes.full_frame``), as
+    ``fashionnet.Predictor`` feeds it to :func:`evaluation_set`, which crops it as an
+    annotated sample; no landmark is in the picture."""
     count = len(LANDMARK_NAMES)
     return {
         "image": image,

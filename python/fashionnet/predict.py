@@ -24,14 +24,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from fashionnet import boxes
 from fashionnet._checks import check_int
 from fashionnet.data import read_image
 from fashionnet.data.images import image_size
 from fashionnet.figures import prediction_overlay
-from fashionnet.inputs import evaluation_set, whole_image_sample
 from fashionnet.predictor import DEFAULT_TOPK, VISIBLE_THRESHOLD, Predictor
 from fashionnet.rundir import write_json_atomic
 
@@ -39,17 +37,6 @@ __all__ = ["DEFAULT_TOPK", "PREDICTIONS_JSON", "VISIBLE_THRESHOLD", "predict_ima
 
 PREDICTIONS_JSON = "predictions.json"
 BOXES_CSV_HEADER = ("image", "x1", "y1", "x2", "y2")
-
-
-def preprocess(image: np.ndarray, size: int) -> torch.Tensor:
-    """(H, W, 3) uint8 RGB -> (3, size, size) float32, ImageNet-normalised: the image as
-    evaluation sees a sample whose bbox is the full frame."""
-    return evaluation_set([whole_image_sample(image)], size)[0]["image"]
-
-
-def to_image_pixels(points: np.ndarray, size: int, width: int, height: int) -> np.ndarray:
-    """(K, 2) input-pixel (x, y) of the full-frame crop -> picture pixels."""
-    return boxes.to_frame(points, boxes.full_frame(width, height), size)
 
 
 def parse_box(text: str) -> tuple[float, float, float, float]:
