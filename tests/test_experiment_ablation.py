@@ -14,6 +14,7 @@ from fashionnet.data.labels import LANDMARK_NAMES
 from fashionnet.experiment import ablation as ex
 from fashionnet.experiment.cells import CELL_JSON, OVERLAYS_DIR
 from fashionnet.experiment.grid import INLAB_CLASSES
+from fashionnet.experiment.summary import LAYOUT_SETTING
 from fashionnet.experiment.settings import QUICK
 from fashionnet.metrics import LANDMARK_TITLES
 
@@ -21,6 +22,7 @@ TINY = dataclasses.replace(
     QUICK,
     synthetic_n=16,
     robotic_n=8,
+    held_n=8,
     synthetic_size=64,
     input_size=32,
     width=0.125,
@@ -77,22 +79,43 @@ def test_json_schema(ablation):
     assert report["timing"]["wall_seconds"] > 0
     assert [c["name"] for c in report["cells"]] == CELLS
     for cell in report["cells"]:
-        for name in ("upright_test", "robotic"):
+        for name in ("upright_test", "robotic", "held"):
             metrics = cell[name]
             assert set(metrics["ne"]) == {*LANDMARK_NAMES, "mean"}
             assert 0 <= metrics["top1"] <= metrics["top3"] <= 1
         assert cell["robotic"]["n_images"] == TINY.robotic_n
+        assert cell["held"]["n_images"] == TINY.held_n
         if inlab is None:
             assert cell["inlab"] is None
         else:
             assert cell["inlab"]["n_images"] == 10
             assert set(cell["inlab"]["masked_classes"]) >= set(INLAB_CLASSES)
-    assert list(report["summary"]) == ["baseline-R+EW", "paper-R+EW"]
-    for entry, cell in zip(report["summary"].values(), report["cells"], strict=True):
+    assert list(report["summary"]) == ["baseline-R+EW", "paper-R+EW", LAYOUT_SETTING]
+    cells = report["summary"].values()
+    for entry, cell in zip(list(cells)[:-1], report["cells"], strict=True):
         stat = entry["robotic"]["ne"]["mean"]
         assert stat == {"mean": cell["robotic"]["ne"]["mean"], "std": None,
                         "values": [cell["robotic"]["ne"]["mean"]]}  # fmt: skip
         assert entry["robotic"]["top1"]["mean"] == cell["robotic"]["top1"]
+
+
+def test_mean_layout_row(ablation):
+    """The ablation's own layout row equals the one each cell's training run scored on its
+    upright test split (two code paths: testsets.layout_scores and train's evaluation), and it
+    is scored on every test set."""
+    first, _, _, inlab = ablation
+    layout = first.report["mean_layout"]
+    assert set(layout) == {"upright_test", "robotic", "held"} | ({"inlab"} if inlab else set())
+    n_train = round(TINY.synthetic_n * 0.8)
+    for cell in first.report["cells"]:
+        trained = cell["upright_test"]["mean_layout"]
+        assert layout["upright_test"]["ne"] == trained["ne"]
+        assert layout["upright_test"]["top1"] == trained["top1"]
+        assert trained["n_train"] == layout["upright_test"]["n_train"] == n_train
+    entry = first.report["summary"][LAYOUT_SETTING]
+    assert entry["label"] == "Mean layout (train)" and entry["seeds"] == []
+    assert entry["held"]["ne"]["mean"]["mean"] == layout["held"]["ne"]["mean"]
+    assert entry["held"]["n_images"] == TINY.held_n
 
 
 def _table_rows(text: str, header_start: str) -> list[list[str]]:
@@ -113,10 +136,13 @@ def test_markdown_tables_in_the_papers_layout(ablation):
     header = "| Method (trained on synthetic upright) |"
     rows = _table_rows(text.split("## Synthetic robotic test set")[1], header)
     assert rows[0][1:] == [*LANDMARK_TITLES, "Avg."]
-    assert [r[0] for r in rows[2:]] == ["Liu & Lu R & EW", "Ours R & EW"]
+    assert [r[0] for r in rows[2:]] == ["Liu & Lu R & EW", "Ours R & EW", "Mean layout (train)"]
     robotic = {c["name"]: c["robotic"] for c in first.report["cells"]}
     assert rows[2][-1] == f"{robotic['baseline-R+EW-s0']['ne']['mean']:.4f}"
     assert rows[3][-1] == f"{robotic['paper-R+EW-s0']['ne']['mean']:.4f}"
+    assert rows[4][-1] == f"{first.report['mean_layout']['robotic']['ne']['mean']:.4f}"
+    assert "## Synthetic held test set (robot-lab scenes) (8 images)" in text
+    assert "A network number is only worth reading where it beats this row" in text
     if inlab is None:
         assert "## In-lab images" not in text
         assert "in-lab test skipped" in text
@@ -126,7 +152,7 @@ def test_markdown_tables_in_the_papers_layout(ablation):
         assert per_class[0] == ["Method", *(f"{c} top-1" for c in INLAB_CLASSES),
                                 "Overall top-1"]  # fmt: skip
         assert per_class[2][1] == "n/a"  # the sample has no hoodie
-        assert len(per_class) == 4
+        assert len(per_class) == 5
 
 
 def test_figures_are_written(ablation):
@@ -136,7 +162,7 @@ def test_figures_are_written(ablation):
     height, width = cv2.imread(str(chart)).shape[:2]
     assert width > 500 and height > 200
     overlays = sorted(p.name for p in (first.out_dir / OVERLAYS_DIR).glob("*.png"))
-    sets = ["inlab", "robotic"] if inlab is not None else ["robotic"]
+    sets = ["held", "inlab", "robotic"] if inlab is not None else ["held", "robotic"]
     assert overlays == sorted(f"{cell}-{s}-0.png" for cell in CELLS for s in sets)
 
 

@@ -12,7 +12,7 @@ from fashionnet.experiment.grid import Cell
 
 def test_bundled_presets():
     assert set(st.GRIDS) == {"default", "quick"}
-    assert st.DEFAULT_SEEDS == (0, 1) and st.QUICK_SEEDS == (0,) and st.DEFAULT_JOBS == 2
+    assert st.DEFAULT_SEEDS == (0, 1, 2) and st.QUICK_SEEDS == (0,) and st.DEFAULT_JOBS == 2
     assert st.QUICK.synthetic_n < st.DEFAULT.synthetic_n
     assert isinstance(st.DEFAULT.lr, float) and isinstance(st.DEFAULT.input_size, int)
     assert st.DEFAULT.input_size % 32 == 0 and st.QUICK.input_size % 32 == 0
@@ -21,6 +21,8 @@ def test_bundled_presets():
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="robotic_n"):
         dataclasses.replace(st.QUICK, robotic_n=0)
+    with pytest.raises(ValueError, match="held_n must be an int >= 1"):
+        dataclasses.replace(st.QUICK, held_n=0)
     with pytest.raises(ValueError, match="input_size"):
         dataclasses.replace(st.QUICK, input_size=33)
     with pytest.raises(ValueError, match="synthetic_n"):

@@ -3,12 +3,16 @@ R+EW} x seeds) at a size that runs on a CPU.
 
 Every cell trains on synthetic "upright" garments (catalogue-like; validation on upright too)
 and is tested on synthetic "robotic" garments (any orientation, crumpled, clutter, robot-arm
-occluders; drawn with a different seed, so no garment is shared with training) and on an
-in-lab-format folder (the paper's robot images). This mirrors the paper's "trained on
-DeepFashion, tested on CTU / in-lab" tables.
+occluders; drawn with a different seed, so no garment is shared with training), on synthetic
+"held" robot-lab scenes (garments draped by the cloth model and held by two robot arms,
+cropped to their bbox) and on an in-lab-format folder (the paper's robot images). This
+mirrors the paper's "trained on DeepFashion, tested on CTU / in-lab" tables. Beside the
+cells, every table has a "Mean layout (train)" row (``fashionnet.baselines``: every landmark
+at its mean bbox-relative position over the training split); a cell is only worth reading
+where it beats it.
 
 Modules: ``grid`` (cells and their table order), ``settings`` (grid sizes, read from
-``fashionnet/configs/ablation.toml``), ``testsets`` (robotic and in-lab test sets, scoring),
+``fashionnet/configs/ablation.toml``), ``testsets`` (robotic, held and in-lab test sets, scoring),
 ``cells`` (training and scoring one cell, in this or worker processes), ``summary`` (mean /
 std over seeds), ``report`` (the paper's tables, bar chart), ``ablation`` (the whole run:
 :func:`fashionnet.experiment.ablation.run_ablation`), ``commands`` (the CLI subcommand).
@@ -18,7 +22,7 @@ Output folder DIR:
     settings.json            sizes of the grid (a rerun with other sizes is refused)
     runs/<model>-<aug>-s<seed>/   one training run each (fashionnet.rundir layout) + cell.json
     logs/<cell>.log          the training epoch lines of each cell
-    ablation.json            every cell's metrics (upright test, robotic, in-lab), the
+    ablation.json            every cell's metrics (upright test, robotic, held, in-lab), the
                              per-setting mean / std over seeds, settings, machine, timing
     ablation.md              the paper's tables (per-landmark NE + Avg.; per-class top-1/top-3)
     ablation.png             mean NE and top-1 per setting, error bars = std over seeds

@@ -24,10 +24,10 @@ from fashionnet.experiment.cells import CellJob, estimate_seconds, finished_reco
 from fashionnet.experiment.grid import AUGS, MODELS, grid
 from fashionnet.experiment.report import bar_chart, markdown_report
 from fashionnet.experiment.settings import DEFAULT, DEFAULT_SEEDS, Settings
-from fashionnet.experiment.summary import summarize
-from fashionnet.experiment.testsets import load_test_sets, resolve_inlab
+from fashionnet.experiment.summary import LAYOUT_SETTING, layout_entry, summarize
+from fashionnet.experiment.testsets import layout_scores, load_test_sets, resolve_inlab
 from fashionnet.inputs import default_cache_dir, warp_parameters
-from fashionnet.rundir import write_json_atomic
+from fashionnet.rundir import write_json_atomic, write_text_atomic
 from fashionnet.vocab import DEVICES, PAPER_EW_ALPHA, PAPER_EW_SIGMA, PAPER_INPUT_SIZE
 
 SETTINGS_JSON = "settings.json"
@@ -85,6 +85,8 @@ def check_settings(out_dir: Path, settings: Settings) -> None:
 def _cell_line(record: dict[str, Any]) -> str:
     line = f"{record['name']}: robotic NE {record['robotic']['ne']['mean']:.4f}"
     line += f" top-1 {record['robotic']['top1'] * 100:.1f} %"
+    line += f"; held NE {record['held']['ne']['mean']:.4f}"
+    line += f" top-1 {record['held']['top1'] * 100:.1f} %"
     if record["inlab"]:
         line += f"; in-lab NE {record['inlab']['ne']['mean']:.4f}"
         line += f" top-1 {record['inlab']['top1'] * 100:.1f} %"
@@ -168,6 +170,7 @@ def run_ablation(
             echo(_cell_line(record))
     bar.close()
     finished = [records[c.name] for c in cells if c.name in records]
+    layout = layout_scores(settings, cache, test_sets, dist.resolve_device(device))
     report = {
         "schema_version": SCHEMA_VERSION,
         "command": command,
@@ -180,6 +183,8 @@ def run_ablation(
             "cache_dir": str(cache),
             "robotic_root": str(test_sets["robotic"].root),
             "robotic_images": len(test_sets["robotic"].dataset),
+            "held_root": str(test_sets["held"].root),
+            "held_images": len(test_sets["held"].dataset),
             "inlab_root": str(inlab_root) if inlab_root else None,
             "inlab_images": len(test_sets["inlab"].dataset) if "inlab" in test_sets else 0,
         },
@@ -191,10 +196,11 @@ def run_ablation(
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
         "cells": finished,
-        "summary": summarize(finished),
+        "mean_layout": layout,
+        "summary": {**summarize(finished), LAYOUT_SETTING: layout_entry(layout)},
     }
     write_json_atomic(out_dir / ABLATION_JSON, report)
-    (out_dir / ABLATION_MD).write_text(markdown_report(report), encoding="utf-8")
+    write_text_atomic(out_dir / ABLATION_MD, markdown_report(report))
     files = [out_dir / ABLATION_JSON, out_dir / ABLATION_MD]
     files.append(bar_chart(report["summary"], out_dir / ABLATION_PNG))
     skipped = [c.name for c in cells if c.name not in trained]

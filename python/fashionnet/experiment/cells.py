@@ -119,7 +119,7 @@ def run_cell(
         "best_epoch": int(best["epoch"]),
         "upright_test": _plain_json(result.test_metrics),
     }
-    for name in ("robotic", "inlab"):
+    for name in ("robotic", "held", "inlab"):
         record[name] = score(model, test_sets[name], torch_device) if name in test_sets else None
     record["inlab_root"] = str(test_sets["inlab"].root) if "inlab" in test_sets else None
     record["train_seconds"] = round(trained - began, 2)

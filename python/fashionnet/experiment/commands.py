@@ -72,7 +72,7 @@ def register(subparsers) -> None:
     commands = experiment.add_subparsers(dest="experiment", required=True)
     parser = commands.add_parser(
         "ablation",
-        help="{baseline, paper} x {none, R, EW, R+EW}: train upright, test robotic + in-lab",
+        help="{baseline, paper} x {none, R, EW, R+EW}: train upright, test robotic + held + in-lab",
         description="Train on synthetic upright garments, test on synthetic robotic garments "
         "and in-lab images; writes ablation.json, ablation.md, ablation.png and overlays. "
         "Finished cells are skipped on rerun.",

@@ -14,10 +14,11 @@ AUGS = PRESETS
 #: Row order of the paper's tables: augmentation blocks none, EW, R, R & EW.
 PAPER_AUG_ORDER = ("none", "EW", "R", "R+EW")
 #: The test sets of a cell, in report order.
-TEST_SETS = ("upright_test", "robotic", "inlab")
+TEST_SETS = ("upright_test", "robotic", "held", "inlab")
 SET_TITLES = {
     "upright_test": "Synthetic upright test split (in-domain reference)",
     "robotic": "Synthetic robotic test set",
+    "held": "Synthetic held test set (robot-lab scenes)",
     "inlab": "In-lab images",
 }
 #: The paper's in-lab classes, in the column order of its Table inlab_cat.

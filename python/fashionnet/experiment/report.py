@@ -10,8 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from fashionnet import baselines
 from fashionnet.data.labels import CATEGORY_INDEX, LANDMARK_NAMES
 from fashionnet.experiment.grid import INLAB_CLASSES, MODELS, PAPER_AUG_ORDER, SET_TITLES, TEST_SETS
+from fashionnet.experiment.summary import LAYOUT_SETTING
 from fashionnet.metrics import LANDMARK_TITLES
 from fashionnet.vocab import MODEL_LABELS, PRESET_LABELS
 
@@ -114,8 +116,9 @@ def markdown_report(report: dict[str, Any]) -> str:
         f"training time of all finished cells {report['timing']['cell_seconds'] / 60:.1f} min.",
         "",
         f"Sizes: {settings['synthetic_n']} upright garments (80/10/10 train/val/test), "
-        f"{settings['robotic_n']} robotic test garments, {settings['synthetic_size']} px "
-        f"pictures; input {settings['input_size']} px, width {settings['width']}, "
+        f"{settings['robotic_n']} robotic test garments, {settings['held_n']} held test "
+        f"scenes, {settings['synthetic_size']} px pictures; input {settings['input_size']} px, "
+        f"width {settings['width']}, "
         "BatchNorm, no pretraining (landmark branch: LandmarkBranch.init_for_targets); "
         f"Adam lr {settings['lr']}, batch {settings['batch_size']}, "
         f"{settings['epochs1']} landmark + up to {settings['epochs2']} category epochs "
@@ -130,6 +133,10 @@ def markdown_report(report: dict[str, Any]) -> str:
         report["inlab_note"],
         "",
     ]
+    layout = report.get("mean_layout")
+    if layout:
+        n_train = next(iter(layout.values()))["n_train"]
+        lines += [baselines.NOTE.format(n_train=n_train), ""]
     missing = [c for c in report["grid"] if c not in {r["name"] for r in report["cells"]}]
     if missing:
         lines += [f"Missing cells (not finished yet): {', '.join(missing)}", ""]
@@ -158,7 +165,7 @@ def bar_chart(summary: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    names = [n for n in ("robotic", "inlab") if any(e[n] for e in summary.values())]
+    names = [n for n in ("robotic", "held", "inlab") if any(e[n] for e in summary.values())]
     augs = [a for a in PAPER_AUG_ORDER if any(e["aug"] == a for e in summary.values())]
     models = [m for m in MODELS if any(e["model"] == m for e in summary.values())]
     figure, axes = plt.subplots(len(names), 2, figsize=(10, 3.6 * len(names)), squeeze=False)
@@ -179,6 +186,10 @@ def bar_chart(summary: dict[str, Any], path: Path) -> Path:
                     points = [v * scale for v in (stat["values"] if stat else []) if v is not None]
                     axis.scatter([x] * len(points), points, color="black", s=10, zorder=3)
                 axis.bar(offsets, means, width, yerr=stds, capsize=3, label=MODEL_LABELS[model])
+            layout = (summary.get(LAYOUT_SETTING) or {}).get(name)
+            if layout:
+                value = layout["ne"]["mean"]["mean"] if key == "ne" else layout[key]["mean"]
+                axis.axhline(value * scale, color="grey", linestyle="--", label=baselines.LABEL)
             axis.set_xticks(np.arange(len(augs)), [PRESET_LABELS[a] or "none" for a in augs])
             axis.set_title(f"{SET_TITLES[name]}: {title}", fontsize=10)
             axis.legend(fontsize=8)

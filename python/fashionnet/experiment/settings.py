@@ -22,8 +22,9 @@ EVAL_BATCH = 64
 class Settings:
     """Sizes of an ablation grid (everything that changes what a cell computes).
 
-    ``synthetic_n`` upright garments (split 80/10/10 into train/val/test) and ``robotic_n``
-    robotic test garments, drawn as ``synthetic_size`` px squares from ``data_seed``. The
+    ``synthetic_n`` upright garments (split 80/10/10 into train/val/test), ``robotic_n``
+    robotic test garments and ``held_n`` held test scenes (robot-lab frames, 4:3), drawn at
+    ``synthetic_size`` px (the frame height) from ``data_seed``. The
     network sees ``input_size`` px crops; ``width`` scales its channels (1 = VGG-16). Adam at
     ``lr`` (x0.8 every ``lr_step`` epochs), ``epochs1`` landmark epochs then up to ``epochs2``
     classification epochs (early stopping after ``patience``); ``heatmap_sigma`` is the target
@@ -32,6 +33,7 @@ class Settings:
 
     synthetic_n: int
     robotic_n: int
+    held_n: int
     synthetic_size: int
     data_seed: int
     input_size: int
@@ -47,6 +49,7 @@ class Settings:
 
     def __post_init__(self) -> None:
         check_int("robotic_n", self.robotic_n, 1)
+        check_int("held_n", self.held_n, 1)
         check_int("overlays", self.overlays, 0)
         # the training settings are checked by fashionnet.config
         self.training_config(Cell("paper", "none", 0), Path("."), "auto", 0)

@@ -7,8 +7,12 @@ from typing import Any
 
 import numpy as np
 
+from fashionnet import baselines
 from fashionnet.data.labels import LANDMARK_NAMES
 from fashionnet.experiment.grid import MODELS, PAPER_AUG_ORDER, TEST_SETS, setting_label
+
+#: The summary key of the mean-layout baseline row.
+LAYOUT_SETTING = "mean-layout"
 
 
 def statistic(values: Sequence[float | None]) -> dict[str, Any]:
@@ -60,3 +64,12 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 entry[name] = summarize_set(scored) if scored else None
             summary[f"{model}-{aug}"] = entry
     return summary
+
+
+def layout_entry(metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The summary entry of the mean-layout baseline from its metrics per test set (one
+    value: it is not trained, so it has no seeds)."""
+    entry: dict[str, Any] = {"model": None, "aug": None, "label": baselines.LABEL, "seeds": []}
+    for name in TEST_SETS:
+        entry[name] = summarize_set([metrics[name]]) if name in metrics else None
+    return entry

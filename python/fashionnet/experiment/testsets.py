@@ -1,5 +1,5 @@
-"""The ablation's test sets (synthetic robotic garments, the in-lab images) and scoring a
-model on one of them."""
+"""The ablation's test sets (synthetic robotic garments, synthetic held scenes, the in-lab
+images) and scoring a model on one of them."""
 
 from __future__ import annotations
 
@@ -11,18 +11,21 @@ from typing import Any
 import numpy as np
 import torch
 
+from fashionnet.baselines import MeanLayout, MeanLayoutPredictor
 from fashionnet.data import DataFormatError, open_dataset
 from fashionnet.data.labels import CATEGORY_INDEX, CATEGORY_NAMES
 from fashionnet.data.synthetic import CATEGORIES, ensure_synthetic
 from fashionnet.evaluate import run_evaluation
 from fashionnet.experiment.grid import INLAB_CLASSES
 from fashionnet.experiment.settings import EVAL_BATCH, Settings
-from fashionnet.inputs import evaluation_set
+from fashionnet.inputs import evaluation_set, open_split
 from fashionnet.loader import make_loader
 
 DEFAULT_INLAB = Path("..") / "shared" / "data" / "inlab-sample"
 #: The robotic test garments use data_seed + this, so none repeats a training garment.
 ROBOTIC_SEED_OFFSET = 1
+#: The held test scenes use data_seed + this (their garments and cloth drapes are their own).
+HELD_SEED_OFFSET = 2
 #: python/fashionnet/experiment/testsets.py -> the checkout holding python/.
 CHECKOUT = Path(__file__).resolve().parents[3]
 
@@ -69,14 +72,19 @@ class TestSet:
     allowed: Any
 
 
+def upright_root(settings: Settings, cache_dir: Path) -> Path:
+    """The cells' training data: the synthetic upright garments (generated once, cached)."""
+    return ensure_synthetic(
+        cache_dir, settings.synthetic_n, "upright", settings.data_seed, settings.synthetic_size
+    )
+
+
 def load_test_sets(
     settings: Settings, cache_dir: Path, inlab: Path | None, echo: Callable[[str], None]
 ) -> dict[str, TestSet]:
-    """Generate (once, cached) the synthetic data and open the robotic and in-lab test sets.
-    A malformed default-located in-lab folder is skipped with a printed reason."""
-    ensure_synthetic(
-        cache_dir, settings.synthetic_n, "upright", settings.data_seed, settings.synthetic_size
-    )
+    """Generate (once, cached) the synthetic data and open the robotic, held and in-lab test
+    sets. A malformed default-located in-lab folder is skipped with a printed reason."""
+    upright_root(settings, cache_dir)
     robotic_root = ensure_synthetic(
         cache_dir,
         settings.robotic_n,
@@ -84,8 +92,17 @@ def load_test_sets(
         settings.data_seed + ROBOTIC_SEED_OFFSET,
         settings.synthetic_size,
     )
-    robotic = evaluation_set(open_dataset(robotic_root, "deepfashion"), settings.input_size)
-    sets = {"robotic": TestSet("robotic", robotic_root, robotic, class_mask(CATEGORIES, []))}
+    held_root = ensure_synthetic(
+        cache_dir,
+        settings.held_n,
+        "held",
+        settings.data_seed + HELD_SEED_OFFSET,
+        settings.synthetic_size,
+    )
+    sets = {}
+    for name, root in (("robotic", robotic_root), ("held", held_root)):
+        dataset = evaluation_set(open_dataset(root, "deepfashion"), settings.input_size)
+        sets[name] = TestSet(name, root, dataset, class_mask(CATEGORIES, []))
     if inlab is not None:
         try:
             samples = open_dataset(inlab, "inlab")
@@ -102,3 +119,18 @@ def score(model, test_set: TestSet, device) -> dict[str, Any]:
     """Metrics of ``model`` on a test set (SPEC §2.4, masked top-k)."""
     loader = make_loader(test_set.dataset, batch_size=EVAL_BATCH, shuffle=False, seed=0)
     return run_evaluation(model, loader, device, allowed=test_set.allowed)
+
+
+def layout_scores(
+    settings: Settings, cache_dir: Path, test_sets: dict[str, TestSet], device
+) -> dict[str, dict[str, Any]]:
+    """Metrics of the training split's mean layout (``fashionnet.baselines``, the same for
+    every cell) on the upright test split and on every test set, each with ``n_train``: the
+    row a cell must beat."""
+    root = upright_root(settings, cache_dir)
+    layout = MeanLayout.from_records(open_split(root, "deepfashion", "train").records)
+    predictor = MeanLayoutPredictor(layout, settings.input_size)
+    test = evaluation_set(open_split(root, "deepfashion", "test"), settings.input_size)
+    upright = TestSet("upright_test", root, test, None)
+    scores = {s.name: score(predictor, s, device) for s in (upright, *test_sets.values())}
+    return {name: {**metrics, "n_train": layout.n_train} for name, metrics in scores.items()}
