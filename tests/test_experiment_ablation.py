@@ -14,8 +14,8 @@ from fashionnet.data.labels import LANDMARK_NAMES
 from fashionnet.experiment import ablation as ex
 from fashionnet.experiment.cells import CELL_JSON, OVERLAYS_DIR
 from fashionnet.experiment.grid import INLAB_CLASSES
-from fashionnet.experiment.summary import LAYOUT_SETTING
 from fashionnet.experiment.settings import QUICK
+from fashionnet.experiment.summary import LAYOUT_SETTING
 from fashionnet.metrics import LANDMARK_TITLES
 
 TINY = dataclasses.replace(
