@@ -126,12 +126,14 @@ def python_progress_during(call):
 def heavy_calls():
     """One Rust call each (a Python loop around several would yield the GIL in between)."""
     big = make_image(2048, 2048)
+    # float32 (no AVX2 uint8 kernel): slow enough on an idle machine to see the GIL released
+    big_float = big.astype(np.float32)
     field = ew.ElasticField.sample(2048, 2048, alpha=500.0, sigma=40.0, seed=5)
     landmarks = np.random.default_rng(1).uniform(0, 2000, (256, 2))
     many = np.random.default_rng(2).uniform(0, 2000, (8192, 2))  # exact is fast per landmark
     return {
         "sample": lambda: ew.ElasticField.sample(2048, 2048, n_points=20, seed=1),
-        "warp_image": lambda: field.warp_image(big),
+        "warp_image": lambda: field.warp_image(big_float),
         "warp_landmarks exact": lambda: field.warp_landmarks(many),
         "warp_landmarks paper": lambda: field.warp_landmarks(landmarks, method="paper"),
         "warp": lambda: ew.warp(big, landmarks, seed=2),
