@@ -5,7 +5,7 @@ use std::f64::consts::PI;
 
 use multiversion::multiversion;
 
-use crate::error::{compact, try_collect, try_filled, Error, Result};
+use crate::error::{compact, try_collect, try_filled, try_with_capacity, Error, Result};
 use crate::parallel::Executor;
 
 /// Largest accepted number of impulses.
@@ -64,21 +64,30 @@ pub(crate) fn check_size(height: usize, width: usize) -> Result<usize> {
     }
 }
 
-/// One row of the field: `row[x] = sum_i (wu_i, wv_i) * columns[i][x]` for the row's
-/// `(i, wu_i, wv_i)`, accumulated in f64 from 0 in impulse order. Compiled for AVX2 as well
-/// (picked at run time); it has no fused multiply-adds, so every version gives the same bits.
-#[multiversion(targets("x86_64+avx2"))]
-fn evaluate_row(
+/// A run of one row of the field: `out[k] = sum_i (wu_i, wv_i) * columns[i][x_start + k]` for
+/// the row's `(i, wu_i, wv_i)`, accumulated in f64 from 0 in impulse order. With AVX2 (picked
+/// at run time, `vector`) whole blocks take [`evaluate_blocks_avx2`]; neither version fuses
+/// the multiply-adds, so both give the same bits.
+fn evaluate_span(
     weights: &[(usize, f64, f64)],
     columns: &[f64],
     width: usize,
-    row: &mut [[f32; 2]],
+    x_start: usize,
+    out: &mut [[f32; 2]],
+    vector: bool,
 ) {
-    let mut blocks = row.chunks_exact_mut(REGISTER_COLUMNS);
-    let mut start = 0;
-    for out in &mut blocks {
-        let out: &mut [[f32; 2]; REGISTER_COLUMNS] = out.try_into().expect("exact chunk");
-        accumulate_block(weights, columns, width, start, out);
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if vector && avx2_available() {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        done = unsafe { evaluate_blocks_avx2(weights, columns, width, x_start, out) };
+    }
+    let _ = vector;
+    let mut blocks = out[done..].chunks_exact_mut(REGISTER_COLUMNS);
+    let mut start = x_start + done;
+    for block in &mut blocks {
+        let block: &mut [[f32; 2]; REGISTER_COLUMNS] = block.try_into().expect("exact chunk");
+        accumulate_block(weights, columns, width, start, block);
         start += REGISTER_COLUMNS;
     }
     for (x, out) in blocks.into_remainder().iter_mut().enumerate() {
@@ -92,7 +101,62 @@ fn evaluate_row(
     }
 }
 
-/// `N` consecutive columns from `start` of a row (see [`evaluate_row`]); the sums of a block
+/// Whether this CPU has AVX2 (cached by std).
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`accumulate_block`] of the leading whole blocks of [`REGISTER_COLUMNS`] pixels of `out`
+/// (columns from `x_start`) with AVX2 intrinsics: per impulse one multiply and one add per
+/// value (no fused multiply-add, as the portable code), x and y sums in separate registers,
+/// interleaved once per block. Returns the pixels written.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn evaluate_blocks_avx2(
+    weights: &[(usize, f64, f64)],
+    columns: &[f64],
+    width: usize,
+    x_start: usize,
+    out: &mut [[f32; 2]],
+) -> usize {
+    use std::arch::x86_64::*;
+    const QUARTERS: usize = REGISTER_COLUMNS / 4;
+    let mut blocks = out.chunks_exact_mut(REGISTER_COLUMNS);
+    let mut start = x_start;
+    for block in &mut blocks {
+        let mut acc_x = [_mm256_setzero_pd(); QUARTERS];
+        let mut acc_y = [_mm256_setzero_pd(); QUARTERS];
+        for &(i, wu, wv) in weights {
+            let col = &columns[i * width + start..][..REGISTER_COLUMNS];
+            let (wu, wv) = (_mm256_set1_pd(wu), _mm256_set1_pd(wv));
+            for q in 0..QUARTERS {
+                // SAFETY: `col` holds REGISTER_COLUMNS values, so 4q..4q + 4 lies in it.
+                let c = _mm256_loadu_pd(col.as_ptr().add(4 * q));
+                acc_x[q] = _mm256_add_pd(acc_x[q], _mm256_mul_pd(wu, c));
+                acc_y[q] = _mm256_add_pd(acc_y[q], _mm256_mul_pd(wv, c));
+            }
+        }
+        for q in 0..QUARTERS {
+            // Rounded to nearest like `as f32`, then (x, y) pairs of four pixels.
+            let (x, y) = (_mm256_cvtpd_ps(acc_x[q]), _mm256_cvtpd_ps(acc_y[q]));
+            let pairs = &mut block[4 * q..4 * q + 4];
+            // SAFETY: `pairs` is four [f32; 2], i.e. eight floats.
+            let dst = pairs.as_mut_ptr().cast::<f32>();
+            _mm_storeu_ps(dst, _mm_unpacklo_ps(x, y));
+            _mm_storeu_ps(dst.add(4), _mm_unpackhi_ps(x, y));
+        }
+        start += REGISTER_COLUMNS;
+    }
+    start - x_start
+}
+
+/// `N` consecutive columns from `start` of a row (see [`evaluate_span`]); the sums of a block
 /// live in registers while the impulses are added.
 #[inline(always)]
 fn accumulate_block<const N: usize>(
@@ -136,6 +200,78 @@ fn scan_lanes(d: &[[f32; 2]]) -> ([bool; SCAN_LANES], [[f32; 2]; SCAN_LANES]) {
         }
     }
     (finite, max)
+}
+
+/// Whether displacements are finite and their per-axis maxima of |d|, lane-wise
+/// ([`scan_lanes`]); scans of parts merge into the scan of the whole (max is exact).
+#[derive(Debug, Clone, Copy)]
+struct Scan {
+    finite: [bool; SCAN_LANES],
+    max: [[f32; 2]; SCAN_LANES],
+}
+
+impl Default for Scan {
+    fn default() -> Self {
+        Scan {
+            finite: [true; SCAN_LANES],
+            max: [[0.0; 2]; SCAN_LANES],
+        }
+    }
+}
+
+impl Scan {
+    fn of(d: &[[f32; 2]]) -> Self {
+        let (finite, max) = scan_lanes(d);
+        Scan { finite, max }
+    }
+
+    fn merge(&mut self, other: Scan) {
+        for (ok, other) in self.finite.iter_mut().zip(other.finite) {
+            *ok &= other;
+        }
+        for (m, other) in self.max.iter_mut().zip(other.max) {
+            for k in 0..2 {
+                m[k] = if other[k] > m[k] { other[k] } else { m[k] };
+            }
+        }
+    }
+
+    /// `[max |dx|, max |dy|]` (meaningful when every value is finite).
+    fn bound(&self) -> [f32; 2] {
+        let lane_max = |k: usize| {
+            self.max
+                .iter()
+                .fold(0.0f32, |b, m| if m[k] > b { m[k] } else { b })
+        };
+        [lane_max(0), lane_max(1)]
+    }
+}
+
+/// The row factors of a field's impulses (see [`DisplacementField::from_impulses`]).
+struct RowWeights<'a> {
+    impulses: &'a Impulses,
+    /// alpha / (2 pi sigma^2).
+    norm: f64,
+    /// 1 / (2 sigma^2).
+    inv_two_var: f64,
+}
+
+impl RowWeights<'_> {
+    /// `(i, wu_i, wv_i)` of row `y` for [`evaluate_span`]: `norm * exp(-(y - s_y)^2 /
+    /// (2 sigma^2))` times (u, v), per impulse, without the impulses whose factor is 0.
+    fn of(&self, y: usize) -> Vec<(usize, f64, f64)> {
+        self.impulses
+            .points
+            .iter()
+            .zip(&self.impulses.values)
+            .enumerate()
+            .filter_map(|(i, (p, v))| {
+                let dist = y as f64 - p[1];
+                let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
+                (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
+            })
+            .collect()
+    }
 }
 
 /// The error of a field whose displacements overflow float32: blamed on `values` when the
@@ -235,36 +371,40 @@ impl DisplacementField {
                 *c = (-d * d * inv_two_var).exp();
             }
         }
-        let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
         let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
-        executor.for_each_row(&mut d, width, work_ns, |y, row| {
-            // Row factors norm * exp(-(y - s_y)^2 / (2 sigma^2)) times (u, v), per impulse.
-            let weights: Vec<(usize, f64, f64)> = impulses
-                .points
-                .iter()
-                .zip(&impulses.values)
-                .enumerate()
-                .filter_map(|(i, (p, v))| {
-                    let dist = y as f64 - p[1];
-                    let factor = norm * (-dist * dist * inv_two_var).exp();
-                    (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
-                })
-                .collect();
-            evaluate_row(&weights, &columns, width, row);
-        });
-        Self::from_interleaved(height, width, d).map_err(|_| overflow(impulses, alpha, sigma))
+        let rows = RowWeights {
+            impulses,
+            norm,
+            inv_two_var,
+        };
+        let evaluate = |y: usize, row: &mut [[f32; 2]]| {
+            evaluate_span(&rows.of(y), &columns, width, 0, row, true);
+        };
+        let (d, scan) = if executor.parallel_for(work_ns) {
+            let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
+            executor.for_each_row(&mut d, width, work_ns, evaluate);
+            let scan = Scan::of(&d);
+            (d, scan)
+        } else {
+            // Row by row, each scanned while it is in cache: no zero fill of the field and no
+            // second pass over it.
+            let mut d = try_with_capacity(pixels, "field")?;
+            let mut row = try_filled(width, [0.0f32; 2], "field row")?;
+            let mut scan = Scan::default();
+            for y in 0..height {
+                evaluate(y, &mut row);
+                scan.merge(Scan::of(&row));
+                d.extend_from_slice(&row);
+            }
+            (d, scan)
+        };
+        Self::from_scanned(height, width, d, scan).map_err(|_| overflow(impulses, alpha, sigma))
     }
 
-    /// Checks that every displacement is finite and records the per-axis bound.
-    fn from_interleaved(height: usize, width: usize, d: Vec<[f32; 2]>) -> Result<Self> {
-        let (finite, max) = scan_lanes(&d);
-        let finite = finite.iter().all(|&ok| ok);
-        let lane_max = |k: usize| {
-            max.iter()
-                .fold(0.0f32, |b, m| if m[k] > b { m[k] } else { b })
-        };
-        let (bx, by) = (lane_max(0), lane_max(1));
-        if !finite {
+    /// Checks that every displacement is finite (by its [`Scan`]) and records the per-axis
+    /// bound.
+    fn from_scanned(height: usize, width: usize, d: Vec<[f32; 2]>, scan: Scan) -> Result<Self> {
+        if !scan.finite.iter().all(|&ok| ok) {
             let name = if d.iter().all(|v| v[0].is_finite()) {
                 "dy"
             } else {
@@ -272,7 +412,7 @@ impl DisplacementField {
             };
             return Err(Error::invalid(name, "must be finite"));
         }
-        let bound = [bx, by];
+        let bound = scan.bound();
         Ok(DisplacementField {
             height,
             width,
@@ -293,7 +433,8 @@ impl DisplacementField {
             }
         }
         let d = try_collect(dx.iter().zip(dy).map(|(&x, &y)| [x, y]), "field")?;
-        Self::from_interleaved(height, width, d)
+        let scan = Scan::of(&d);
+        Self::from_scanned(height, width, d, scan)
     }
 
     /// Rows.
@@ -390,6 +531,49 @@ mod tests {
         assert!((peak - 24.868).abs() < 1e-3);
         assert!((f.at(50, 60)[0] - peak).abs() < 1e-4);
         assert!((f.at(50, 60)[1] + peak).abs() < 1e-4);
+    }
+
+    #[test]
+    fn vector_evaluation_is_bit_identical_to_the_portable_one() {
+        let mut rng = crate::rng::PortableRng::new(31);
+        for width in [1, 15, 16, 17, 40, 71] {
+            let n = 5;
+            let columns: Vec<f64> = (0..n * width).map(|_| rng.next_f64()).collect();
+            // Signs, magnitudes over many octaves, and a dropped impulse (index gaps).
+            let weights: Vec<(usize, f64, f64)> = [0, 1, 3, 4]
+                .iter()
+                .map(|&i| {
+                    let scale = 10f64.powi(rng.below(12) as i32 - 4);
+                    (
+                        i,
+                        (rng.next_f64() - 0.5) * scale,
+                        (rng.next_f64() - 0.5) * scale,
+                    )
+                })
+                .collect();
+            for x_start in [0, width / 3, width - 1] {
+                let run = |vector: bool| {
+                    let mut out = vec![[0.0f32; 2]; width - x_start];
+                    evaluate_span(&weights, &columns, width, x_start, &mut out, vector);
+                    out.iter()
+                        .flatten()
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                let portable = run(false);
+                assert_eq!(run(true), portable, "width {width}, start {x_start}");
+                // The portable sums are those of the definition.
+                for (k, pair) in portable.chunks(2).enumerate() {
+                    let x = x_start + k;
+                    let sum = |axis: usize| {
+                        weights.iter().fold(0.0f64, |acc, &(i, wu, wv)| {
+                            acc + [wu, wv][axis] * columns[i * width + x]
+                        }) as f32
+                    };
+                    assert_eq!(pair, [sum(0).to_bits(), sum(1).to_bits()]);
+                }
+            }
+        }
     }
 
     #[test]
