@@ -365,6 +365,28 @@ def test_warp_without_landmarks_and_defaults():
     assert np.array_equal(again.field.dx, ew.ElasticField.sample(30, 40, seed=drawn).dx)
 
 
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 300), st.integers(1, 300), st.integers(0, 2**32 - 1), st.data())
+def test_warp_without_landmarks_equals_the_warp_through_the_stored_field(height, width, seed, data):
+    """Without landmarks warp() evaluates the field inside the resampling (no stored grid):
+    the same image bits as through the stored field, and the same field when it is read."""
+    image = draw_image(data, height, width)
+    border = data.draw(st.sampled_from(BORDERS))
+    sigma = data.draw(st.floats(1.0, 40.0))
+    alpha = alpha_for_peak(data.draw(st.floats(0.0, 60.0)), sigma)
+    n_points = data.draw(st.integers(0, 6))
+    kwargs = dict(n_points=n_points, alpha=alpha, sigma=sigma, seed=seed)
+    result = ew.warp(image, border=border, fill=7, **kwargs)
+    stored = ew.ElasticField.sample(height, width, **kwargs)
+    expected = stored.warp_image(image, border=border, fill=7)
+    assert result.image.dtype == image.dtype
+    np.testing.assert_array_equal(result.image, expected)
+    np.testing.assert_array_equal(result.field.dx, stored.dx)
+    np.testing.assert_array_equal(result.field.dy, stored.dy)
+    with_landmarks = ew.warp(image, [[0.0, 0.0]], border=border, fill=7, **kwargs)
+    np.testing.assert_array_equal(with_landmarks.image, result.image)
+
+
 def test_visibility_uses_the_true_minimum_on_the_frame_edge():
     # No preimage: the closest source lies on the edge x = 2 with residual ~0.941 <= 1, so the
     # landmark is visible and the recovered point sits there (found by hypothesis).

@@ -312,9 +312,13 @@ def warp(
     field = ElasticField.sample(
         image.shape[0], image.shape[1], n_points=n_points, alpha=alpha, sigma=sigma, seed=seed
     )
-    warped = field._warp_checked_image(image, border, fill)
+    channels = image.shape[2] if image.ndim == 3 else 1
     if landmarks is None:
+        # The field is evaluated inside the resampling, not stored (result.field evaluates
+        # it, bit-identical, if it is read).
+        warped = field._core.warp_image_unstored(image, border, check.fill(fill, channels))
         return WarpResult(warped, None, None, field)
+    warped = field._warp_checked_image(image, border, fill)
     moved, flags = field.warp_landmarks(
         landmarks,
         visible,

@@ -231,13 +231,7 @@ pub fn warp_batch<'py>(
                     (Some(array2(py, &points)?), Some(flags.into_pyarray(py)))
                 }
             };
-            let field = Py::new(
-                py,
-                PyField {
-                    field: std::sync::Arc::new(d.field),
-                    impulses: d.impulses,
-                },
-            )?;
+            let field = Py::new(py, PyField::of_dense(d.field, d.impulses))?;
             Ok((image, marks, flags, field))
         })
         .collect()

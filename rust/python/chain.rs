@@ -92,8 +92,8 @@ impl PyChain {
     }
 
     /// Appends an elastic warp by `field` (of the current shape).
-    fn elastic(&self, field: &PyField) -> PyResult<Self> {
-        wrap(self.chain.elastic(field.field.clone()))
+    fn elastic(&self, py: Python<'_>, field: &PyField) -> PyResult<Self> {
+        wrap(self.chain.elastic(field.dense(py)?))
     }
 
     /// Resamples `image` once through the chain; returns a new array of the output shape.

@@ -1,10 +1,11 @@
 //! `_core.Field`: an immutable displacement field with its warps.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use elasticwarp_core::error::{try_collect, try_filled};
+use elasticwarp_core::field::ImpulseField;
 use elasticwarp_core::landmarks::recover_landmarks;
-use elasticwarp_core::remap::warp_image;
+use elasticwarp_core::remap::{warp_image, warp_image_impulses};
 use elasticwarp_core::rng::sample_impulses;
 use elasticwarp_core::{Border, DisplacementField, Executor, Impulses, Method};
 use numpy::{
@@ -23,13 +24,62 @@ use crate::errors::{detached, to_py};
 pub type Recovered<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>);
 
 /// A displacement field (dx, dy) in pixels on an H x W grid, with its impulses when it was
-/// built from them. Immutable.
+/// built from them. Immutable. A field of impulses is kept in separable form and its dense
+/// grid evaluated on first use (the same bits whenever it is), so that
+/// [`PyField::warp_image_unstored`] can warp without it.
 #[pyclass(frozen, module = "elasticwarp._core", name = "Field")]
 pub struct PyField {
-    /// Shared with the chains that use it.
-    pub field: Arc<DisplacementField>,
+    /// The dense grid (shared with the chains that use it), once evaluated.
+    dense: OnceLock<Arc<DisplacementField>>,
+    /// The separable form of a field of impulses whose grid is certainly finite (None for
+    /// other fields, whose grid is evaluated at once).
+    separable: Option<ImpulseField>,
     /// Empty for a field from arrays.
     pub impulses: Impulses,
+}
+
+impl PyField {
+    /// A field of its dense grid.
+    pub fn of_dense(field: DisplacementField, impulses: Impulses) -> Self {
+        PyField {
+            dense: OnceLock::from(Arc::new(field)),
+            separable: None,
+            impulses,
+        }
+    }
+
+    /// A field of impulses: kept separable when its grid is certainly finite
+    /// ([`ImpulseField::certainly_finite`]), otherwise evaluated now (which reports an
+    /// overflow of float32).
+    fn of_impulses(
+        field: ImpulseField,
+        impulses: Impulses,
+        executor: &Executor,
+    ) -> elasticwarp_core::Result<Self> {
+        if field.certainly_finite() {
+            return Ok(PyField {
+                dense: OnceLock::new(),
+                separable: Some(field),
+                impulses,
+            });
+        }
+        Ok(Self::of_dense(field.evaluate(executor)?, impulses))
+    }
+
+    /// The dense grid, evaluated on first use (without the GIL).
+    pub fn dense(&self, py: Python<'_>) -> PyResult<Arc<DisplacementField>> {
+        if let Some(field) = self.dense.get() {
+            return Ok(Arc::clone(field));
+        }
+        let separable = self
+            .separable
+            .as_ref()
+            .expect("a field without a grid is separable");
+        let executor = Executor::configured().map_err(to_py)?;
+        let field = detached(py, || separable.evaluate(&executor))?;
+        // Another thread may have set it meanwhile: the same bits either way.
+        Ok(Arc::clone(self.dense.get_or_init(|| Arc::new(field))))
+    }
 }
 
 fn plane<'py>(
@@ -41,16 +91,39 @@ fn plane<'py>(
     new_array(py, &[field.height(), field.width()], values)
 }
 
+/// A field as a warp reads it.
+#[derive(Clone, Copy)]
+enum Grid<'a> {
+    Dense(&'a DisplacementField),
+    Separable(&'a ImpulseField),
+}
+
 fn warp_typed<'py, T: Pixel>(
     py: Python<'py>,
     array: PyReadonlyArrayDyn<'py, T>,
-    field: &DisplacementField,
+    field: Grid<'_>,
     border: Border,
     fill: &[f64],
 ) -> PyResult<Bound<'py, PyAny>> {
-    image_kernel(py, array, None, |image, executor| {
-        warp_image(image, field, border, fill, executor)
+    image_kernel(py, array, None, |image, executor| match field {
+        Grid::Dense(field) => warp_image(image, field, border, fill, executor),
+        Grid::Separable(field) => warp_image_impulses(image, field, border, fill, executor),
     })
+}
+
+fn warp_any<'py>(
+    py: Python<'py>,
+    image: &Bound<'py, PyAny>,
+    field: Grid<'_>,
+    border: Border,
+    fill: &[f64],
+) -> PyResult<Bound<'py, PyAny>> {
+    match extract_image("image", image)? {
+        AnyImage::U8(a) => warp_typed(py, a, field, border, fill),
+        AnyImage::U16(a) => warp_typed(py, a, field, border, fill),
+        AnyImage::F32(a) => warp_typed(py, a, field, border, fill),
+        AnyImage::F64(a) => warp_typed(py, a, field, border, fill),
+    }
 }
 
 #[pymethods]
@@ -69,13 +142,8 @@ impl PyField {
         let executor = Executor::configured().map_err(to_py)?;
         detached(py, || {
             let impulses = sample_impulses(height, width, n_points, alpha, seed)?;
-            let field = DisplacementField::from_impulses(
-                height, width, &impulses, alpha, sigma, &executor,
-            )?;
-            Ok(PyField {
-                field: Arc::new(field),
-                impulses,
-            })
+            let field = ImpulseField::new(height, width, &impulses, alpha, sigma)?;
+            PyField::of_impulses(field, impulses, &executor)
         })
     }
 
@@ -96,13 +164,8 @@ impl PyField {
         };
         let executor = Executor::configured().map_err(to_py)?;
         detached(py, || {
-            let field = DisplacementField::from_impulses(
-                height, width, &impulses, alpha, sigma, &executor,
-            )?;
-            Ok(PyField {
-                field: Arc::new(field),
-                impulses,
-            })
+            let field = ImpulseField::new(height, width, &impulses, alpha, sigma)?;
+            PyField::of_impulses(field, impulses.clone(), &executor)
         })
     }
 
@@ -118,39 +181,44 @@ impl PyField {
         let field =
             DisplacementField::from_arrays(sx[0], sx[1], &contiguous(&dx)?, &contiguous(&dy)?)
                 .map_err(to_py)?;
-        Ok(PyField {
-            field: Arc::new(field),
-            impulses: Impulses::default(),
-        })
+        Ok(PyField::of_dense(field, Impulses::default()))
     }
 
     /// Rows.
     #[getter]
     fn height(&self) -> usize {
-        self.field.height()
+        match (&self.separable, self.dense.get()) {
+            (_, Some(field)) => field.height(),
+            (Some(field), None) => field.height(),
+            (None, None) => unreachable!("a field has a grid or a separable form"),
+        }
     }
 
     /// Columns.
     #[getter]
     fn width(&self) -> usize {
-        self.field.width()
+        match (&self.separable, self.dense.get()) {
+            (_, Some(field)) => field.width(),
+            (Some(field), None) => field.width(),
+            (None, None) => unreachable!("a field has a grid or a separable form"),
+        }
     }
 
     /// Per-axis maximum |displacement| (max |dx|, max |dy|) in pixels.
     #[getter]
-    fn bound(&self) -> (f64, f64) {
-        let b = self.field.bound();
-        (b[0], b[1])
+    fn bound(&self, py: Python<'_>) -> PyResult<(f64, f64)> {
+        let b = self.dense(py)?.bound();
+        Ok((b[0], b[1]))
     }
 
     /// A new (H, W) float32 copy of dx.
     fn dx<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        plane(py, &self.field, 0)
+        plane(py, &*self.dense(py)?, 0)
     }
 
     /// A new (H, W) float32 copy of dy.
     fn dy<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        plane(py, &self.field, 1)
+        plane(py, &*self.dense(py)?, 1)
     }
 
     /// Impulse positions (n, 2) float64 as (x, y); (0, 2) for a field from arrays.
@@ -172,12 +240,26 @@ impl PyField {
         fill: Vec<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let border = Border::parse(border).map_err(to_py)?;
-        let field = &self.field;
-        match extract_image("image", image)? {
-            AnyImage::U8(a) => warp_typed(py, a, field, border, &fill),
-            AnyImage::U16(a) => warp_typed(py, a, field, border, &fill),
-            AnyImage::F32(a) => warp_typed(py, a, field, border, &fill),
-            AnyImage::F64(a) => warp_typed(py, a, field, border, &fill),
+        let field = Grid::Dense(&*self.dense(py)?);
+        warp_any(py, image, field, border, &fill)
+    }
+
+    /// [`Self::warp_image`] without evaluating the dense grid when it is not yet (the field of
+    /// impulses is evaluated a run at a time inside the resampling, the same bits): for a
+    /// caller that warps one image and may never read the field.
+    fn warp_image_unstored<'py>(
+        &self,
+        py: Python<'py>,
+        image: &Bound<'py, PyAny>,
+        border: &str,
+        fill: Vec<f64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let border = Border::parse(border).map_err(to_py)?;
+        match (self.dense.get(), &self.separable) {
+            (None, Some(separable)) => {
+                warp_any(py, image, Grid::Separable(separable), border, &fill)
+            }
+            _ => warp_any(py, image, Grid::Dense(&*self.dense(py)?), border, &fill),
         }
     }
 
@@ -199,7 +281,7 @@ impl PyField {
             None => try_filled(marks.len(), true, "visibility").map_err(to_py)?,
         };
         let executor = Executor::configured().map_err(to_py)?;
-        let field = &self.field;
+        let field = &*self.dense(py)?;
         let recovered = detached(py, || {
             recover_landmarks(field, &marks, &visible, method, max_residual, &executor)
         })?;

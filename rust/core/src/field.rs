@@ -247,33 +247,6 @@ impl Scan {
     }
 }
 
-/// The row factors of a field's impulses (see [`DisplacementField::from_impulses`]).
-struct RowWeights<'a> {
-    impulses: &'a Impulses,
-    /// alpha / (2 pi sigma^2).
-    norm: f64,
-    /// 1 / (2 sigma^2).
-    inv_two_var: f64,
-}
-
-impl RowWeights<'_> {
-    /// `(i, wu_i, wv_i)` of row `y` for [`evaluate_span`]: `norm * exp(-(y - s_y)^2 /
-    /// (2 sigma^2))` times (u, v), per impulse, without the impulses whose factor is 0.
-    fn of(&self, y: usize) -> Vec<(usize, f64, f64)> {
-        self.impulses
-            .points
-            .iter()
-            .zip(&self.impulses.values)
-            .enumerate()
-            .filter_map(|(i, (p, v))| {
-                let dist = y as f64 - p[1];
-                let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
-                (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
-            })
-            .collect()
-    }
-}
-
 /// The error of a field whose displacements overflow float32: blamed on `values` when the
 /// field of unit values is representable (alpha / (2 pi sigma^2) is finite and within float32),
 /// on alpha/sigma otherwise.
@@ -306,17 +279,39 @@ fn overflow(impulses: &Impulses, alpha: f64, sigma: f64) -> Error {
     }
 }
 
-impl DisplacementField {
-    /// Evaluates `alpha * sum_i (u_i, v_i) g(p - s_i)` at every pixel, with
-    /// `g(d) = exp(-|d|^2 / (2 sigma^2)) / (2 pi sigma^2)`; impulses are not reflected at the
-    /// border. Rows are independent, so the result does not depend on the executor.
-    pub fn from_impulses(
+/// The field of impulses in separable form, `d(x, y) = sum_i (u_i, v_i) r_i(y) c_i(x)` with
+/// `r_i(y) = alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2))` and
+/// `c_i(x) = exp(-(x - s_x)^2 / (2 sigma^2))`: runs of a row are evaluated on demand, with the
+/// bits of the dense field ([`Self::evaluate`], [`DisplacementField::from_impulses`]), so a
+/// warp can read the field without a full-size buffer.
+#[derive(Debug, Clone)]
+pub struct ImpulseField {
+    height: usize,
+    width: usize,
+    impulses: Impulses,
+    alpha: f64,
+    sigma: f64,
+    /// alpha / (2 pi sigma^2).
+    norm: f64,
+    /// 1 / (2 sigma^2).
+    inv_two_var: f64,
+    /// `c_i(x)` per impulse: n x width.
+    columns: Vec<f64>,
+}
+
+/// Per-impulse row factors `(i, u_i r_i(y), v_i r_i(y))` of one row, without the impulses whose
+/// factor is 0 ([`ImpulseField::row_weights`]).
+pub type RowWeights = Vec<(usize, f64, f64)>;
+
+impl ImpulseField {
+    /// Checks the arguments of [`DisplacementField::from_impulses`] and computes the column
+    /// factors.
+    pub fn new(
         height: usize,
         width: usize,
         impulses: &Impulses,
         alpha: f64,
         sigma: f64,
-        executor: &Executor,
     ) -> Result<Self> {
         let pixels = check_size(height, width)?;
         if !alpha.is_finite() || alpha < 0.0 {
@@ -371,14 +366,73 @@ impl DisplacementField {
                 *c = (-d * d * inv_two_var).exp();
             }
         }
-        let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
-        let rows = RowWeights {
-            impulses,
+        Ok(ImpulseField {
+            height,
+            width,
+            impulses: impulses.clone(),
+            alpha,
+            sigma,
             norm,
             inv_two_var,
-        };
+            columns,
+        })
+    }
+
+    /// Rows.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// Columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Whether every displacement is certainly finite in float32, from the bound
+    /// `|d| <= alpha / (2 pi sigma^2) sum_i max(|u_i|, |v_i|)` (each factor is at most 1),
+    /// with a factor of 2 to spare for rounding. When false the dense field must be evaluated
+    /// to know ([`Self::evaluate`] then fails or succeeds).
+    pub fn certainly_finite(&self) -> bool {
+        let sum = self
+            .impulses
+            .values
+            .iter()
+            .fold(0.0f64, |s, v| s + v[0].abs().max(v[1].abs()));
+        let bound = self.norm * sum;
+        bound.is_finite() && bound <= f32::MAX as f64 / 2.0
+    }
+
+    /// The factors of row `y` for [`Self::evaluate_span`].
+    pub fn row_weights(&self, y: usize) -> RowWeights {
+        self.impulses
+            .points
+            .iter()
+            .zip(&self.impulses.values)
+            .enumerate()
+            .filter_map(|(i, (p, v))| {
+                let dist = y as f64 - p[1];
+                let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
+                (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
+            })
+            .collect()
+    }
+
+    /// Displacements of pixels `(x_start + k, y)` into `out[k]`, `weights` those of row `y`
+    /// ([`Self::row_weights`]): the dense field's bits. `x_start + out.len()` must not exceed
+    /// the width.
+    #[inline]
+    pub fn evaluate_span(&self, weights: &RowWeights, x_start: usize, out: &mut [[f32; 2]]) {
+        evaluate_span(weights, &self.columns, self.width, x_start, out, true);
+    }
+
+    /// The dense field (row by row; rows are independent, so the result does not depend on
+    /// the executor). Fails when a displacement overflows float32.
+    pub fn evaluate(&self, executor: &Executor) -> Result<DisplacementField> {
+        let (height, width) = (self.height, self.width);
+        let pixels = height * width;
+        let n = self.impulses.points.len();
+        let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
         let evaluate = |y: usize, row: &mut [[f32; 2]]| {
-            evaluate_span(&rows.of(y), &columns, width, 0, row, true);
+            self.evaluate_span(&self.row_weights(y), 0, row);
         };
         let (d, scan) = if executor.parallel_for(work_ns) {
             let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
@@ -398,7 +452,24 @@ impl DisplacementField {
             }
             (d, scan)
         };
-        Self::from_scanned(height, width, d, scan).map_err(|_| overflow(impulses, alpha, sigma))
+        DisplacementField::from_scanned(height, width, d, scan)
+            .map_err(|_| overflow(&self.impulses, self.alpha, self.sigma))
+    }
+}
+
+impl DisplacementField {
+    /// Evaluates `alpha * sum_i (u_i, v_i) g(p - s_i)` at every pixel, with
+    /// `g(d) = exp(-|d|^2 / (2 sigma^2)) / (2 pi sigma^2)`; impulses are not reflected at the
+    /// border. Rows are independent, so the result does not depend on the executor.
+    pub fn from_impulses(
+        height: usize,
+        width: usize,
+        impulses: &Impulses,
+        alpha: f64,
+        sigma: f64,
+        executor: &Executor,
+    ) -> Result<Self> {
+        ImpulseField::new(height, width, impulses, alpha, sigma)?.evaluate(executor)
     }
 
     /// Checks that every displacement is finite (by its [`Scan`]) and records the per-axis
@@ -584,6 +655,36 @@ mod tests {
         let pool = Executor::with_threads(4).unwrap().with_min_work(0.0);
         let b = DisplacementField::from_impulses(300, 200, &imp, 40.0, 8.0, &pool).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn certainly_finite_fields_are_finite_and_others_are_evaluated_to_know() {
+        let (alpha, sigma) = (500.0, 40.0);
+        let imp = crate::rng::sample_impulses(50, 60, 3, alpha, 4).unwrap();
+        let field = ImpulseField::new(50, 60, &imp, alpha, sigma).unwrap();
+        assert!(field.certainly_finite());
+        // Each |d| is within the bound alpha / (2 pi sigma^2) sum_i max(|u_i|, |v_i|).
+        let dense = field.evaluate(&Executor::Serial).unwrap();
+        let limit = imp
+            .values
+            .iter()
+            .map(|v| v[0].abs().max(v[1].abs()))
+            .sum::<f64>()
+            * alpha
+            / (2.0 * PI * sigma * sigma);
+        assert!(dense.bound()[0] <= limit && dense.bound()[1] <= limit);
+        // Values near float32's limit: not certain; the one that overflows fails to evaluate.
+        let big = |value: f64| Impulses {
+            points: vec![[1.0, 1.0]],
+            values: vec![[value, 0.0]],
+        };
+        let unit = 1.0 / (2.0 * PI);
+        let near = ImpulseField::new(3, 3, &big(0.9 * f32::MAX as f64 / unit), 1.0, 1.0).unwrap();
+        assert!(!near.certainly_finite());
+        assert!(near.evaluate(&Executor::Serial).is_ok());
+        let over = ImpulseField::new(3, 3, &big(4.0 * f32::MAX as f64 / unit), 1.0, 1.0).unwrap();
+        assert!(!over.certainly_finite());
+        assert!(over.evaluate(&Executor::Serial).is_err());
     }
 
     #[test]

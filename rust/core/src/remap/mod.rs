@@ -23,7 +23,7 @@ pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
 use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
 use crate::error::{compact, try_filled, Error, Result};
-use crate::field::DisplacementField;
+use crate::field::{DisplacementField, ImpulseField};
 use crate::parallel::Executor;
 
 /// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
@@ -338,6 +338,42 @@ impl SourceMap for ElasticMap<'_> {
         let start = y * field.width() + x_start;
         let row = &field.displacements()[start..start + n];
         kernel(Coordinates::Displaced { row, x_start, y })
+    }
+}
+
+/// `p + d(p)` for the field of impulses, evaluated a run at a time on the stack (no full-size
+/// field buffer): the same coordinates, bit for bit, as [`ElasticMap`] of the dense field.
+pub struct ImpulseMap<'a>(pub &'a ImpulseField);
+
+impl SourceMap for ImpulseMap<'_> {
+    #[inline]
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        let mut d = [[0.0f32; 2]];
+        self.0.evaluate_span(&self.0.row_weights(y), x, &mut d);
+        [x as f64 + d[0][0] as f64, y as f64 + d[0][1] as f64]
+    }
+    #[inline]
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        let field = self.0;
+        let mut row = [[0.0f32; 2]; CHUNK];
+        let row = &mut row[..n];
+        field.evaluate_span(&field.row_weights(y), x_start, row);
+        let displaced = Coordinates::Displaced { row, x_start, y };
+        if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
+            let mut sources = [[0.0f64; 2]; CHUNK];
+            let sources = &mut sources[..n];
+            for (i, s) in sources.iter_mut().enumerate() {
+                *s = displaced.at(i);
+            }
+            return kernel(Coordinates::Sources(sources));
+        }
+        kernel(displaced)
     }
 }
 
@@ -767,6 +803,40 @@ pub fn warp_image<T: Sample>(
     )
 }
 
+/// [`warp_image`] through the field of impulses without its dense buffer ([`ImpulseMap`]):
+/// the same bits as `warp_image(image, &field.evaluate(..)?, ..)` for a field that
+/// [`ImpulseField::certainly_finite`] (any other one may overflow float32, which the dense
+/// evaluation reports and this does not).
+pub fn warp_image_impulses<T: Sample>(
+    image: Image<'_, T>,
+    field: &ImpulseField,
+    border: Border,
+    fill: &[f64],
+    executor: &Executor,
+) -> Result<Vec<T>> {
+    if image.height != field.height() || image.width != field.width() {
+        return Err(Error::invalid(
+            "image",
+            format!(
+                "shape {} x {} does not match the field's {} x {}",
+                image.height,
+                image.width,
+                field.height(),
+                field.width()
+            ),
+        ));
+    }
+    remap(
+        image,
+        field.height(),
+        field.width(),
+        &ImpulseMap(field),
+        border,
+        fill,
+        executor,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::pixel::{floor_i64, COORDINATE_LIMIT, DISPLACED_SHIFT_LIMIT, WEIGHT_ONE};
@@ -1131,6 +1201,47 @@ mod tests {
 
     fn next_down(v: f32) -> f32 {
         f32::from_bits(v.to_bits() - 1)
+    }
+
+    #[test]
+    fn warp_through_impulses_equals_the_warp_through_the_dense_field() {
+        let mut rng = crate::rng::PortableRng::new(41);
+        let pool = Executor::with_threads(3).unwrap().with_min_work(0.0);
+        // The vector kernel's displacement reads, a width over several chunks, and a field
+        // wider than DISPLACED_EXTENT (explicit sources).
+        for (h, w) in [(37, 53), (9, 2 * CHUNK + 7), (2, DISPLACED_EXTENT + 5)] {
+            let imp = crate::rng::sample_impulses(h, w, 4, 300.0, rng.below(1000)).unwrap();
+            let separable = ImpulseField::new(h, w, &imp, 300.0, 7.0).unwrap();
+            let dense = separable.evaluate(&Executor::Serial).unwrap();
+            assert!(separable.certainly_finite());
+            for c in [1, 3, 4] {
+                let data: Vec<u8> = (0..h * w * c)
+                    .map(|_| (rng.next_f64() * 256.0) as u8)
+                    .collect();
+                let image = Image::new(&data, h, w, c).unwrap();
+                let floats: Vec<f32> = data.iter().map(|&v| v as f32 * 0.7).collect();
+                let float_image = Image::new(&floats, h, w, c).unwrap();
+                for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+                    for e in [&Executor::Serial, &pool] {
+                        let expected = warp_image(image, &dense, border, &[9.0], e).unwrap();
+                        let got = warp_image_impulses(image, &separable, border, &[9.0], e);
+                        assert_eq!(got.unwrap(), expected, "{h} x {w} x {c} {border:?}");
+                        let expected = warp_image(float_image, &dense, border, &[9.0], e);
+                        let got = warp_image_impulses(float_image, &separable, border, &[9.0], e);
+                        assert_eq!(got.unwrap(), expected.unwrap());
+                    }
+                }
+            }
+            let map = ImpulseMap(&separable);
+            for (x, y) in [(0, 0), (w - 1, h - 1), (w / 2, h / 3)] {
+                assert_eq!(map.source(x, y), dense.source(x, y));
+            }
+        }
+        let wrong = ImpulseField::new(5, 6, &Default::default(), 1.0, 1.0).unwrap();
+        let data = [0u8; 5 * 7];
+        let image = Image::new(&data, 5, 7, 1).unwrap();
+        let e = &Executor::Serial;
+        assert!(warp_image_impulses(image, &wrong, Border::Constant, &[0.0], e).is_err());
     }
 
     #[test]
