@@ -12,7 +12,7 @@ use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2,
     PyReadonlyArrayDyn, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::arrays::{
@@ -29,6 +29,8 @@ pub type Recovered<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>
 /// [`PyField::warp_image_unstored`] can warp without it.
 #[pyclass(frozen, module = "elasticwarp._core", name = "Field")]
 pub struct PyField {
+    /// (height, width).
+    shape: (usize, usize),
     /// The dense grid (shared with the chains that use it), once evaluated.
     dense: OnceLock<Arc<DisplacementField>>,
     /// The separable form of a field of impulses whose grid is certainly finite (None for
@@ -42,6 +44,7 @@ impl PyField {
     /// A field of its dense grid.
     pub fn of_dense(field: DisplacementField, impulses: Impulses) -> Self {
         PyField {
+            shape: (field.height(), field.width()),
             dense: OnceLock::from(Arc::new(field)),
             separable: None,
             impulses,
@@ -58,6 +61,7 @@ impl PyField {
     ) -> elasticwarp_core::Result<Self> {
         if field.certainly_finite() {
             return Ok(PyField {
+                shape: (field.height(), field.width()),
                 dense: OnceLock::new(),
                 separable: Some(field),
                 impulses,
@@ -71,10 +75,11 @@ impl PyField {
         if let Some(field) = self.dense.get() {
             return Ok(Arc::clone(field));
         }
-        let separable = self
-            .separable
-            .as_ref()
-            .expect("a field without a grid is separable");
+        let Some(separable) = &self.separable else {
+            return Err(PyRuntimeError::new_err(
+                "elasticwarp internal error (please report it): a field without its grid",
+            ));
+        };
         let executor = Executor::configured().map_err(to_py)?;
         let field = detached(py, || separable.evaluate(&executor))?;
         // Another thread may have set it meanwhile: the same bits either way.
@@ -187,21 +192,13 @@ impl PyField {
     /// Rows.
     #[getter]
     fn height(&self) -> usize {
-        match (&self.separable, self.dense.get()) {
-            (_, Some(field)) => field.height(),
-            (Some(field), None) => field.height(),
-            (None, None) => unreachable!("a field has a grid or a separable form"),
-        }
+        self.shape.0
     }
 
     /// Columns.
     #[getter]
     fn width(&self) -> usize {
-        match (&self.separable, self.dense.get()) {
-            (_, Some(field)) => field.width(),
-            (Some(field), None) => field.width(),
-            (None, None) => unreachable!("a field has a grid or a separable form"),
-        }
+        self.shape.1
     }
 
     /// Per-axis maximum |displacement| (max |dx|, max |dy|) in pixels.
