@@ -5,7 +5,7 @@ use std::f64::consts::PI;
 
 use multiversion::multiversion;
 
-use crate::error::{compact, try_collect, try_filled, Error, Result};
+use crate::error::{compact, try_collect, try_filled, try_with_capacity, Error, Result};
 use crate::parallel::Executor;
 
 /// Largest accepted number of impulses.
@@ -64,21 +64,30 @@ pub(crate) fn check_size(height: usize, width: usize) -> Result<usize> {
     }
 }
 
-/// One row of the field: `row[x] = sum_i (wu_i, wv_i) * columns[i][x]` for the row's
-/// `(i, wu_i, wv_i)`, accumulated in f64 from 0 in impulse order. Compiled for AVX2 as well
-/// (picked at run time); it has no fused multiply-adds, so every version gives the same bits.
-#[multiversion(targets("x86_64+avx2"))]
-fn evaluate_row(
+/// A run of one row of the field: `out[k] = sum_i (wu_i, wv_i) * columns[i][x_start + k]` for
+/// the row's `(i, wu_i, wv_i)`, accumulated in f64 from 0 in impulse order. With AVX2 (picked
+/// at run time, `vector`) whole blocks take [`evaluate_blocks_avx2`]; neither version fuses
+/// the multiply-adds, so both give the same bits.
+fn evaluate_span(
     weights: &[(usize, f64, f64)],
     columns: &[f64],
     width: usize,
-    row: &mut [[f32; 2]],
+    x_start: usize,
+    out: &mut [[f32; 2]],
+    vector: bool,
 ) {
-    let mut blocks = row.chunks_exact_mut(REGISTER_COLUMNS);
-    let mut start = 0;
-    for out in &mut blocks {
-        let out: &mut [[f32; 2]; REGISTER_COLUMNS] = out.try_into().expect("exact chunk");
-        accumulate_block(weights, columns, width, start, out);
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if vector && avx2_available() {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        done = unsafe { evaluate_blocks_avx2(weights, columns, width, x_start, out) };
+    }
+    let _ = vector;
+    let mut blocks = out[done..].chunks_exact_mut(REGISTER_COLUMNS);
+    let mut start = x_start + done;
+    for block in &mut blocks {
+        let block: &mut [[f32; 2]; REGISTER_COLUMNS] = block.try_into().expect("exact chunk");
+        accumulate_block(weights, columns, width, start, block);
         start += REGISTER_COLUMNS;
     }
     for (x, out) in blocks.into_remainder().iter_mut().enumerate() {
@@ -92,7 +101,62 @@ fn evaluate_row(
     }
 }
 
-/// `N` consecutive columns from `start` of a row (see [`evaluate_row`]); the sums of a block
+/// Whether this CPU has AVX2 (cached by std).
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`accumulate_block`] of the leading whole blocks of [`REGISTER_COLUMNS`] pixels of `out`
+/// (columns from `x_start`) with AVX2 intrinsics: per impulse one multiply and one add per
+/// value (no fused multiply-add, as the portable code), x and y sums in separate registers,
+/// interleaved once per block. Returns the pixels written.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn evaluate_blocks_avx2(
+    weights: &[(usize, f64, f64)],
+    columns: &[f64],
+    width: usize,
+    x_start: usize,
+    out: &mut [[f32; 2]],
+) -> usize {
+    use std::arch::x86_64::*;
+    const QUARTERS: usize = REGISTER_COLUMNS / 4;
+    let mut blocks = out.chunks_exact_mut(REGISTER_COLUMNS);
+    let mut start = x_start;
+    for block in &mut blocks {
+        let mut acc_x = [_mm256_setzero_pd(); QUARTERS];
+        let mut acc_y = [_mm256_setzero_pd(); QUARTERS];
+        for &(i, wu, wv) in weights {
+            let col = &columns[i * width + start..][..REGISTER_COLUMNS];
+            let (wu, wv) = (_mm256_set1_pd(wu), _mm256_set1_pd(wv));
+            for q in 0..QUARTERS {
+                // SAFETY: `col` holds REGISTER_COLUMNS values, so 4q..4q + 4 lies in it.
+                let c = _mm256_loadu_pd(col.as_ptr().add(4 * q));
+                acc_x[q] = _mm256_add_pd(acc_x[q], _mm256_mul_pd(wu, c));
+                acc_y[q] = _mm256_add_pd(acc_y[q], _mm256_mul_pd(wv, c));
+            }
+        }
+        for q in 0..QUARTERS {
+            // Rounded to nearest like `as f32`, then (x, y) pairs of four pixels.
+            let (x, y) = (_mm256_cvtpd_ps(acc_x[q]), _mm256_cvtpd_ps(acc_y[q]));
+            let pairs = &mut block[4 * q..4 * q + 4];
+            // SAFETY: `pairs` is four [f32; 2], i.e. eight floats.
+            let dst = pairs.as_mut_ptr().cast::<f32>();
+            _mm_storeu_ps(dst, _mm_unpacklo_ps(x, y));
+            _mm_storeu_ps(dst.add(4), _mm_unpackhi_ps(x, y));
+        }
+        start += REGISTER_COLUMNS;
+    }
+    start - x_start
+}
+
+/// `N` consecutive columns from `start` of a row (see [`evaluate_span`]); the sums of a block
 /// live in registers while the impulses are added.
 #[inline(always)]
 fn accumulate_block<const N: usize>(
@@ -138,6 +202,51 @@ fn scan_lanes(d: &[[f32; 2]]) -> ([bool; SCAN_LANES], [[f32; 2]; SCAN_LANES]) {
     (finite, max)
 }
 
+/// Whether displacements are finite and their per-axis maxima of |d|, lane-wise
+/// ([`scan_lanes`]); scans of parts merge into the scan of the whole (max is exact).
+#[derive(Debug, Clone, Copy)]
+struct Scan {
+    finite: [bool; SCAN_LANES],
+    max: [[f32; 2]; SCAN_LANES],
+}
+
+impl Default for Scan {
+    fn default() -> Self {
+        Scan {
+            finite: [true; SCAN_LANES],
+            max: [[0.0; 2]; SCAN_LANES],
+        }
+    }
+}
+
+impl Scan {
+    fn of(d: &[[f32; 2]]) -> Self {
+        let (finite, max) = scan_lanes(d);
+        Scan { finite, max }
+    }
+
+    fn merge(&mut self, other: Scan) {
+        for (ok, other) in self.finite.iter_mut().zip(other.finite) {
+            *ok &= other;
+        }
+        for (m, other) in self.max.iter_mut().zip(other.max) {
+            for k in 0..2 {
+                m[k] = if other[k] > m[k] { other[k] } else { m[k] };
+            }
+        }
+    }
+
+    /// `[max |dx|, max |dy|]` (meaningful when every value is finite).
+    fn bound(&self) -> [f32; 2] {
+        let lane_max = |k: usize| {
+            self.max
+                .iter()
+                .fold(0.0f32, |b, m| if m[k] > b { m[k] } else { b })
+        };
+        [lane_max(0), lane_max(1)]
+    }
+}
+
 /// The error of a field whose displacements overflow float32: blamed on `values` when the
 /// field of unit values is representable (alpha / (2 pi sigma^2) is finite and within float32),
 /// on alpha/sigma otherwise.
@@ -170,17 +279,39 @@ fn overflow(impulses: &Impulses, alpha: f64, sigma: f64) -> Error {
     }
 }
 
-impl DisplacementField {
-    /// Evaluates `alpha * sum_i (u_i, v_i) g(p - s_i)` at every pixel, with
-    /// `g(d) = exp(-|d|^2 / (2 sigma^2)) / (2 pi sigma^2)`; impulses are not reflected at the
-    /// border. Rows are independent, so the result does not depend on the executor.
-    pub fn from_impulses(
+/// The field of impulses in separable form, `d(x, y) = sum_i (u_i, v_i) r_i(y) c_i(x)` with
+/// `r_i(y) = alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2))` and
+/// `c_i(x) = exp(-(x - s_x)^2 / (2 sigma^2))`: runs of a row are evaluated on demand, with the
+/// bits of the dense field ([`Self::evaluate`], [`DisplacementField::from_impulses`]), so a
+/// warp can read the field without a full-size buffer.
+#[derive(Debug, Clone)]
+pub struct ImpulseField {
+    height: usize,
+    width: usize,
+    impulses: Impulses,
+    alpha: f64,
+    sigma: f64,
+    /// alpha / (2 pi sigma^2).
+    norm: f64,
+    /// 1 / (2 sigma^2).
+    inv_two_var: f64,
+    /// `c_i(x)` per impulse: n x width.
+    columns: Vec<f64>,
+}
+
+/// Per-impulse row factors `(i, u_i r_i(y), v_i r_i(y))` of one row, without the impulses whose
+/// factor is 0 ([`ImpulseField::row_weights`]).
+pub type RowWeights = Vec<(usize, f64, f64)>;
+
+impl ImpulseField {
+    /// Checks the arguments of [`DisplacementField::from_impulses`] and computes the column
+    /// factors.
+    pub fn new(
         height: usize,
         width: usize,
         impulses: &Impulses,
         alpha: f64,
         sigma: f64,
-        executor: &Executor,
     ) -> Result<Self> {
         let pixels = check_size(height, width)?;
         if !alpha.is_finite() || alpha < 0.0 {
@@ -235,36 +366,116 @@ impl DisplacementField {
                 *c = (-d * d * inv_two_var).exp();
             }
         }
-        let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
-        let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
-        executor.for_each_row(&mut d, width, work_ns, |y, row| {
-            // Row factors norm * exp(-(y - s_y)^2 / (2 sigma^2)) times (u, v), per impulse.
-            let weights: Vec<(usize, f64, f64)> = impulses
-                .points
-                .iter()
-                .zip(&impulses.values)
-                .enumerate()
-                .filter_map(|(i, (p, v))| {
-                    let dist = y as f64 - p[1];
-                    let factor = norm * (-dist * dist * inv_two_var).exp();
-                    (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
-                })
-                .collect();
-            evaluate_row(&weights, &columns, width, row);
-        });
-        Self::from_interleaved(height, width, d).map_err(|_| overflow(impulses, alpha, sigma))
+        Ok(ImpulseField {
+            height,
+            width,
+            impulses: impulses.clone(),
+            alpha,
+            sigma,
+            norm,
+            inv_two_var,
+            columns,
+        })
     }
 
-    /// Checks that every displacement is finite and records the per-axis bound.
-    fn from_interleaved(height: usize, width: usize, d: Vec<[f32; 2]>) -> Result<Self> {
-        let (finite, max) = scan_lanes(&d);
-        let finite = finite.iter().all(|&ok| ok);
-        let lane_max = |k: usize| {
-            max.iter()
-                .fold(0.0f32, |b, m| if m[k] > b { m[k] } else { b })
+    /// Rows.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// Columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Whether every displacement is certainly finite in float32, from the bound
+    /// `|d| <= alpha / (2 pi sigma^2) sum_i max(|u_i|, |v_i|)` (each factor is at most 1),
+    /// with a factor of 2 to spare for rounding. When false the dense field must be evaluated
+    /// to know ([`Self::evaluate`] then fails or succeeds).
+    pub fn certainly_finite(&self) -> bool {
+        let sum = self
+            .impulses
+            .values
+            .iter()
+            .fold(0.0f64, |s, v| s + v[0].abs().max(v[1].abs()));
+        let bound = self.norm * sum;
+        bound.is_finite() && bound <= f32::MAX as f64 / 2.0
+    }
+
+    /// The factors of row `y` for [`Self::evaluate_span`].
+    pub fn row_weights(&self, y: usize) -> RowWeights {
+        self.impulses
+            .points
+            .iter()
+            .zip(&self.impulses.values)
+            .enumerate()
+            .filter_map(|(i, (p, v))| {
+                let dist = y as f64 - p[1];
+                let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
+                (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
+            })
+            .collect()
+    }
+
+    /// Displacements of pixels `(x_start + k, y)` into `out[k]`, `weights` those of row `y`
+    /// ([`Self::row_weights`]): the dense field's bits. `x_start + out.len()` must not exceed
+    /// the width.
+    #[inline]
+    pub fn evaluate_span(&self, weights: &RowWeights, x_start: usize, out: &mut [[f32; 2]]) {
+        evaluate_span(weights, &self.columns, self.width, x_start, out, true);
+    }
+
+    /// The dense field (row by row; rows are independent, so the result does not depend on
+    /// the executor). Fails when a displacement overflows float32.
+    pub fn evaluate(&self, executor: &Executor) -> Result<DisplacementField> {
+        let (height, width) = (self.height, self.width);
+        let pixels = height * width;
+        let n = self.impulses.points.len();
+        let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
+        let evaluate = |y: usize, row: &mut [[f32; 2]]| {
+            self.evaluate_span(&self.row_weights(y), 0, row);
         };
-        let (bx, by) = (lane_max(0), lane_max(1));
-        if !finite {
+        let (d, scan) = if executor.parallel_for(work_ns) {
+            let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
+            executor.for_each_row(&mut d, width, work_ns, evaluate);
+            let scan = Scan::of(&d);
+            (d, scan)
+        } else {
+            // Row by row, each scanned while it is in cache: no zero fill of the field and no
+            // second pass over it.
+            let mut d = try_with_capacity(pixels, "field")?;
+            let mut row = try_filled(width, [0.0f32; 2], "field row")?;
+            let mut scan = Scan::default();
+            for y in 0..height {
+                evaluate(y, &mut row);
+                scan.merge(Scan::of(&row));
+                d.extend_from_slice(&row);
+            }
+            (d, scan)
+        };
+        DisplacementField::from_scanned(height, width, d, scan)
+            .map_err(|_| overflow(&self.impulses, self.alpha, self.sigma))
+    }
+}
+
+impl DisplacementField {
+    /// Evaluates `alpha * sum_i (u_i, v_i) g(p - s_i)` at every pixel, with
+    /// `g(d) = exp(-|d|^2 / (2 sigma^2)) / (2 pi sigma^2)`; impulses are not reflected at the
+    /// border. Rows are independent, so the result does not depend on the executor.
+    pub fn from_impulses(
+        height: usize,
+        width: usize,
+        impulses: &Impulses,
+        alpha: f64,
+        sigma: f64,
+        executor: &Executor,
+    ) -> Result<Self> {
+        ImpulseField::new(height, width, impulses, alpha, sigma)?.evaluate(executor)
+    }
+
+    /// Checks that every displacement is finite (by its [`Scan`]) and records the per-axis
+    /// bound.
+    fn from_scanned(height: usize, width: usize, d: Vec<[f32; 2]>, scan: Scan) -> Result<Self> {
+        if !scan.finite.iter().all(|&ok| ok) {
             let name = if d.iter().all(|v| v[0].is_finite()) {
                 "dy"
             } else {
@@ -272,7 +483,7 @@ impl DisplacementField {
             };
             return Err(Error::invalid(name, "must be finite"));
         }
-        let bound = [bx, by];
+        let bound = scan.bound();
         Ok(DisplacementField {
             height,
             width,
@@ -293,7 +504,8 @@ impl DisplacementField {
             }
         }
         let d = try_collect(dx.iter().zip(dy).map(|(&x, &y)| [x, y]), "field")?;
-        Self::from_interleaved(height, width, d)
+        let scan = Scan::of(&d);
+        Self::from_scanned(height, width, d, scan)
     }
 
     /// Rows.
@@ -393,6 +605,49 @@ mod tests {
     }
 
     #[test]
+    fn vector_evaluation_is_bit_identical_to_the_portable_one() {
+        let mut rng = crate::rng::PortableRng::new(31);
+        for width in [1, 15, 16, 17, 40, 71] {
+            let n = 5;
+            let columns: Vec<f64> = (0..n * width).map(|_| rng.next_f64()).collect();
+            // Signs, magnitudes over many octaves, and a dropped impulse (index gaps).
+            let weights: Vec<(usize, f64, f64)> = [0, 1, 3, 4]
+                .iter()
+                .map(|&i| {
+                    let scale = 10f64.powi(rng.below(12) as i32 - 4);
+                    (
+                        i,
+                        (rng.next_f64() - 0.5) * scale,
+                        (rng.next_f64() - 0.5) * scale,
+                    )
+                })
+                .collect();
+            for x_start in [0, width / 3, width - 1] {
+                let run = |vector: bool| {
+                    let mut out = vec![[0.0f32; 2]; width - x_start];
+                    evaluate_span(&weights, &columns, width, x_start, &mut out, vector);
+                    out.iter()
+                        .flatten()
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                let portable = run(false);
+                assert_eq!(run(true), portable, "width {width}, start {x_start}");
+                // The portable sums are those of the definition.
+                for (k, pair) in portable.chunks(2).enumerate() {
+                    let x = x_start + k;
+                    let sum = |axis: usize| {
+                        weights.iter().fold(0.0f64, |acc, &(i, wu, wv)| {
+                            acc + [wu, wv][axis] * columns[i * width + x]
+                        }) as f32
+                    };
+                    assert_eq!(pair, [sum(0).to_bits(), sum(1).to_bits()]);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn parallel_equals_serial_bitwise() {
         let imp = crate::rng::sample_impulses(300, 200, 7, 40.0, 9).unwrap();
         let a =
@@ -400,6 +655,36 @@ mod tests {
         let pool = Executor::with_threads(4).unwrap().with_min_work(0.0);
         let b = DisplacementField::from_impulses(300, 200, &imp, 40.0, 8.0, &pool).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn certainly_finite_fields_are_finite_and_others_are_evaluated_to_know() {
+        let (alpha, sigma) = (500.0, 40.0);
+        let imp = crate::rng::sample_impulses(50, 60, 3, alpha, 4).unwrap();
+        let field = ImpulseField::new(50, 60, &imp, alpha, sigma).unwrap();
+        assert!(field.certainly_finite());
+        // Each |d| is within the bound alpha / (2 pi sigma^2) sum_i max(|u_i|, |v_i|).
+        let dense = field.evaluate(&Executor::Serial).unwrap();
+        let limit = imp
+            .values
+            .iter()
+            .map(|v| v[0].abs().max(v[1].abs()))
+            .sum::<f64>()
+            * alpha
+            / (2.0 * PI * sigma * sigma);
+        assert!(dense.bound()[0] <= limit && dense.bound()[1] <= limit);
+        // Values near float32's limit: not certain; the one that overflows fails to evaluate.
+        let big = |value: f64| Impulses {
+            points: vec![[1.0, 1.0]],
+            values: vec![[value, 0.0]],
+        };
+        let unit = 1.0 / (2.0 * PI);
+        let near = ImpulseField::new(3, 3, &big(0.9 * f32::MAX as f64 / unit), 1.0, 1.0).unwrap();
+        assert!(!near.certainly_finite());
+        assert!(near.evaluate(&Executor::Serial).is_ok());
+        let over = ImpulseField::new(3, 3, &big(4.0 * f32::MAX as f64 / unit), 1.0, 1.0).unwrap();
+        assert!(!over.certainly_finite());
+        assert!(over.evaluate(&Executor::Serial).is_err());
     }
 
     #[test]
