@@ -772,6 +772,20 @@ fn nearest_rows<T: Sample, M: SourceMap, const C: usize>(
     });
 }
 
+/// The error of an image whose shape is not its field's `height` x `width`.
+fn check_field_shape<T>(image: &Image<'_, T>, height: usize, width: usize) -> Result<()> {
+    if image.height != height || image.width != width {
+        return Err(Error::invalid(
+            "image",
+            format!(
+                "shape {} x {} does not match the field's {height} x {width}",
+                image.height, image.width
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Warps `image` (same size as the field) through the field: `out(p) = in(p + d(p))`.
 pub fn warp_image<T: Sample>(
     image: Image<'_, T>,
@@ -780,18 +794,7 @@ pub fn warp_image<T: Sample>(
     fill: &[f64],
     executor: &Executor,
 ) -> Result<Vec<T>> {
-    if image.height != field.height() || image.width != field.width() {
-        return Err(Error::invalid(
-            "image",
-            format!(
-                "shape {} x {} does not match the field's {} x {}",
-                image.height,
-                image.width,
-                field.height(),
-                field.width()
-            ),
-        ));
-    }
+    check_field_shape(&image, field.height(), field.width())?;
     remap(
         image,
         field.height(),
@@ -814,18 +817,7 @@ pub fn warp_image_impulses<T: Sample>(
     fill: &[f64],
     executor: &Executor,
 ) -> Result<Vec<T>> {
-    if image.height != field.height() || image.width != field.width() {
-        return Err(Error::invalid(
-            "image",
-            format!(
-                "shape {} x {} does not match the field's {} x {}",
-                image.height,
-                image.width,
-                field.height(),
-                field.width()
-            ),
-        ));
-    }
+    check_field_shape(&image, field.height(), field.width())?;
     remap(
         image,
         field.height(),
