@@ -23,6 +23,7 @@ from fashionnet.transforms import (
     BBoxCrop,
     Compose,
     ElasticWarp,
+    GeometricTransform,
     HeatmapTargets,
     Normalize,
     RandomRotation,
@@ -381,6 +382,7 @@ def test_works_in_a_torchvision_compose_and_never_draws_from_the_global_rng():
         (lambda: BBoxCrop(margin=-1), "margin must be"),
         (lambda: Resize(0), "size must be"),
         (lambda: preset("RR"), "name must be one of"),
+        (lambda: HeatmapTargets(sigma=0), "^sigma must be"),
     ],
 )
 def test_bad_arguments(factory, message):
@@ -469,3 +471,72 @@ def test_dots_at_inlab_landmarks_end_at_the_transformed_landmarks(name, inlab_sa
             assert np.linalg.norm(found - target) <= 1.0, (name, index, k, found, target)
             checked += 1
     assert checked >= 20
+
+
+def test_preset_normalizes_by_default():
+    sample = make_sample()
+    out = preset("none", 32, heatmap_sigma=None)(sample)["image"]
+    plain = preset("none", 32, heatmap_sigma=None, normalize=False)(sample)
+    torch.testing.assert_close(out, Normalize()(plain)["image"])
+
+
+def test_bbox_crop_window_is_the_documented_formula():
+    # x0 = x1 - m (x2 - x1), y0 = y1 - m (y2 - y1), size round(extent (1 + 2 m)) + 1
+    assert BBoxCrop(0.25).window(np.array([10.0, 20.0, 50.0, 36.0])) == (0.0, 16.0, 61, 25)
+    assert BBoxCrop(0.0).window(np.array([3.5, 7.0, 3.5, 9.0])) == (3.5, 7.0, 1, 3)
+
+
+def test_compose_calls_plain_callables_and_applies_transforms_with_their_params():
+    tagged = Compose([Resize(32), lambda sample: {**sample, "tag": 1}, HeatmapTargets(2.0)])
+    params = tagged.get_params(make_sample(), None)
+    assert params["stages"][1] is None
+    out = tagged.apply(make_sample(), params)
+    assert out["tag"] == 1 and out["image"].shape == (32, 32, 3)
+    assert out["heatmaps"].shape == (8, 32, 32)
+
+
+def test_elastic_warp_seeds_span_the_seed_range():
+    """Seeds are drawn from [0, 2**63): 200 draws reach the top half of the range."""
+    rng = np.random.default_rng(8)
+    seeds = [ElasticWarp().get_params(make_sample(), rng)["seed"] for _ in range(200)]
+    assert len(set(seeds)) == 200 and max(seeds) >= 2**62 and min(seeds) >= 0
+
+
+def test_elastic_warp_paper_method_recovers_landmarks_by_the_paper_method():
+    sample = make_sample()
+    transform = ElasticWarp(p=1.0, alpha=150.0, sigma=20.0, method="paper")
+    params = transform.get_params(sample, np.random.default_rng(6))
+    out = transform.apply(sample, params)
+    warp = elasticwarp.Warp(H, W).elastic(
+        n_points=transform.n_points, alpha=150.0, sigma=20.0, seed=params["seed"]
+    )
+    paper, _ = warp.apply_points(POINTS, method="paper")
+    exact, _ = warp.apply_points(POINTS, method="exact")
+    shown = out["visible"]
+    assert shown.sum() >= 6
+    np.testing.assert_array_equal(out["landmarks"][shown], paper[shown])
+    assert np.abs(paper[shown] - exact[shown]).max() > 1e-3
+
+
+def test_to_tensor_gives_every_array_its_batch_dtype():
+    sample = make_sample()
+    sample["heatmaps"] = np.zeros((8, H, W), np.float64)
+    out = ToTensor()(sample)
+    dtypes = {"landmarks": torch.float32, "bbox": torch.float32, "visible": torch.bool,
+              "in_picture": torch.bool, "category_set": torch.bool,
+              "attributes": torch.float32, "heatmaps": torch.float32,
+              "category": torch.int64, "clothes_type": torch.int64}  # fmt: skip
+    for key, dtype in dtypes.items():
+        assert isinstance(out[key], torch.Tensor) and out[key].dtype == dtype, key
+        np.testing.assert_array_equal(out[key].numpy(), np.asarray(sample[key]))
+    assert out["path"] == "dots.png"
+
+
+def test_geometric_transform_without_geometry_and_repr_name_the_class():
+    class NoGeometry(GeometricTransform):
+        pass
+
+    with pytest.raises(TypeError, match="^NoGeometry must define extend"):
+        NoGeometry().apply(make_sample(), {})
+    assert repr(Resize((32, 24))) == "Resize(size=(32, 24))"
+    assert repr(BBoxCrop(0.1)) == "BBoxCrop(margin=0.1)"
