@@ -103,6 +103,39 @@ def test_truncated_foreign_and_missing_files(tmp_path):
         ckpt.load(tmp_path / "absent.pt")
 
 
+def test_load_errors_say_which_file_and_what_is_wrong(tmp_path):
+    absent = tmp_path / "absent.pt"
+    with pytest.raises(FileNotFoundError) as error:
+        ckpt.load(absent)
+    assert str(error.value) == f"checkpoint {str(absent)!r} does not exist"
+    foreign = tmp_path / "foreign.pt"
+    torch.save([1, 2], foreign)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(foreign)
+    assert str(error.value) == (
+        f"{foreign}: not a fashionnet checkpoint (no format='fashionnet-checkpoint' key)"
+    )
+    future = tmp_path / "future.pt"
+    torch.save({"format": ckpt.FORMAT}, future)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(future)
+    assert str(error.value) == (
+        f"{future}: checkpoint version None is not supported (this fashionnet reads version 1)"
+    )
+    partial = tmp_path / "partial.pt"
+    torch.save({"format": ckpt.FORMAT, "version": 1, "model": {}, "epoch": 1}, partial)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(partial)
+    assert str(error.value) == (
+        f"{partial}: checkpoint lacks keys ['model_hparams', 'config', 'stage']"
+    )
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(truncated)
+    assert str(error.value).startswith(f"{truncated}: not a readable checkpoint (truncated?): ")
+
+
 def test_weights_of_another_shape_are_a_clear_error(tmp_path):
     path = ckpt.save(_state(nn.Linear(3, 2)), tmp_path / "last.pt")
     with pytest.raises(ckpt.CheckpointError, match="do not fit this model") as error:

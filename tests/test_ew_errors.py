@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -191,6 +193,27 @@ def test_image_shape_must_match_field(field):
 def test_bad_fill(field, image):
     assert_clean_error(lambda: field.warp_image(image, fill=float("nan")), ValueError, "fill")
     assert_clean_error(lambda: field.warp_image(image, fill="red"), TypeError, "fill")
+
+
+@pytest.mark.parametrize(
+    ("fill", "kind", "message"),
+    [
+        (float("nan"), ValueError, "fill must be finite, got nan"),
+        (np.array(np.nan), ValueError, "fill must be finite, got nan"),
+        ([0, np.nan, 0], ValueError, "fill must be finite, got nan"),
+        ("red", TypeError, "fill must be a real number, got 'red'"),
+        ([True], TypeError, "fill must be a real number, got True"),
+        (
+            np.zeros((2, 2)),
+            ValueError,
+            "fill must be a number or a 1-D sequence, got array of shape (2, 2)",
+        ),
+        ([1, 2], ValueError, "fill must be one number or 3 (one per channel), got [1, 2]"),
+    ],
+)
+def test_bad_fill_messages(field, image, fill, kind, message):
+    """Every path of the fill check names ``fill`` first and says what was wrong."""
+    assert_clean_error(lambda: field.warp_image(image, fill=fill), kind, "^" + re.escape(message))
 
 
 def test_bad_thread_count():

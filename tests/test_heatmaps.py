@@ -94,6 +94,16 @@ def test_bad_arguments_are_rejected(kwargs, error):
         gaussian_heatmaps(**args)
 
 
+@pytest.mark.parametrize("name", ["height", "width"])
+def test_map_size_is_checked_by_name_from_one_pixel(name):
+    args = {"landmarks": np.zeros((3, 2)), "visible": np.ones(3, bool), "height": 4, "width": 4,
+            "sigma": 1.0}  # fmt: skip
+    with pytest.raises(ValueError, match=rf"^{name} must be an int >= 1, got 0$"):
+        gaussian_heatmaps(**{**args, name: 0})
+    maps = gaussian_heatmaps(**{**args, name: 1})
+    assert maps.shape == ((3, 1, 4) if name == "height" else (3, 4, 1))
+
+
 def test_argmax_rejects_wrong_rank():
     with pytest.raises(ValueError, match="heatmaps"):
         heatmap_argmax(torch.zeros(4, 4))

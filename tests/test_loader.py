@@ -154,3 +154,13 @@ def test_evaluation_batches_are_the_same_for_any_worker_count_and_draw_from_a_se
     _assert_same(serial, run(0), EVALUATION_KEYS)
     augmented = make_loader(_augment(base), batch_size=4, shuffle=True, seed=3)
     assert len(_batches(augmented)) == N // 4
+
+
+def test_iterating_never_draws_from_torch_global_rng(base):
+    """The workers' base seed comes from the loader's own seeded generator, so a pass over
+    the data leaves torch's global RNG (model init, dropout) where it was."""
+    loader = make_loader(_SameImage(base, 4), batch_size=2, shuffle=True, seed=5)
+    torch.manual_seed(123)
+    before = torch.get_rng_state()
+    assert len(_batches(loader, epochs=(0, 1))) == 4
+    assert torch.equal(torch.get_rng_state(), before)
