@@ -136,6 +136,24 @@ def test_load_errors_say_which_file_and_what_is_wrong(tmp_path):
     assert str(error.value).startswith(f"{truncated}: not a readable checkpoint (truncated?): ")
 
 
+def test_non_finite_weights_are_named_first_three_then_dots(tmp_path):
+    model = nn.Sequential(*(nn.Linear(2, 2) for _ in range(3)))
+    state = {"model": {k: v.clone() for k, v in model.state_dict().items()}}
+    for key in ("0.weight", "1.bias"):
+        state["model"][key][0] = float("nan")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load_model_state(model, state, "two.pt")
+    assert str(error.value) == (
+        "two.pt: weights hold NaN or infinite values (0.weight, 1.bias): the run that wrote it "
+        "diverged"
+    )
+    for key in ("0.bias", "2.weight"):
+        state["model"][key][0] = float("inf")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load_model_state(model, state, "four.pt")
+    assert "values (0.weight, 0.bias, 1.bias, ...): the run" in str(error.value)
+
+
 def test_weights_of_another_shape_are_a_clear_error(tmp_path):
     path = ckpt.save(_state(nn.Linear(3, 2)), tmp_path / "last.pt")
     with pytest.raises(ckpt.CheckpointError, match="do not fit this model") as error:

@@ -26,10 +26,12 @@ def image():
 
 
 def assert_clean_error(call, kind, match):
-    """``call`` raises ``kind`` mentioning ``match``; never pyo3's PanicException (a
+    """``call`` raises ``kind`` mentioning ``match`` (a regex) as a whole word, so a message
+    that names a longer or another argument fails; never pyo3's PanicException (a
     BaseException that pytest.raises(Exception) would not even catch)."""
     with pytest.raises(kind, match=match) as info:
         call()
+    assert re.search(rf"(?<!\w)(?:{match})(?!\w)", str(info.value)), (match, str(info.value))
     assert type(info.value).__name__ != "PanicException"
     assert isinstance(info.value, Exception)
 
@@ -214,6 +216,17 @@ def test_bad_fill(field, image):
 def test_bad_fill_messages(field, image, fill, kind, message):
     """Every path of the fill check names ``fill`` first and says what was wrong."""
     assert_clean_error(lambda: field.warp_image(image, fill=fill), kind, "^" + re.escape(message))
+
+
+@pytest.mark.parametrize(
+    ("argument", "value", "kind"),
+    [("alpha", -1.0, ValueError), ("sigma", 0.0, ValueError), ("n_points", -1, ValueError),
+     ("p", 1.5, ValueError), ("border", "bogus", ValueError), ("method", "magic", ValueError)],
+)  # fmt: skip
+def test_bad_adapter_settings_name_the_argument(argument, value, kind):
+    from elasticwarp.torchvision import ElasticWarp
+
+    assert_clean_error(lambda: ElasticWarp(**{argument: value}), kind, f"^{argument}")
 
 
 def test_bad_thread_count():

@@ -148,3 +148,14 @@ def test_angles_equivalent_to_zero_are_the_identity(angle):
     result = ew.rotate(image, angle_deg=angle)
     np.testing.assert_allclose(result.matrix, [[1, 0, 0], [0, 1, 0]], atol=1e-12)
     np.testing.assert_array_equal(result.image, image)
+
+
+def test_constant_border_fills_zero_by_default():
+    """A white picture rotated 45 degrees onto the expanded canvas: the corners lie outside
+    the picture and get the default fill 0, as an explicit fill=0 gives."""
+    white = np.full((20, 30, 3), 255, np.uint8)
+    out = ew.rotate(white, angle_deg=45.0, border="constant").image
+    np.testing.assert_array_equal(out, ew.rotate(white, angle_deg=45.0, border="constant",
+                                                 fill=0).image)  # fmt: skip
+    assert (out[0, 0] == 0).all() and (out[-1, -1] == 0).all()
+    assert (out[out.shape[0] // 2, out.shape[1] // 2] == 255).all()

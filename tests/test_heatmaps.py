@@ -61,6 +61,27 @@ def test_torch_twin_matches_numpy():
         np.testing.assert_allclose(batch[b].numpy(), expected, atol=1e-6)
 
 
+def test_torch_twin_dtype_and_argument_checks():
+    points = torch.tensor([[[3, 7], [11, 0]]])
+    visible = torch.ones(1, 2, dtype=torch.bool)
+    maps = gaussian_heatmaps_torch(points, visible, 16, 12, sigma=1.5)
+    assert maps.dtype == torch.float32
+    torch.testing.assert_close(maps, gaussian_heatmaps_torch(points.double(), visible, 16, 12,
+                                                             sigma=1.5).float())  # fmt: skip
+    assert gaussian_heatmaps_torch(points.double(), visible, 4, 4, 1.0).dtype == torch.float64
+    default = torch.get_default_dtype()
+    try:  # integer input is rendered in float32 whatever torch's default float type
+        torch.set_default_dtype(torch.float64)
+        assert gaussian_heatmaps_torch(points, visible, 16, 12, sigma=1.5).dtype == torch.float32
+    finally:
+        torch.set_default_dtype(default)
+    for name, value, kind in (("sigma", 0.0, ValueError), ("sigma", "1", TypeError),
+                              ("height", 0, ValueError), ("width", 1.5, ValueError)):  # fmt: skip
+        args = {"height": 4, "width": 4, "sigma": 1.0, name: value}
+        with pytest.raises(kind, match=rf"^{name} must be"):
+            gaussian_heatmaps_torch(points, visible, **args)
+
+
 def test_argmax_recovers_rendered_landmarks():
     points = torch.tensor([[[3.0, 7.0], [11.0, 0.0]], [[0.0, 15.0], [8.0, 8.0]]])
     visible = torch.ones(2, 2, dtype=torch.bool)

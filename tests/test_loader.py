@@ -9,7 +9,7 @@ import torch
 from fashionnet.data import open_dataset
 from fashionnet.data.synthetic import generate
 from fashionnet.inputs import evaluation_set
-from fashionnet.loader import AugmentedDataset, EpochSampler, make_loader
+from fashionnet.loader import AugmentedDataset, EpochSampler, make_loader, seed_worker
 from fashionnet.transforms import preset
 
 N, SIZE, INPUT = 16, 64, 32
@@ -164,3 +164,23 @@ def test_iterating_never_draws_from_torch_global_rng(base):
     before = torch.get_rng_state()
     assert len(_batches(loader, epochs=(0, 1))) == 4
     assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_seed_worker_seeds_every_global_rng_from_base_seed_and_worker_id():
+    """In the process (mutmut cannot see the workers): numpy, Python and torch's global RNGs
+    are seeded with the SeedSequence([base_seed, worker_id]) word (numpy: modulo 2**32)."""
+    import random
+
+    saved = np.random.get_state(), random.getstate(), torch.get_rng_state()  # noqa: NPY002
+    try:
+        seed = int(np.random.SeedSequence([9, 1]).generate_state(1)[0])
+        seed_worker(1, 9)
+        assert torch.initial_seed() == seed
+        drawn = np.random.random(), random.random()  # noqa: NPY002 (the global streams)
+        assert drawn == (np.random.RandomState(seed % 2**32).random(), random.Random(seed).random())
+        seed_worker(2, 9)
+        assert np.random.random() != drawn[0]  # noqa: NPY002
+    finally:
+        np.random.set_state(saved[0])  # noqa: NPY002
+        random.setstate(saved[1])
+        torch.set_rng_state(saved[2])
