@@ -136,6 +136,33 @@ def test_load_errors_say_which_file_and_what_is_wrong(tmp_path):
     assert str(error.value).startswith(f"{truncated}: not a readable checkpoint (truncated?): ")
 
 
+def test_oversized_deep_or_odd_containers_are_refused_by_name(tmp_path, monkeypatch):
+    monkeypatch.setattr(ckpt, "MAX_OBJECTS", 5000)  # the walk is the same for 10**6, slower
+    inner = [0] * 100
+    cases = {
+        "shared.pt": ({"history": [inner] * 50}, "'history' holds more than 5000 objects"),
+        "deep.pt": ({"notes": _nest(ckpt.MAX_DEPTH)}, "'notes' nests deeper than 16 levels"),
+        "keys.pt": ({"config": {1.5: 0}}, "'config' has a dict key other than str / int"),
+    }
+    for name, (extra, message) in cases.items():
+        path = ckpt.save({**_state(nn.Linear(3, 2)), **extra}, tmp_path / name)
+        with pytest.raises(ckpt.CheckpointError) as error:
+            ckpt.load(path)
+        assert str(error.value) == f"{path}: {message}"
+    # just within the bounds: loads
+    within = {"notes": _nest(ckpt.MAX_DEPTH - 1), "shared": [inner] * 45}
+    ckpt.load(ckpt.save({**_state(nn.Linear(3, 2)), **within}, tmp_path / "within.pt"))
+
+
+def _nest(depth: int) -> list:
+    """Lists nested so the innermost one is at level ``depth + 1`` (a key's value is
+    level 1)."""
+    value: list = []
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
 def test_non_finite_weights_are_named_first_three_then_dots(tmp_path):
     model = nn.Sequential(*(nn.Linear(2, 2) for _ in range(3)))
     state = {"model": {k: v.clone() for k, v in model.state_dict().items()}}

@@ -229,6 +229,34 @@ def test_bad_adapter_settings_name_the_argument(argument, value, kind):
     assert_clean_error(lambda: ElasticWarp(**{argument: value}), kind, f"^{argument}")
 
 
+def test_from_impulses_bad_alpha_and_sigma():
+    points = values = np.zeros((1, 2))
+    for options, message in (({"alpha": -1, "sigma": 1}, "^alpha must be >= 0, got -1$"),
+                             ({"alpha": 1, "sigma": 0}, "^sigma must be > 0, got 0$")):  # fmt: skip
+        assert_clean_error(
+            lambda o=options: ew.ElasticField.from_impulses(10, 10, points, values, **o),
+            ValueError,
+            message,
+        )
+
+
+def test_numbers_in_messages_are_ints_as_they_are_and_huge_ones_like_g():
+    sample = ew.ElasticField.sample
+    assert_clean_error(
+        lambda: ew.set_num_threads(-1), ValueError, r"^n must be in \[1, 1024\], got -1$"
+    )
+    assert_clean_error(
+        lambda: sample(10, 10, alpha=1.0, sigma=1.0, seed=-(10**25)), ValueError, "got -1e[+]25$"
+    )
+
+
+def test_values_are_shown_up_to_80_characters():
+    """A repr of 80 characters is shown whole, a longer one cut to 77 and "..."."""
+    whole, cut = "x" * 78, "x" * 79  # reprs of 80 and 81 characters
+    assert_clean_error(lambda: ew.set_num_threads(whole), TypeError, f"got {whole!r}$")
+    assert_clean_error(lambda: ew.set_num_threads(cut), TypeError, rf"got {repr(cut)[:77]}\.\.\.$")
+
+
 def test_bad_thread_count():
     assert_clean_error(lambda: ew.set_num_threads(-1), ValueError, "n")
 

@@ -151,6 +151,15 @@ def test_bad_arguments():
         category_loss([0.0], torch.zeros(1))
 
 
+def test_term_shape_errors_name_the_argument_and_the_shapes():
+    with pytest.raises(ValueError, match=r"^pred must have 4 dimensions, got shape \(2, 3, 3\)$"):
+        heatmap_loss(torch.zeros(2, 3, 3), torch.zeros(1, 2, 3, 3), torch.ones(1, 2))
+    with pytest.raises(ValueError, match=r"^target must have 4 dimensions, got shape \(1, 2, 3\)$"):
+        heatmap_loss(torch.zeros(1, 2, 3, 3), torch.zeros(1, 2, 3), torch.ones(1, 2))
+    with pytest.raises(ValueError, match="^target has 3 rows, logits 2$"):
+        category_loss(torch.zeros(2, 3), torch.zeros(3))
+
+
 def test_attribute_term_of_mismatched_shapes_names_both():
     with pytest.raises(ValueError, match=r"logits \(2, 3\) and target \(2, 4\) differ"):
         attribute_term(torch.zeros(2, 3), torch.zeros(2, 4))

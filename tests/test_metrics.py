@@ -218,6 +218,21 @@ def test_report_prints_the_paper_tables():
     assert "L.Hem" in metrics.report(acc.compute(), fmt="plain")
 
 
+def test_report_plain_is_a_fixed_width_table_and_markdown_the_default():
+    batch = _batch(np.zeros((1, 8, 2)), np.ones((1, 8), bool), [CATEGORY_INDEX["Tee"]])
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(1, 8, 2), torch.zeros(1, 50), None, batch)
+    result = acc.compute()
+    plain = metrics.report(result, label="Ours", fmt="plain")
+    assert "|" not in plain and "###" not in plain
+    assert plain.startswith("Landmarks (normalised error)\n\n")
+    table = plain.split("\n\n")[1].splitlines()
+    assert set(table[1]) == {"-"} and len(table[1]) == len(table[0]) == len(table[2])
+    assert table[2].split()[:2] == ["Ours", "0.0000"]
+    assert metrics.report(result, label="Ours") == metrics.report(result, "Ours", "markdown")
+    assert metrics.report(result, label="Ours").startswith("### Landmarks (normalised error)")
+
+
 def test_bad_inputs_raise_with_the_value_seen():
     with pytest.raises(ValueError, match="same"):
         metrics.landmark_errors(torch.zeros(1, 8, 2), torch.zeros(1, 7, 2), torch.ones(1, 8), 8, 8)

@@ -540,3 +540,19 @@ def test_geometric_transform_without_geometry_and_repr_name_the_class():
         NoGeometry().apply(make_sample(), {})
     assert repr(Resize((32, 24))) == "Resize(size=(32, 24))"
     assert repr(BBoxCrop(0.1)) == "BBoxCrop(margin=0.1)"
+
+
+@pytest.mark.parametrize(
+    ("name", "geometry"),
+    [("none", [BBoxCrop, Resize]), ("R", [RandomRotation, BBoxCrop, Resize]),
+     ("EW", [BBoxCrop, Resize, ElasticWarp]),
+     ("R+EW", [RandomRotation, BBoxCrop, Resize, ElasticWarp]),
+     ("R&EW", [RandomRotation, BBoxCrop, Resize, ElasticWarp])],
+)  # fmt: skip
+def test_preset_stages(name, geometry):
+    stages = [type(t) for t in preset(name, 32).transforms]
+    assert stages == [*geometry, HeatmapTargets, ToTensor, Normalize]
+    assert [type(t) for t in preset(name, 32, heatmap_sigma=None, normalize=False).transforms] == [
+        *geometry,
+        ToTensor,
+    ]
