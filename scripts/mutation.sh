@@ -7,6 +7,9 @@
 #   scripts/mutation.sh python [GLOB...] mutmut on the Python modules that compute trusted
 #                                        numbers ([tool.mutmut] only_mutate); GLOBs pick
 #                                        mutants by name, e.g. 'fashionnet.metrics.*'
+#   scripts/mutation.sh python-sample N SEED
+#                                        mutmut on N mutants drawn from all of them with
+#                                        random.seed(SEED); random.sample (docs/testing.md)
 #
 # Everything runs under `nice -n 19` (the machine is shared). Results: cargo mutants writes
 # target/mutation/mutants.out/{caught,missed,unviable,timeout}.txt; for mutmut run
@@ -26,7 +29,7 @@ rust)
     exec nice -n 19 cargo mutants --package elasticwarp-core --jobs 1 "${shard[@]}" \
         --output target/mutation
     ;;
-python)
+python | python-sample)
     # mutmut imports mutated code from ./src only, and the package lives in python/
     # (maturin's python-source): run it in a copy with python/ renamed src/.
     stage=target/mutmut
@@ -36,11 +39,25 @@ python)
     cp -r tests pyproject.toml "$stage/"
     find "$stage" -name __pycache__ -prune -exec rm -rf {} +
     cd "$stage"
-    nice -n 19 mutmut run "$@"
+    if [[ "$what" == python-sample ]]; then
+        [[ $# -eq 2 ]] || { sed -n "2,18p" "$0" >&2; exit 2; }
+        # Generate the mutants (and mutmut's test statistics) without running any: mutmut
+        # then stops on the empty filter, which is the one failure expected here.
+        if ! nice -n 19 mutmut run nothing >generate.log 2>&1; then
+            grep -q "nothing matches" generate.log || { cat generate.log >&2; exit 1; }
+        fi
+        mapfile -t names < <(mutmut results --all true | sed -E 's/^ *([^:]+):.*/\1/' |
+            python -c 'import random, sys
+names = sys.stdin.read().split()
+random.seed(int(sys.argv[2]))
+print("\n".join(random.sample(names, int(sys.argv[1]))))' "$1" "$2")
+        set -- "${names[@]}"
+    fi
+    nice -n 19 mutmut run --max-children 1 "$@"
     mutmut results
     ;;
 *)
-    sed -n "2,15p" "$0" >&2
+    sed -n "2,18p" "$0" >&2
     exit 2
     ;;
 esac
