@@ -11,9 +11,9 @@
 #                                        mutmut on N mutants drawn from all of them with
 #                                        random.seed(SEED); random.sample (docs/testing.md)
 #
-# Everything runs under `nice -n 19` (the machine is shared). Results: cargo mutants writes
-# target/mutation/mutants.out/{caught,missed,unviable,timeout}.txt; for mutmut run
-# `mutmut results` / `mutmut show NAME` in target/mutmut/.
+# Everything runs under `nice -n 19`, mutmut with one child (the machine is shared). Results:
+# cargo mutants writes target/mutation/mutants.out/{caught,missed,unviable,timeout}.txt; for
+# mutmut run `mutmut results` / `mutmut show NAME` in target/mutmut/.
 # Needs `cargo install cargo-mutants` and `pip install -e ".[mutation]"` (mutmut 3).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,6 +30,10 @@ rust)
         --output target/mutation
     ;;
 python | python-sample)
+    if [[ "$what" == python-sample && $# -ne 2 ]]; then
+        sed -n "2,17p" "$0" >&2
+        exit 2
+    fi
     # mutmut imports mutated code from ./src only, and the package lives in python/
     # (maturin's python-source): run it in a copy with python/ renamed src/.
     stage=target/mutmut
@@ -40,7 +44,6 @@ python | python-sample)
     find "$stage" -name __pycache__ -prune -exec rm -rf {} +
     cd "$stage"
     if [[ "$what" == python-sample ]]; then
-        [[ $# -eq 2 ]] || { sed -n "2,18p" "$0" >&2; exit 2; }
         # Generate the mutants (and mutmut's test statistics) without running any: mutmut
         # then stops on the empty filter, which is the one failure expected here.
         if ! nice -n 19 mutmut run nothing >generate.log 2>&1; then
@@ -54,10 +57,10 @@ print("\n".join(random.sample(names, int(sys.argv[1]))))' "$1" "$2")
         set -- "${names[@]}"
     fi
     nice -n 19 mutmut run --max-children 1 "$@"
-    mutmut results
+    mutmut results | { grep -v ': not checked$' || true; }  # the mutants that ran and survived
     ;;
 *)
-    sed -n "2,18p" "$0" >&2
+    sed -n "2,17p" "$0" >&2
     exit 2
     ;;
 esac
