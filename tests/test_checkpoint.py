@@ -174,6 +174,10 @@ def test_non_finite_weights_are_named_first_three_then_dots(tmp_path):
         "two.pt: weights hold NaN or infinite values (0.weight, 1.bias): the run that wrote it "
         "diverged"
     )
+    state["model"]["2.bias"][0] = float("inf")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load_model_state(model, state, "three.pt")
+    assert "values (0.weight, 1.bias, 2.bias): the run" in str(error.value)
     for key in ("0.bias", "2.weight"):
         state["model"][key][0] = float("inf")
     with pytest.raises(ckpt.CheckpointError) as error:

@@ -257,6 +257,25 @@ def test_values_are_shown_up_to_80_characters():
     assert_clean_error(lambda: ew.set_num_threads(cut), TypeError, rf"got {repr(cut)[:77]}\.\.\.$")
 
 
+def test_too_much_impulse_work_and_bad_warp_sides_are_named():
+    assert_clean_error(
+        lambda: ew.ElasticField.sample(8192, 8192, alpha=1.0, sigma=1.0, n_points=2**20, seed=0),
+        ValueError,
+        "^n_points: 1048576 impulses on 8192 x 8192 pixels are 70368744177664 impulse-pixel",
+    )
+    assert_clean_error(lambda: ew.Warp(10, 0), ValueError, "^width must be in")
+    assert_clean_error(lambda: ew.Warp(0, 10), ValueError, "^height must be in")
+
+
+def test_rotate_fill_of_a_grey_image_is_one_number():
+    grey = np.zeros((8, 8), np.uint8)
+    assert_clean_error(
+        lambda: ew.rotate(grey, angle_deg=3.0, border="constant", fill=[1, 2]),
+        ValueError,
+        r"^fill must be one number or 1 \(one per channel\)",
+    )
+
+
 def test_bad_thread_count():
     assert_clean_error(lambda: ew.set_num_threads(-1), ValueError, "n")
 

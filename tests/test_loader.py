@@ -184,3 +184,14 @@ def test_seed_worker_seeds_every_global_rng_from_base_seed_and_worker_id():
         np.random.set_state(saved[0])  # noqa: NPY002
         random.setstate(saved[1])
         torch.set_rng_state(saved[2])
+
+
+def test_defaults_and_argument_messages(base):
+    loader = make_loader(base, batch_size=2, shuffle=False, seed=0)
+    assert loader.num_workers == 0 and len(loader) == N // 2
+    with pytest.raises(ValueError, match="^batch_size must be an int >= 1, got 0$"):
+        make_loader(base, batch_size=0, shuffle=False, seed=0)
+    with pytest.raises(TypeError, match="^transform must be callable, got 3$"):
+        AugmentedDataset(base, 3)
+    with pytest.raises(ValueError, match="^epoch must be an int >= 0, got -1$"):
+        AugmentedDataset(base, None).set_epoch(-1)

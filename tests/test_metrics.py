@@ -233,6 +233,12 @@ def test_report_plain_is_a_fixed_width_table_and_markdown_the_default():
     assert metrics.report(result, label="Ours").startswith("### Landmarks (normalised error)")
 
 
+def test_an_empty_accumulator_scores_nothing():
+    result = metrics.EvaluationAccumulator(width=32, height=32).compute()
+    assert result["n_images"] == 0 and result["n_scored"] == 0
+    assert result["ne"] == {**dict.fromkeys(LANDMARK_NAMES), "mean": None}
+
+
 def test_bad_inputs_raise_with_the_value_seen():
     with pytest.raises(ValueError, match="same"):
         metrics.landmark_errors(torch.zeros(1, 8, 2), torch.zeros(1, 7, 2), torch.ones(1, 8), 8, 8)
