@@ -7,10 +7,13 @@
 #   scripts/mutation.sh python [GLOB...] mutmut on the Python modules that compute trusted
 #                                        numbers ([tool.mutmut] only_mutate); GLOBs pick
 #                                        mutants by name, e.g. 'fashionnet.metrics.*'
+#   scripts/mutation.sh python-sample N SEED
+#                                        mutmut on N mutants drawn from all of them with
+#                                        random.seed(SEED); random.sample (docs/testing.md)
 #
-# Everything runs under `nice -n 19` (the machine is shared). Results: cargo mutants writes
-# target/mutation/mutants.out/{caught,missed,unviable,timeout}.txt; for mutmut run
-# `mutmut results` / `mutmut show NAME` in target/mutmut/.
+# Everything runs under `nice -n 19`, mutmut with one child (the machine is shared). Results:
+# cargo mutants writes target/mutation/mutants.out/{caught,missed,unviable,timeout}.txt; for
+# mutmut run `mutmut results` / `mutmut show NAME` in target/mutmut/.
 # Needs `cargo install cargo-mutants` and `pip install -e ".[mutation]"` (mutmut 3).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,7 +29,11 @@ rust)
     exec nice -n 19 cargo mutants --package elasticwarp-core --jobs 1 "${shard[@]}" \
         --output target/mutation
     ;;
-python)
+python | python-sample)
+    if [[ "$what" == python-sample && $# -ne 2 ]]; then
+        sed -n "2,17p" "$0" >&2
+        exit 2
+    fi
     # mutmut imports mutated code from ./src only, and the package lives in python/
     # (maturin's python-source): run it in a copy with python/ renamed src/.
     stage=target/mutmut
@@ -36,11 +43,24 @@ python)
     cp -r tests pyproject.toml "$stage/"
     find "$stage" -name __pycache__ -prune -exec rm -rf {} +
     cd "$stage"
-    nice -n 19 mutmut run "$@"
-    mutmut results
+    if [[ "$what" == python-sample ]]; then
+        # Generate the mutants (and mutmut's test statistics) without running any: mutmut
+        # then stops on the empty filter, which is the one failure expected here.
+        if ! nice -n 19 mutmut run nothing >generate.log 2>&1; then
+            grep -q "nothing matches" generate.log || { cat generate.log >&2; exit 1; }
+        fi
+        mapfile -t names < <(mutmut results --all true | sed -E 's/^ *([^:]+):.*/\1/' |
+            python -c 'import random, sys
+names = sys.stdin.read().split()
+random.seed(int(sys.argv[2]))
+print("\n".join(random.sample(names, int(sys.argv[1]))))' "$1" "$2")
+        set -- "${names[@]}"
+    fi
+    nice -n 19 mutmut run --max-children 1 "$@"
+    mutmut results | { grep -v ': not checked$' || true; }  # the mutants that ran and survived
     ;;
 *)
-    sed -n "2,15p" "$0" >&2
+    sed -n "2,17p" "$0" >&2
     exit 2
     ;;
 esac

@@ -103,6 +103,88 @@ def test_truncated_foreign_and_missing_files(tmp_path):
         ckpt.load(tmp_path / "absent.pt")
 
 
+def test_load_errors_say_which_file_and_what_is_wrong(tmp_path):
+    absent = tmp_path / "absent.pt"
+    with pytest.raises(FileNotFoundError) as error:
+        ckpt.load(absent)
+    assert str(error.value) == f"checkpoint {str(absent)!r} does not exist"
+    foreign = tmp_path / "foreign.pt"
+    torch.save([1, 2], foreign)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(foreign)
+    assert str(error.value) == (
+        f"{foreign}: not a fashionnet checkpoint (no format='fashionnet-checkpoint' key)"
+    )
+    future = tmp_path / "future.pt"
+    torch.save({"format": ckpt.FORMAT}, future)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(future)
+    assert str(error.value) == (
+        f"{future}: checkpoint version None is not supported (this fashionnet reads version 1)"
+    )
+    partial = tmp_path / "partial.pt"
+    torch.save({"format": ckpt.FORMAT, "version": 1, "model": {}, "epoch": 1}, partial)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(partial)
+    assert str(error.value) == (
+        f"{partial}: checkpoint lacks keys ['model_hparams', 'config', 'stage']"
+    )
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(truncated)
+    assert str(error.value).startswith(f"{truncated}: not a readable checkpoint (truncated?): ")
+
+
+def test_oversized_deep_or_odd_containers_are_refused_by_name(tmp_path, monkeypatch):
+    monkeypatch.setattr(ckpt, "MAX_OBJECTS", 5000)  # the walk is the same for 10**6, slower
+    inner = [0] * 100
+    cases = {
+        "shared.pt": ({"history": [inner] * 50}, "'history' holds more than 5000 objects"),
+        "deep.pt": ({"notes": _nest(ckpt.MAX_DEPTH)}, "'notes' nests deeper than 16 levels"),
+        "keys.pt": ({"config": {1.5: 0}}, "'config' has a dict key other than str / int"),
+    }
+    for name, (extra, message) in cases.items():
+        path = ckpt.save({**_state(nn.Linear(3, 2)), **extra}, tmp_path / name)
+        with pytest.raises(ckpt.CheckpointError) as error:
+            ckpt.load(path)
+        assert str(error.value) == f"{path}: {message}"
+    # just within the bounds: loads
+    within = {"notes": _nest(ckpt.MAX_DEPTH - 1), "shared": [inner] * 45}
+    ckpt.load(ckpt.save({**_state(nn.Linear(3, 2)), **within}, tmp_path / "within.pt"))
+
+
+def _nest(depth: int) -> list:
+    """Lists nested so the innermost one is at level ``depth + 1`` (a key's value is
+    level 1)."""
+    value: list = []
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+def test_non_finite_weights_are_named_first_three_then_dots(tmp_path):
+    model = nn.Sequential(*(nn.Linear(2, 2) for _ in range(3)))
+    state = {"model": {k: v.clone() for k, v in model.state_dict().items()}}
+    for key in ("0.weight", "1.bias"):
+        state["model"][key][0] = float("nan")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load_model_state(model, state, "two.pt")
+    assert str(error.value) == (
+        "two.pt: weights hold NaN or infinite values (0.weight, 1.bias): the run that wrote it "
+        "diverged"
+    )
+    state["model"]["2.bias"][0] = float("inf")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load_model_state(model, state, "three.pt")
+    assert "values (0.weight, 1.bias, 2.bias): the run" in str(error.value)
+    for key in ("0.bias", "2.weight"):
+        state["model"][key][0] = float("inf")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load_model_state(model, state, "four.pt")
+    assert "values (0.weight, 0.bias, 1.bias, ...): the run" in str(error.value)
+
+
 def test_weights_of_another_shape_are_a_clear_error(tmp_path):
     path = ckpt.save(_state(nn.Linear(3, 2)), tmp_path / "last.pt")
     with pytest.raises(ckpt.CheckpointError, match="do not fit this model") as error:

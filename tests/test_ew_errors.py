@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -24,10 +26,12 @@ def image():
 
 
 def assert_clean_error(call, kind, match):
-    """``call`` raises ``kind`` mentioning ``match``; never pyo3's PanicException (a
+    """``call`` raises ``kind`` mentioning ``match`` (a regex) as a whole word, so a message
+    that names a longer or another argument fails; never pyo3's PanicException (a
     BaseException that pytest.raises(Exception) would not even catch)."""
     with pytest.raises(kind, match=match) as info:
         call()
+    assert re.search(rf"(?<!\w)(?:{match})(?!\w)", str(info.value)), (match, str(info.value))
     assert type(info.value).__name__ != "PanicException"
     assert isinstance(info.value, Exception)
 
@@ -191,6 +195,85 @@ def test_image_shape_must_match_field(field):
 def test_bad_fill(field, image):
     assert_clean_error(lambda: field.warp_image(image, fill=float("nan")), ValueError, "fill")
     assert_clean_error(lambda: field.warp_image(image, fill="red"), TypeError, "fill")
+
+
+@pytest.mark.parametrize(
+    ("fill", "kind", "message"),
+    [
+        (float("nan"), ValueError, "fill must be finite, got nan"),
+        (np.array(np.nan), ValueError, "fill must be finite, got nan"),
+        ([0, np.nan, 0], ValueError, "fill must be finite, got nan"),
+        ("red", TypeError, "fill must be a real number, got 'red'"),
+        ([True], TypeError, "fill must be a real number, got True"),
+        (
+            np.zeros((2, 2)),
+            ValueError,
+            "fill must be a number or a 1-D sequence, got array of shape (2, 2)",
+        ),
+        ([1, 2], ValueError, "fill must be one number or 3 (one per channel), got [1, 2]"),
+    ],
+)
+def test_bad_fill_messages(field, image, fill, kind, message):
+    """Every path of the fill check names ``fill`` first and says what was wrong."""
+    assert_clean_error(lambda: field.warp_image(image, fill=fill), kind, "^" + re.escape(message))
+
+
+@pytest.mark.parametrize(
+    ("argument", "value", "kind"),
+    [("alpha", -1.0, ValueError), ("sigma", 0.0, ValueError), ("n_points", -1, ValueError),
+     ("p", 1.5, ValueError), ("border", "bogus", ValueError), ("method", "magic", ValueError)],
+)  # fmt: skip
+def test_bad_adapter_settings_name_the_argument(argument, value, kind):
+    from elasticwarp.torchvision import ElasticWarp
+
+    assert_clean_error(lambda: ElasticWarp(**{argument: value}), kind, f"^{argument}")
+
+
+def test_from_impulses_bad_alpha_and_sigma():
+    points = values = np.zeros((1, 2))
+    for options, message in (({"alpha": -1, "sigma": 1}, "^alpha must be >= 0, got -1$"),
+                             ({"alpha": 1, "sigma": 0}, "^sigma must be > 0, got 0$")):  # fmt: skip
+        assert_clean_error(
+            lambda o=options: ew.ElasticField.from_impulses(10, 10, points, values, **o),
+            ValueError,
+            message,
+        )
+
+
+def test_numbers_in_messages_are_ints_as_they_are_and_huge_ones_like_g():
+    sample = ew.ElasticField.sample
+    assert_clean_error(
+        lambda: ew.set_num_threads(-1), ValueError, r"^n must be in \[1, 1024\], got -1$"
+    )
+    assert_clean_error(
+        lambda: sample(10, 10, alpha=1.0, sigma=1.0, seed=-(10**25)), ValueError, "got -1e[+]25$"
+    )
+
+
+def test_values_are_shown_up_to_80_characters():
+    """A repr of 80 characters is shown whole, a longer one cut to 77 and "..."."""
+    whole, cut = "x" * 78, "x" * 79  # reprs of 80 and 81 characters
+    assert_clean_error(lambda: ew.set_num_threads(whole), TypeError, f"got {whole!r}$")
+    assert_clean_error(lambda: ew.set_num_threads(cut), TypeError, rf"got {repr(cut)[:77]}\.\.\.$")
+
+
+def test_too_much_impulse_work_and_bad_warp_sides_are_named():
+    assert_clean_error(
+        lambda: ew.ElasticField.sample(8192, 8192, alpha=1.0, sigma=1.0, n_points=2**20, seed=0),
+        ValueError,
+        "^n_points: 1048576 impulses on 8192 x 8192 pixels are 70368744177664 impulse-pixel",
+    )
+    assert_clean_error(lambda: ew.Warp(10, 0), ValueError, "^width must be in")
+    assert_clean_error(lambda: ew.Warp(0, 10), ValueError, "^height must be in")
+
+
+def test_rotate_fill_of_a_grey_image_is_one_number():
+    grey = np.zeros((8, 8), np.uint8)
+    assert_clean_error(
+        lambda: ew.rotate(grey, angle_deg=3.0, border="constant", fill=[1, 2]),
+        ValueError,
+        r"^fill must be one number or 1 \(one per channel\)",
+    )
 
 
 def test_bad_thread_count():
