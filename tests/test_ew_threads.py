@@ -132,7 +132,8 @@ def heavy_calls():
     landmarks = np.random.default_rng(1).uniform(0, 2000, (256, 2))
     many = np.random.default_rng(2).uniform(0, 2000, (8192, 2))  # exact is fast per landmark
     return {
-        "sample": lambda: ew.ElasticField.sample(2048, 2048, n_points=20, seed=1),
+        # sample keeps the impulses; the dense grid is evaluated on first use (here: dx)
+        "sample + grid": lambda: ew.ElasticField.sample(2048, 2048, n_points=20, seed=1).dx,
         "warp_image": lambda: field.warp_image(big_float),
         "warp_landmarks exact": lambda: field.warp_landmarks(many),
         "warp_landmarks paper": lambda: field.warp_landmarks(landmarks, method="paper"),
@@ -144,7 +145,7 @@ def heavy_calls():
 @pytest.mark.parametrize(
     "name",
     [
-        "sample",
+        "sample + grid",
         "warp_image",
         "warp_landmarks exact",
         "warp_landmarks paper",
