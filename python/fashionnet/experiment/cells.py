@@ -22,7 +22,7 @@ from fashionnet import checkpoint as ckpt
 from fashionnet import distributed as dist
 from fashionnet import figures, rundir
 from fashionnet.data.labels import CATEGORY_NAMES
-from fashionnet.experiment.grid import Cell, setting_label
+from fashionnet.experiment.grid import SCORED_SETS, Cell, setting_label
 from fashionnet.experiment.settings import Settings
 from fashionnet.experiment.testsets import TestSet, load_test_sets, score
 from fashionnet.predict import VISIBLE_THRESHOLD
@@ -119,7 +119,7 @@ def run_cell(
         "best_epoch": int(best["epoch"]),
         "upright_test": _plain_json(result.test_metrics),
     }
-    for name in ("robotic", "held", "inlab"):
+    for name in SCORED_SETS:
         record[name] = score(model, test_sets[name], torch_device) if name in test_sets else None
     record["inlab_root"] = str(test_sets["inlab"].root) if "inlab" in test_sets else None
     record["train_seconds"] = round(trained - began, 2)

@@ -73,8 +73,9 @@ def register(subparsers) -> None:
     parser = commands.add_parser(
         "ablation",
         help="{baseline, paper} x {none, R, EW, R+EW}: train upright, test robotic + held + in-lab",
-        description="Train on synthetic upright garments, test on synthetic robotic garments "
-        "and in-lab images; writes ablation.json, ablation.md, ablation.png and overlays. "
+        description="Train on synthetic upright garments, test on synthetic robotic garments, "
+        "synthetic held scenes and in-lab images beside the training set's mean layout; "
+        "writes ablation.json, ablation.md, ablation.png and overlays. "
         "Finished cells are skipped on rerun.",
     )
     parser.add_argument("--quick", action="store_true", help="tiny sizes, 1 seed (minutes)")

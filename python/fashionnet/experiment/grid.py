@@ -15,6 +15,8 @@ AUGS = PRESETS
 PAPER_AUG_ORDER = ("none", "EW", "R", "R+EW")
 #: The test sets of a cell, in report order.
 TEST_SETS = ("upright_test", "robotic", "held", "inlab")
+#: The sets a cell's best checkpoint is scored on after training (training scores upright_test).
+SCORED_SETS = TEST_SETS[1:]
 SET_TITLES = {
     "upright_test": "Synthetic upright test split (in-domain reference)",
     "robotic": "Synthetic robotic test set",

@@ -12,7 +12,14 @@ import numpy as np
 
 from fashionnet import baselines
 from fashionnet.data.labels import CATEGORY_INDEX, LANDMARK_NAMES
-from fashionnet.experiment.grid import INLAB_CLASSES, MODELS, PAPER_AUG_ORDER, SET_TITLES, TEST_SETS
+from fashionnet.experiment.grid import (
+    INLAB_CLASSES,
+    MODELS,
+    PAPER_AUG_ORDER,
+    SCORED_SETS,
+    SET_TITLES,
+    TEST_SETS,
+)
 from fashionnet.experiment.summary import LAYOUT_SETTING
 from fashionnet.metrics import LANDMARK_TITLES
 from fashionnet.vocab import MODEL_LABELS, PRESET_LABELS
@@ -165,7 +172,7 @@ def bar_chart(summary: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    names = [n for n in ("robotic", "held", "inlab") if any(e[n] for e in summary.values())]
+    names = [n for n in SCORED_SETS if any(e[n] for e in summary.values())]
     augs = [a for a in PAPER_AUG_ORDER if any(e["aug"] == a for e in summary.values())]
     models = [m for m in MODELS if any(e["model"] == m for e in summary.values())]
     figure, axes = plt.subplots(len(names), 2, figsize=(10, 3.6 * len(names)), squeeze=False)
