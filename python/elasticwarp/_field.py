@@ -232,10 +232,15 @@ class ElasticField:
         border = check.choice(border, "border", check.BORDERS)
         return self._warp_checked_image(image, border, fill)
 
-    def _warp_checked_image(self, image: np.ndarray, border: str, fill: object) -> np.ndarray:
-        """warp_image for an image and border already checked against this field."""
+    def _warp_checked_image(
+        self, image: np.ndarray, border: str, fill: object, *, store: bool = True
+    ) -> np.ndarray:
+        """warp_image for an image and border already checked against this field; with
+        ``store=False`` a field not yet evaluated is evaluated inside the resampling and not
+        kept (reading it later evaluates it, bit-identical)."""
         channels = image.shape[2] if image.ndim == 3 else 1
-        return self._core.warp_image(image, border, check.fill(fill, channels))
+        core = self._core.warp_image if store else self._core.warp_image_unstored
+        return core(image, border, check.fill(fill, channels))
 
     def warp_landmarks(
         self,
@@ -312,13 +317,10 @@ def warp(
     field = ElasticField.sample(
         image.shape[0], image.shape[1], n_points=n_points, alpha=alpha, sigma=sigma, seed=seed
     )
-    channels = image.shape[2] if image.ndim == 3 else 1
+    # Without landmarks nothing else reads the field: it is not stored.
+    warped = field._warp_checked_image(image, border, fill, store=landmarks is not None)
     if landmarks is None:
-        # The field is evaluated inside the resampling, not stored (result.field evaluates
-        # it, bit-identical, if it is read).
-        warped = field._core.warp_image_unstored(image, border, check.fill(fill, channels))
         return WarpResult(warped, None, None, field)
-    warped = field._warp_checked_image(image, border, fill)
     moved, flags = field.warp_landmarks(
         landmarks,
         visible,
