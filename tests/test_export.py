@@ -21,6 +21,7 @@ from fashionnet.export import (
 )
 from fashionnet.heatmaps import heatmap_argmax
 from fashionnet.inputs import evaluation_set, frame_sample
+from fashionnet.localiser import Localiser
 from fashionnet.vocab import IMAGENET_STD
 
 
@@ -173,6 +174,28 @@ def test_torch_crop_equals_the_elasticwarp_crop(localiser):
         crop = crop_frames(x, torch.tensor(box[None], dtype=torch.float32), 32)
         levels = (normalise(crop)[0] - expected).abs() * torch.tensor(IMAGENET_STD).view(3, 1, 1)
         assert float(levels.mean()) * 255 < 1.5, box
+
+
+def test_exported_predictor_runs_the_localisers_refinement_pass(model, tmp_path):
+    torch.manual_seed(2)
+    refining = Localiser(input_size=32, head_channels=4, hidden=8, refine=True).eval()
+    frames = _smooth_frames(2)
+    x = _tensor(frames)
+    graph = PredictorGraph(refining, model).eval()
+    with torch.no_grad():
+        expected = graph(x)
+        first = PredictorGraph(Localiser(input_size=32, head_channels=4, hidden=8), model)
+        first.localiser.load_state_dict(refining.state_dict(), strict=False)
+        unrefined = first.eval()(x)[0]
+    # the two-pass boxes: elasticwarp's crop in locate, the graph's torch crop here
+    np.testing.assert_allclose(expected[0].numpy(), refining.locate(frames), atol=1.5)
+    np.testing.assert_allclose(unrefined.numpy(), refining.locate(frames, refine=False), atol=1.0)
+    assert not np.allclose(expected[0].numpy(), unrefined.numpy(), atol=1.0)
+    program = export_predictor(refining, model, (120, 90))
+    torch.export.save(program, tmp_path / "refining.pt2")
+    got = torch.export.load(tmp_path / "refining.pt2").module()(x)
+    for value, want in zip(got, expected, strict=True):
+        torch.testing.assert_close(value, want, rtol=1e-5, atol=1e-5)
 
 
 def test_predictor_onnx_export_matches_eager(model, localiser, tmp_path):

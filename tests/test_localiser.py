@@ -15,20 +15,21 @@ import torch
 from fashionnet import localiser as loc
 from fashionnet.boxes import box_iou
 from fashionnet.cli import main
+from fashionnet.transforms import BBoxCrop
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 SIZE = 64
 
 
-def _random_localiser(seed: int = 0) -> loc.Localiser:
+def _random_localiser(seed: int = 0, refine: bool = False) -> loc.Localiser:
     torch.manual_seed(seed)
-    return loc.Localiser(input_size=SIZE, head_channels=8, hidden=16)
+    return loc.Localiser(input_size=SIZE, head_channels=8, hidden=16, refine=refine)
 
 
-def _fixed_box(model: loc.Localiser, parts_x, parts_y) -> loc.Localiser:
-    """Make the head output the softmax splits ``parts_x`` / ``parts_y`` (before, extent,
+def _fixed_box(model: loc.Localiser, parts_x, parts_y, head: str = "head") -> loc.Localiser:
+    """Make ``head`` output the softmax splits ``parts_x`` / ``parts_y`` (before, extent,
     after) whatever the input: zero last-layer weights, log-probability biases."""
-    last = model.head.fc[-1]
+    last = getattr(model, head).fc[-1]
     with torch.no_grad():
         last.weight.zero_()
         last.bias.copy_(torch.log(torch.tensor([*parts_x, *parts_y], dtype=torch.float32)))
@@ -56,11 +57,12 @@ def test_forward_boxes_are_ordered_fractions_even_for_extreme_logits():
 
 
 def test_the_backbone_stays_frozen_and_in_eval_mode():
-    model = _random_localiser()
+    model = _random_localiser(refine=True)
     model.train(True)
     assert not model.stem.training and not model.blocks.training and model.head.training
     trainable = {name for name, p in model.named_parameters() if p.requires_grad}
-    assert trainable and all(name.startswith("head.") for name in trainable)
+    heads = {name.split(".")[0] for name in trainable}
+    assert heads == {"head", "refine_head"}
 
 
 def test_preprocess_is_the_evaluation_resize_and_imagenet_normalisation():
@@ -109,6 +111,54 @@ def test_locate_scales_fractions_by_each_frames_size_minus_one():
         )  # fmt: skip
 
 
+def test_refine_window_is_the_bbox_crop_window_and_maps_back():
+    box = np.array([10.0, 20.0, 50.0, 80.0])
+    assert loc.refine_window(box, 0.25) == BBoxCrop(0.25).window(box) == (0.0, 5.0, 61, 91)
+    assert loc.refine_window(box, 0.0) == (10.0, 20.0, 41, 61)
+    assert loc.refine_window(np.array([5.0, 5.0, 5.2, 5.0]), 0.2)[2:] == (2, 2)  # >= 2 px
+    window = (3.5, -2.0, 71, 40)
+    for inside in (box * 0.45, np.array([3.5, -2.0, 73.5, 37.0])):
+        np.testing.assert_allclose(
+            loc.window_to_frame(loc.view_target(inside, window), window), inside, atol=1e-12
+        )
+
+
+def test_locate_refines_in_the_window_around_the_first_box():
+    parts_x, parts_y = (0.2, 0.5, 0.3), (0.1, 0.6, 0.3)
+    model = _fixed_box(_random_localiser(refine=True), parts_x, parts_y)
+    refined_x, refined_y = (0.1, 0.7, 0.2), (0.25, 0.5, 0.25)
+    model = _fixed_box(model, refined_x, refined_y, head="refine_head")
+    frames = [np.zeros((50, 100, 3), np.uint8), np.full((720, 960, 3), 128, np.uint8)]
+    first = model.locate(frames, refine=False)
+    boxes = model.locate(frames)
+    (x1, x2), (y1, y2) = _expected(refined_x), _expected(refined_y)
+    for box, start in zip(boxes, first, strict=True):
+        window = loc.refine_window(start, loc.REFINE_MARGIN)
+        np.testing.assert_allclose(
+            box, loc.window_to_frame([x1, y1, x2, y2], window), rtol=1e-6, atol=1e-6
+        )
+    assert not np.allclose(boxes, first)
+    with pytest.raises(ValueError, match="no refinement head"):
+        _random_localiser().forward_refine(torch.zeros(1, 3, SIZE, SIZE))
+
+
+def test_refine_views_frame_the_true_box_with_the_drawn_margin():
+    aug = dataclasses.replace(
+        loc.AUGMENT, refine_jitter=0.0, refine_margins=(0.25, 0.25), flip_p=0.0
+    )
+    image = np.zeros((120, 160, 3), np.uint8)
+    bbox = np.array([40.0, 30.0, 100.0, 90.0])
+    rng = np.random.default_rng(0)
+    view, target = loc.refine_view(rng, image, bbox, SIZE, aug)
+    assert view.shape == (SIZE, SIZE, 3) and view.dtype == np.uint8
+    # the window is 91 x 91 px from (25, 15): the box spans 15 .. 75 of it
+    np.testing.assert_allclose(target, [15 / 90, 15 / 90, 75 / 90, 75 / 90])
+    jittered = dataclasses.replace(aug, refine_jitter=0.1, refine_margins=(0.1, 0.3))
+    targets = np.stack([loc.refine_view(rng, image, bbox, SIZE, jittered)[1] for _ in range(60)])
+    assert (targets >= 0).all() and (targets <= 1).all()
+    assert targets[:, 0].std() > 0.02 and np.ptp(targets[:, 2] - targets[:, 0]) > 0.05
+
+
 def test_box_iou_on_hand_made_boxes():
     a = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [0, 0, 10, 10]], float)
     b = np.array([[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30]], float)
@@ -121,14 +171,27 @@ def test_view_target_maps_the_box_into_the_window_and_clips():
     np.testing.assert_allclose(loc.view_target(box, (30, 40, 11, 11)), [0, 0, 1, 1])
 
 
-def test_save_load_round_trip_gives_bit_identical_boxes(tmp_path):
-    model = _random_localiser(3)
+@pytest.mark.parametrize("refine", [False, True])
+def test_save_load_round_trip_gives_bit_identical_boxes(tmp_path, refine):
+    model = _random_localiser(3, refine)
     frames = [np.random.default_rng(1).integers(0, 256, (60, 80, 3), dtype=np.uint8)]
     path = model.save(tmp_path / "loc.pt")
     loaded = loc.Localiser.load(path)
     assert loaded.input_size == SIZE and not loaded.training
+    assert (loaded.refine_head is not None) is refine
     np.testing.assert_array_equal(loaded.locate(frames), model.locate(frames))
     assert not list(tmp_path.glob(".*.tmp"))  # atomic write left no temporary file
+
+
+def test_a_version_1_file_loads_as_a_localiser_without_refinement(tmp_path):
+    model = _random_localiser(2)
+    payload = torch.load(model.save(tmp_path / "loc.pt"), weights_only=True)
+    arch = {k: v for k, v in payload["arch"].items() if not k.startswith("refine")}
+    torch.save({**payload, "version": 1, "arch": arch}, tmp_path / "v1.pt")
+    loaded = loc.Localiser.load(tmp_path / "v1.pt")
+    assert loaded.refine_head is None
+    frames = [np.random.default_rng(4).integers(0, 256, (40, 30, 3), dtype=np.uint8)]
+    np.testing.assert_array_equal(loaded.locate(frames), model.locate(frames))
 
 
 def test_load_rejects_bad_files_clearly(tmp_path):
@@ -163,6 +226,16 @@ def test_input_size_must_be_a_multiple_of_32(size):
         loc.Localiser(input_size=size)
 
 
+def test_bad_refine_arguments_are_named():
+    with pytest.raises(TypeError, match="refine must be a bool, got 1"):
+        loc.Localiser(input_size=SIZE, refine=1)
+    with pytest.raises(ValueError, match="refine_margin"):
+        loc.Localiser(input_size=SIZE, refine=True, refine_margin=-0.1)
+    for change, match in (({"refine_views": 0}, "refine_views"), ({"refine": "yes"}, "refine")):
+        with pytest.raises(ValueError, match=match):
+            loc.train_localiser(dataclasses.replace(TINY, **change), scenes=([], []))
+
+
 def test_cli_reports_a_bad_size_as_one_error_line(tmp_path, capsys):
     assert main(["train-localiser", "--out", str(tmp_path), "--size", "100"]) == 1
     assert "input_size must be a positive multiple of 32" in capsys.readouterr().err
@@ -180,6 +253,7 @@ TINY = dataclasses.replace(
     hidden=32,
     dropout=0.0,
     device="cpu",
+    refine=True,
 )
 
 
@@ -196,8 +270,9 @@ def tiny_result(weights_path, tiny_scenes):
 
 def test_training_reduces_the_loss_and_beats_a_constant_box(tiny_result, tiny_scenes):
     result = tiny_result
-    assert len(result.losses) == TINY.epochs and all(map(math.isfinite, result.losses))
-    assert np.mean(result.losses[-5:]) < 0.5 * np.mean(result.losses[:2])
+    for fit in (result.first, result.refined):
+        assert len(fit.losses) == TINY.epochs and all(map(math.isfinite, fit.losses))
+        assert np.mean(fit.losses[-5:]) < 0.5 * np.mean(fit.losses[:2])
     scenes = tiny_scenes[0]
     frames = [image for image, _ in scenes]
     truth = np.stack([box for _, box in scenes])
@@ -205,7 +280,16 @@ def test_training_reduces_the_loss_and_beats_a_constant_box(tiny_result, tiny_sc
     mean_box = truth.mean(axis=0, keepdims=True).repeat(len(truth), axis=0)
     iou, constant = box_iou(found, truth).mean(), box_iou(mean_box, truth).mean()
     assert iou > constant + 0.05, (iou, constant)
-    assert result.val_iou == pytest.approx(max(result.val_ious))
+    for fit in (result.first, result.refined):
+        assert len(fit.val_ious) == TINY.epochs and 1 <= fit.best_epoch <= TINY.epochs
+        assert fit.val_iou == pytest.approx(max(fit.val_ious))
+        assert fit.val_iou == fit.val_ious[fit.best_epoch - 1]
+    # the validation score of each head is what locate gives with and without refinement
+    assert box_iou(result.localiser.locate(frames, refine=False), truth).mean() == pytest.approx(
+        result.first.val_iou, abs=1e-6
+    )
+    assert result.val_iou == result.refined.val_iou
+    assert iou == pytest.approx(result.refined.val_iou, abs=1e-6)
 
 
 def test_same_seed_same_weights(tiny_result, weights_path, tiny_scenes):

@@ -209,23 +209,27 @@ def _train_localiser(args: argparse.Namespace) -> int:
     from fashionnet.localiser import DEFAULTS, train_localiser
 
     given = {"n": args.n, "seed": args.seed, "input_size": args.size, "epochs": args.epochs}
-    given["device"] = args.device
+    given.update(device=args.device, refine=args.refine)
     settings = dataclasses.replace(DEFAULTS, **{k: v for k, v in given.items() if v is not None})
     result = train_localiser(settings, progress=args.progress)
     out = Path(args.out)
     path = result.localiser.save(out / LOCALISER_FILE)
+    fits = {"first": result.first, "refined": result.refined}
     report = {
         "settings": dataclasses.asdict(settings),
         "val_iou": result.val_iou,
-        "best_epoch": result.best_epoch,
-        "val_ious": result.val_ious,
-        "losses": result.losses,
+        **{name: dataclasses.asdict(fit) for name, fit in fits.items() if fit is not None},
         "seconds": result.seconds,
     }
     write_bytes_atomic(out / LOCALISER_REPORT, json.dumps(report, indent=2).encode())
+    passes = ", ".join(
+        f"{name} {fit.val_iou:.3f} (epoch {fit.best_epoch}/{settings.epochs})"
+        for name, fit in fits.items()
+        if fit is not None
+    )
     print(
-        f"synthetic held validation ({settings.val_n} scenes): mean IoU {result.val_iou:.3f} "
-        f"(epoch {result.best_epoch}/{settings.epochs}); trained in {result.seconds:.0f} s"
+        f"synthetic held validation ({settings.val_n} scenes): mean IoU {passes}; "
+        f"trained in {result.seconds:.0f} s"
     )
     print(f"wrote {path} and {out / LOCALISER_REPORT}")
     return 0
@@ -239,8 +243,10 @@ def _add_train_localiser(subparsers) -> None:
         help="train the garment localiser (box regressor for full frames) on synthetic scenes",
         description="Render synthetic held robot-lab scenes, train the localiser's box head on "
         "a frozen ImageNet EfficientNet-Lite0 (needs the 'pretrained' extra) and keep the "
-        "epoch with the best synthetic validation IoU. Writes OUT/localiser.pt (for predict "
-        "--localiser and evaluate --bbox auto) and OUT/localiser.json.",
+        "epoch with the best synthetic validation IoU; with --refine also a second head "
+        "that looks again at the frame cropped around the first box. Writes "
+        "OUT/localiser.pt (for predict --localiser and evaluate --bbox auto) and "
+        "OUT/localiser.json.",
     )
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--n", type=positive_int, help=f"training scenes (default {DEFAULTS.n})")
@@ -252,6 +258,11 @@ def _add_train_localiser(subparsers) -> None:
     )
     parser.add_argument("--epochs", type=positive_int, help=f"default {DEFAULTS.epochs}")
     parser.add_argument("--device", choices=DEVICES, help=f"default {DEFAULTS.device}")
+    parser.add_argument(
+        "--refine",
+        action=argparse.BooleanOptionalAction,
+        help=f"train the second-pass refinement head (default {DEFAULTS.refine})",
+    )
     parser.add_argument(
         "--progress", action=argparse.BooleanOptionalAction, help="tqdm bars (default: on a tty)"
     )

@@ -179,7 +179,8 @@ class PredictorGraph(nn.Module):
 
     Input ``frame`` (B, 3, H, W) float32 RGB in [0, 1] (uint8 / 255). The frame is resized to
     the localiser's S_l x S_l (bilinear, antialiased) and normalised; the localiser's boxes
-    (fractions) are scaled by (W-1, H-1) to frame pixels; each frame is cropped to its box by
+    (fractions) are scaled by (W-1, H-1) to frame pixels (then refined by its second pass
+    when it has a ``refine_head``); each frame is cropped to its box by
     :func:`crop_frames` at the network's input size S and normalised; FashionNet runs on the
     crops. Returns (boxes (B, 4) frame px, landmarks (B, K, 2) frame px (heatmap argmax
     mapped as fashionnet.boxes.to_frame), scores (B, K) heatmap maxima, heatmaps
@@ -211,6 +212,8 @@ class PredictorGraph(nn.Module):
             [width - 1, height - 1, width - 1, height - 1], dtype=frame.dtype, device=frame.device
         )
         boxes = fractions * extent
+        if getattr(self.localiser, "refine_head", None) is not None:
+            boxes = self._refine(frame, boxes)
         size = self.model.input_size
         crops = normalise(crop_frames(frame, boxes, size, self.supersample))
         outputs = self.model(crops)
@@ -220,6 +223,21 @@ class PredictorGraph(nn.Module):
         origin, window = crop_windows(boxes)
         landmarks = origin[:, None] + (inputs + 0.5) * (window[:, None] / size) - 0.5
         return boxes, landmarks, scores, heatmaps, outputs["category"], outputs["attributes"]
+
+    def _refine(self, frame: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """The localiser's second pass (fashionnet.localiser.refine_window): the frame
+        cropped to each box grown by ``refine_margin`` per side, the refinement head's
+        fractions of that window mapped back to frame pixels."""
+        margin = self.localiser.refine_margin
+        extent = boxes[:, 2:] - boxes[:, :2]
+        origin = boxes[:, :2] - margin * extent
+        window = torch.clamp(torch.round(extent * (1 + 2 * margin)) + 1.0, min=2.0)
+        crop = torch.cat([origin, origin + window - 1.0], dim=1)
+        side = self.localiser.input_size
+        fractions = self.localiser.forward_refine(
+            normalise(crop_frames(frame, crop, side, self.supersample))
+        )
+        return origin.repeat(1, 2) + fractions * (window - 1.0).repeat(1, 2)
 
 
 def _predictor_example(graph: PredictorGraph, frame_size: tuple[int, int]):

@@ -24,6 +24,13 @@ Design (docs/design.md, "Garment localiser"):
   one CPU thread. The epoch with the best mean IoU on a synthetic validation split (held
   drapes and picture seeds never used in training, plain full frames) is kept.
   No real image is used.
+- Refinement (``refine=True``; off by default, see docs/design.md): a second head of the
+  same shape on the same frozen backbone looks again at the frame cropped to the first box
+  grown by ``refine_margin`` of its width / height on each side (:func:`refine_window`,
+  cropped as ``fashionnet.transforms.BBoxCrop`` crops, stretched to S x S) and returns the
+  box as fractions of that window. It trains on windows around the true box perturbed as a first
+  pass errs (``Augmentation.refine_jitter``, ``refine_margins``); its epoch is picked by the
+  IoU of the two-pass boxes on the synthetic validation split.
 """
 
 from __future__ import annotations
@@ -42,16 +49,20 @@ from torch import nn
 from tqdm.auto import tqdm
 
 import elasticwarp
+from fashionnet._checks import check_non_negative
 from fashionnet.atomic import write_atomic
 from fashionnet.backbones import LITE0_STAGES, EfficientNetLite0, read_lite0_state_dict
 from fashionnet.boxes import box_iou
 from fashionnet.data import held
 from fashionnet.data.synthetic import CATEGORIES
+from fashionnet.transforms import BBoxCrop
 from fashionnet.vocab import DEVICES, IMAGENET_MEAN, IMAGENET_STD, MAX_SEED
 
 #: What Localiser.save writes in its file's "format" entry, and the layout version.
 FILE_FORMAT = "fashionnet-localiser"
-FILE_VERSION = 1
+FILE_VERSION = 2
+#: Versions :meth:`Localiser.load` reads (1: no refinement head).
+READ_VERSIONS = (1, 2)
 #: Smallest part of each softmax split: a box is at least BOX_EPS of the frame wide/high.
 BOX_EPS = 1e-3
 #: Channels of the frozen backbone's output (EfficientNet-Lite0 block 15) and its stride.
@@ -59,6 +70,8 @@ FEATURE_CHANNELS = LITE0_STAGES[-1][4]
 FEATURE_STRIDE = 32
 #: Border mode of the input resize (as fashionnet.transforms).
 BORDER = "replicate"
+#: Margin (fraction of the first box's width / height on each side) of the refinement window.
+REFINE_MARGIN = 0.2
 
 
 @dataclass(frozen=True)
@@ -85,6 +98,9 @@ class LocaliserSettings:
     dropout: float = 0.1
     feature_batch: int = 32  # frames per frozen-backbone pass while caching
     device: str = "auto"
+    refine: bool = False  # also train the second-pass head (module docstring)
+    refine_views: int = 3  # refinement windows per training scene
+    refine_margin: float = REFINE_MARGIN  # the window's margin at inference
 
 
 DEFAULTS = LocaliserSettings()
@@ -108,6 +124,8 @@ class Augmentation:
     jpeg_p: float = 0.4
     jpeg_quality: tuple[int, int] = (40, 90)
     min_extent: float = 0.05  # smallest box side (fraction) a view may keep
+    refine_jitter: float = 0.08  # std of each first-box side's error, fraction of box side
+    refine_margins: tuple[float, float] = (0.08, 0.35)  # training windows' margin range
 
 
 AUGMENT = Augmentation()
@@ -136,6 +154,29 @@ def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
     """The whole frame stretched to size x size uint8 (one elasticwarp resize)."""
     height, width = frame.shape[:2]
     return elasticwarp.Warp(height, width).resize(size, size).apply_image(frame, border=BORDER)
+
+
+def crop_view(frame: np.ndarray, window: tuple[float, float, int, int], size: int) -> np.ndarray:
+    """The ``window`` (x0, y0, width, height) frame px of ``frame`` stretched to size x size
+    uint8 (one elasticwarp crop + resize; outside the frame the border is replicated)."""
+    height, width = frame.shape[:2]
+    warp = elasticwarp.Warp(height, width).crop(*window).resize(size, size)
+    return warp.apply_image(frame, border=BORDER)
+
+
+def refine_window(box: np.ndarray, margin: float) -> tuple[float, float, int, int]:
+    """(x0, y0, width, height) frame px of the refinement crop around ``box`` (x1, y1, x2,
+    y2 px): ``BBoxCrop(margin)``'s window, at least 2 px on each side."""
+    x0, y0, width, height = BBoxCrop(margin).window(box)
+    return x0, y0, max(width, 2), max(height, 2)
+
+
+def window_to_frame(fractions: np.ndarray, window: tuple[float, float, int, int]) -> np.ndarray:
+    """(4,) box fractions of ``window``'s (width - 1, height - 1) -> frame px (the inverse of
+    :func:`view_target` inside the window)."""
+    x0, y0, width, height = window
+    extent = np.array([width - 1, height - 1] * 2, np.float64)
+    return np.asarray(fractions, np.float64) * extent + [x0, y0, x0, y0]
 
 
 class BoxHead(nn.Module):
@@ -182,6 +223,8 @@ class Localiser(nn.Module):
         head_channels: int = DEFAULTS.head_channels,
         hidden: int = DEFAULTS.hidden,
         dropout: float = DEFAULTS.dropout,
+        refine: bool = False,
+        refine_margin: float = REFINE_MARGIN,
     ) -> None:
         super().__init__()
         if (
@@ -197,19 +240,26 @@ class Localiser(nn.Module):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not 0.0 <= float(dropout) < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
+        if not isinstance(refine, bool):
+            raise TypeError(f"refine must be a bool, got {refine!r}")
         self.input_size = input_size
+        self.refine_margin = check_non_negative("refine_margin", refine_margin)
         self.arch = {
             "input_size": input_size,
             "head_channels": head_channels,
             "hidden": hidden,
             "dropout": float(dropout),
+            "refine": refine,
+            "refine_margin": self.refine_margin,
         }
         lite = EfficientNetLite0()
         self.stem = lite.stem
         self.blocks = lite.blocks
         for module in (self.stem, self.blocks):
             module.requires_grad_(False)
-        self.head = BoxHead(input_size // FEATURE_STRIDE, head_channels, hidden, dropout)
+        grid = input_size // FEATURE_STRIDE
+        self.head = BoxHead(grid, head_channels, hidden, dropout)
+        self.refine_head = BoxHead(grid, head_channels, hidden, dropout) if refine else None
         self.train(False)
 
     @classmethod
@@ -240,6 +290,13 @@ class Localiser(nn.Module):
         y2) as fractions of the frame's (W - 1, H - 1), in [0, 1], x1 < x2, y1 < y2."""
         return self.head(self.features(image))
 
+    def forward_refine(self, window: torch.Tensor) -> torch.Tensor:
+        """(N, 3, S, S) float32 normalised refinement windows (:func:`refine_window`) ->
+        (N, 4) float32 boxes as fractions of each window's (width - 1, height - 1)."""
+        if self.refine_head is None:
+            raise ValueError("this localiser has no refinement head (it was built refine=False)")
+        return self.refine_head(self.features(window))
+
     @property
     def device(self) -> torch.device:
         return next(self.head.parameters()).device
@@ -256,14 +313,23 @@ class Localiser(nn.Module):
         resized = [resize_frame(_check_frame(f, i), self.input_size) for i, f in enumerate(frames)]
         return normalise(np.stack(resized))
 
-    def locate(self, frames: Sequence[np.ndarray]) -> np.ndarray:
+    def locate(self, frames: Sequence[np.ndarray], refine: bool = True) -> np.ndarray:
         """(N, 4) float64 garment boxes (x1, y1, x2, y2) in frame pixels, pixel-centre
-        convention (full frame = [0, 0, W-1, H-1]). No file I/O."""
+        convention (full frame = [0, 0, W-1, H-1]); with ``refine`` (and a refinement head)
+        the second pass's boxes, else the first pass's. No file I/O."""
         batch = self.preprocess(frames)
         with torch.no_grad():
             boxes = self(batch.to(self.device)).double().cpu().numpy()
         scale = np.array([[f.shape[1] - 1, f.shape[0] - 1] * 2 for f in frames], np.float64)
-        return boxes * scale
+        boxes = boxes * scale
+        if not refine or self.refine_head is None:
+            return boxes
+        windows = [refine_window(box, self.refine_margin) for box in boxes]
+        crops = [crop_view(f, w, self.input_size) for f, w in zip(frames, windows, strict=True)]
+        with torch.no_grad():
+            fractions = self.forward_refine(normalise(np.stack(crops)).to(self.device))
+        fractions = fractions.double().cpu().numpy()
+        return np.stack([window_to_frame(f, w) for f, w in zip(fractions, windows, strict=True)])
 
     def save(self, path: str | Path) -> Path:
         """Write the localiser (architecture + weights) to ``path`` atomically."""
@@ -295,10 +361,10 @@ class Localiser(nn.Module):
                 f"{str(path)!r} is not a fashionnet localiser (no format {FILE_FORMAT!r}; "
                 "write one with `fashionnet train-localiser`)"
             )
-        if payload.get("version") != FILE_VERSION:
+        if payload.get("version") not in READ_VERSIONS:
             raise ValueError(
                 f"{str(path)!r} is a localiser file of version {payload.get('version')!r}; "
-                f"this fashionnet reads version {FILE_VERSION}"
+                f"this fashionnet reads versions {READ_VERSIONS}"
             )
         arch, state = payload.get("arch"), payload.get("state_dict")
         if not isinstance(arch, Mapping) or not isinstance(state, Mapping):
@@ -412,10 +478,33 @@ def augmented_view(
             if min(t[2] - t[0], t[3] - t[1]) >= aug.min_extent:
                 window = (x0, y0, w, h)
                 break
-    x0, y0, w, h = window
-    warp = elasticwarp.Warp(height, width).crop(x0, y0, w, h).resize(size, size)
-    view = warp.apply_image(image, border=BORDER)
-    target = view_target(bbox, window)
+    return _finish_view(rng, crop_view(image, window, size), view_target(bbox, window), aug)
+
+
+def refine_view(
+    rng: np.random.Generator,
+    image: np.ndarray,
+    bbox: np.ndarray,
+    size: int,
+    aug: Augmentation = AUGMENT,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One training view of the refinement head: the window around ``bbox`` (px) with each
+    side moved by N(0, refine_jitter) of the box's width / height, as a first pass errs, and
+    a margin drawn from ``refine_margins``; (size x size x 3 uint8, target (4,) fractions)."""
+    bbox = np.asarray(bbox, np.float64)
+    extent = np.array([bbox[2] - bbox[0], bbox[3] - bbox[1]] * 2)
+    first = bbox + rng.normal(0.0, aug.refine_jitter, 4) * extent
+    if first[2] - first[0] < 1 or first[3] - first[1] < 1:  # a side crossed over: no error
+        first = bbox
+    window = refine_window(first, float(rng.uniform(*aug.refine_margins)))
+    return _finish_view(rng, crop_view(image, window, size), view_target(bbox, window), aug)
+
+
+def _finish_view(
+    rng: np.random.Generator, view: np.ndarray, target: np.ndarray, aug: Augmentation
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random horizontal flip of ``view`` and its target fractions, then colour and camera
+    augmentation (:func:`_colour`)."""
     if rng.random() < aug.flip_p:
         view = view[:, ::-1]
         target = np.array([1 - target[2], target[1], 1 - target[0], target[3]])
@@ -444,21 +533,36 @@ def _resolve_device(device: str) -> torch.device:
 
 
 @dataclass
-class TrainResult:
-    """What :func:`train_localiser` returns: the trained localiser (best synthetic-val
-    epoch), that epoch's mean val IoU, per-epoch mean training losses and val IoUs,
-    the best epoch (1-based) and the wall seconds."""
+class HeadFit:
+    """One head's training: the best epoch's (1-based) mean synthetic-val IoU, the per-epoch
+    mean training losses and val IoUs."""
 
-    localiser: Localiser
-    val_iou: float
-    best_epoch: int
+    val_iou: float = -1.0
+    best_epoch: int = 0
     losses: list[float] = field(default_factory=list)
     val_ious: list[float] = field(default_factory=list)
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_localiser` returns: the trained localiser (each head at its best
+    synthetic-val epoch), the first head's fit, the refinement head's (None without
+    refinement) and the wall seconds. ``val_iou`` is the mean val IoU of the boxes
+    :meth:`Localiser.locate` returns (two-pass with refinement)."""
+
+    localiser: Localiser
+    first: HeadFit
+    refined: HeadFit | None = None
     seconds: float = 0.0
+
+    @property
+    def val_iou(self) -> float:
+        return (self.refined or self.first).val_iou
 
 
 def _check_settings(s: LocaliserSettings) -> None:
-    for name in ("n", "val_n", "views", "epochs", "batch_size", "feature_batch", "scene_size"):
+    names = ("n", "val_n", "views", "epochs", "batch_size", "feature_batch", "scene_size")
+    for name in (*names, "refine_views"):
         value = getattr(s, name)
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -466,6 +570,56 @@ def _check_settings(s: LocaliserSettings) -> None:
         raise ValueError(f"seed must be an integer in [0, {MAX_SEED}], got {s.seed!r}")
     if s.lr <= 0:
         raise ValueError(f"lr must be positive, got {s.lr!r}")
+    if not isinstance(s.refine, bool):
+        raise ValueError(f"refine must be a bool, got {s.refine!r}")
+    check_non_negative("refine_margin", s.refine_margin)
+
+
+def _fit_head(head, features, target, score, settings: LocaliserSettings, desc, progress):
+    """Train ``head`` on cached backbone ``features`` (N, 320, s, s) and ``target`` (N, 4)
+    fractions (AdamW, cosine schedule, :func:`box_loss`); ``score(head)`` gives the mean
+    synthetic-val IoU after each epoch. Leaves ``head`` at its best epoch, in eval mode."""
+    device = next(head.parameters()).device
+    optimiser = torch.optim.AdamW(
+        head.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+    )
+    steps_per_epoch = math.ceil(len(features) / settings.batch_size)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
+        optimiser, T_max=settings.epochs * steps_per_epoch
+    )
+    generator = torch.Generator().manual_seed(settings.seed)
+    fit, best_state = HeadFit(), None
+    bar = tqdm(range(settings.epochs), desc=desc, unit="epoch", disable=_quiet(progress))
+    for epoch in bar:
+        head.train(True)
+        order = torch.randperm(len(features), generator=generator)
+        total = 0.0
+        for step in range(steps_per_epoch):
+            index = order[step * settings.batch_size : (step + 1) * settings.batch_size]
+            pred = head(features[index].to(device))
+            loss = box_loss(pred, target[index].to(device), settings)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            total += float(loss.detach()) * len(index)
+        head.train(False)
+        iou = float(score(head))
+        fit.losses.append(total / len(features))
+        fit.val_ious.append(iou)
+        if iou > fit.val_iou:
+            fit.val_iou, fit.best_epoch = iou, epoch + 1
+            best_state = copy.deepcopy(head.state_dict())
+        bar.set_postfix(loss=f"{fit.losses[-1]:.4f}", val_iou=f"{iou:.3f}")
+    head.load_state_dict(best_state)
+    head.train(False)
+    return fit
+
+
+def _predict(head, features: torch.Tensor) -> np.ndarray:
+    """(N, 4) float64 fractions ``head`` gives for cached ``features``."""
+    with torch.no_grad():
+        return head(features.to(next(head.parameters()).device)).double().cpu().numpy()
 
 
 def train_localiser(
@@ -496,6 +650,8 @@ def train_localiser(
         head_channels=settings.head_channels,
         hidden=settings.hidden,
         dropout=settings.dropout,
+        refine=settings.refine,
+        refine_margin=settings.refine_margin,
     ).to(device)
     if scenes is None:
         train_scenes = render_scenes(
@@ -521,48 +677,52 @@ def train_localiser(
     target = torch.tensor(np.stack(targets), dtype=torch.float32)
     val_views = [resize_frame(image, size) for image, _ in val_scenes]
     val_features = _features(model, val_views, settings.feature_batch, "features (val)", progress)
-    val_boxes = np.stack(
-        [view_target(b, (0.0, 0.0, im.shape[1], im.shape[0])) for im, b in val_scenes]
-    )
+    val_truth = np.stack([box for _, box in val_scenes])
+    val_scale = np.array([[im.shape[1] - 1, im.shape[0] - 1] * 2 for im, _ in val_scenes])
+    val_boxes = val_truth / val_scale  # the full frames' target fractions
 
-    head = model.head
-    optimiser = torch.optim.AdamW(
-        head.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+    result = TrainResult(model, HeadFit())
+    result.first = _fit_head(
+        model.head,
+        features,
+        target,
+        lambda head: box_iou(_predict(head, val_features), val_boxes).mean(),
+        settings,
+        "localiser head",
+        progress,
     )
-    steps_per_epoch = math.ceil(len(features) / settings.batch_size)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
-        optimiser, T_max=settings.epochs * steps_per_epoch
-    )
-    generator = torch.Generator().manual_seed(settings.seed)
-    result = TrainResult(model, -1.0, 0)
-    best_state = None
-    bar = tqdm(
-        range(settings.epochs), desc="localiser head", unit="epoch", disable=_quiet(progress)
-    )
-    for epoch in bar:
-        head.train(True)
-        order = torch.randperm(len(features), generator=generator)
-        total = 0.0
-        for step in range(steps_per_epoch):
-            index = order[step * settings.batch_size : (step + 1) * settings.batch_size]
-            pred = head(features[index].to(device))
-            loss = box_loss(pred, target[index].to(device), settings)
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-            schedule.step()
-            total += float(loss.detach()) * len(index)
-        head.train(False)
-        with torch.no_grad():
-            pred = head(val_features.to(device)).double().cpu().numpy()
-        iou = float(box_iou(pred, val_boxes).mean())
-        result.losses.append(total / len(features))
-        result.val_ious.append(iou)
-        if iou > result.val_iou:
-            result.val_iou, result.best_epoch = iou, epoch + 1
-            best_state = copy.deepcopy(head.state_dict())
-        bar.set_postfix(loss=f"{result.losses[-1]:.4f}", val_iou=f"{iou:.3f}")
-    head.load_state_dict(best_state)
+    if settings.refine:
+        result.refined = _fit_refinement(
+            model, train_scenes, val_scenes, _predict(model.head, val_features) * val_scale,
+            settings, progress,
+        )  # fmt: skip
     model.train(False)
     result.seconds = time.perf_counter() - start
     return result
+
+
+def _fit_refinement(model, train_scenes, val_scenes, first_boxes, settings, progress) -> HeadFit:
+    """Train the refinement head on :func:`refine_view` windows of the training scenes;
+    its epochs are scored by the IoU of the two-pass boxes on the validation scenes, whose
+    windows grow the first head's boxes ``first_boxes`` (frame px) by ``refine_margin``."""
+    size = model.input_size
+    views, targets = [], []
+    for i, (image, bbox) in enumerate(train_scenes):
+        rng = np.random.default_rng([settings.seed, i, 1])  # not the first head's stream
+        for _ in range(settings.refine_views):
+            view, target = refine_view(rng, image, bbox, size)
+            views.append(view)
+            targets.append(target)
+    features = _features(model, views, settings.feature_batch, "features (refine)", progress)
+    target = torch.tensor(np.stack(targets), dtype=torch.float32)
+    windows = [refine_window(box, settings.refine_margin) for box in first_boxes]
+    val_views = [crop_view(im, w, size) for (im, _), w in zip(val_scenes, windows, strict=True)]
+    val_features = _features(model, val_views, settings.feature_batch, "features (val)", progress)
+    truth = np.stack([box for _, box in val_scenes])
+
+    def score(head) -> float:
+        fractions = _predict(head, val_features)
+        found = np.stack([window_to_frame(f, w) for f, w in zip(fractions, windows, strict=True)])
+        return box_iou(found, truth).mean()
+
+    return _fit_head(model.refine_head, features, target, score, settings, "refine head", progress)
