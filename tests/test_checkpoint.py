@@ -201,3 +201,73 @@ def test_rng_capture_and_restore_survive_a_weights_only_round_trip(tmp_path):
     ckpt.restore_rng(torch.load(path, weights_only=True)["rng"])
     again = (random.random(), np.random.rand(), torch.rand(1).item())  # noqa: NPY002
     assert first == again
+
+
+SCHEMA_CASES = [
+    ({"model": [1.0]}, "model must be a dict of parameter names to tensors, got list"),
+    ({"model": {"w": 1.0}}, "model must be a dict of parameter names to tensors, got dict"),
+    ({"model_hparams": {"width": [1]}}, "model_hparams must be a dict of FashionNet keyword "
+     "arguments, got dict"),  # fmt: skip
+    ({"model_hparams": 0.5}, "model_hparams must be a dict of FashionNet keyword arguments, "
+     "got 0.5"),  # fmt: skip
+    ({"config": "x" * 100}, "config must be a dict of config sections, got '" + "x" * 79),
+    ({"stage": 3}, "stage must be one of (1, 2), got 3"),
+    ({"stage": True}, "stage must be one of (1, 2), got True"),
+    ({"epoch": -1}, "epoch must be an integer >= 0, got -1"),
+    ({"epoch": 2.0}, "epoch must be an integer >= 0, got 2.0"),
+    ({"optimizer": []}, "optimizer must be a dict, got list"),
+    ({"rng": {}}, "rng must be a list, got dict"),
+    ({"history": (1,)}, "history must be a list, got tuple"),
+    ({"history": [1]}, "history must be a list of flat dicts (one per epoch), got list"),
+    ({"history": [{"loss": [0.5]}]}, "history must be a list of flat dicts (one per epoch), "
+     "got list"),  # fmt: skip
+    ({"world_size": 0}, "world_size must be an integer >= 1, got 0"),
+    ({"world_size": "2"}, "world_size must be an integer >= 1, got '2'"),
+    ({"notes": {1, 2}}, "'notes' holds a set"),
+]
+
+
+@pytest.mark.parametrize(("change", "message"), SCHEMA_CASES)
+def test_every_schema_check_names_the_file_the_key_and_the_value(tmp_path, change, message):
+    path = ckpt.save({**_state(nn.Linear(3, 2)), **change}, tmp_path / "bad.pt")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.load(path)
+    assert str(error.value) == f"{path}: {message}"
+
+
+def test_a_valid_resume_state_with_every_optional_key_loads(tmp_path):
+    extra = {key: kind() for key, kind in ckpt.RESUME_KEYS.items()} | {"world_size": 2}
+    state = ckpt.load(ckpt.save({**_state(nn.Linear(3, 2)), **extra}, tmp_path / "last.pt"))
+    ckpt.check_resumable(state, "last.pt")
+    assert state["world_size"] == 2 and state["stage"] == 1
+
+
+def test_save_refuses_a_non_dict_and_check_resumable_lists_the_missing_keys():
+    with pytest.raises(TypeError, match=r"^state must be a dict, got list$"):
+        ckpt.save([1], "never.pt")
+    state = {"optimizer": {}, "rng": [], "history": []}
+    with pytest.raises(ckpt.CheckpointError) as error:
+        ckpt.check_resumable(state, "best.pt")
+    assert str(error.value) == (
+        "best.pt: not a resumable checkpoint (it lacks ['scheduler', 'scaler', 'early_stopping'])"
+    )
+
+
+def test_restoring_names_the_file_and_the_part_and_keeps_checkpoint_errors():
+    with pytest.raises(ckpt.CheckpointError) as error:
+        with ckpt.restoring("last.pt", "the optimizer"):
+            raise KeyError("state")
+    assert str(error.value) == "last.pt: cannot restore the optimizer: KeyError('state')"
+    assert isinstance(error.value.__cause__, KeyError)
+    with pytest.raises(ckpt.CheckpointError) as error:
+        with ckpt.restoring("last.pt", "x"):
+            raise ValueError("v" * 1000)
+    assert len(str(error.value)) == 500
+    original = ckpt.CheckpointError("other.pt: as it was")
+    with pytest.raises(ckpt.CheckpointError) as error:
+        with ckpt.restoring("last.pt", "the scheduler"):
+            raise original
+    assert error.value is original
+    with pytest.raises(ZeroDivisionError):  # not a malformed-checkpoint error: passes through
+        with ckpt.restoring("last.pt", "x"):
+            raise ZeroDivisionError
