@@ -206,10 +206,14 @@ def test_rng_capture_and_restore_survive_a_weights_only_round_trip(tmp_path):
 SCHEMA_CASES = [
     ({"model": [1.0]}, "model must be a dict of parameter names to tensors, got list"),
     ({"model": {"w": 1.0}}, "model must be a dict of parameter names to tensors, got dict"),
-    ({"model_hparams": {"width": [1]}}, "model_hparams must be a dict of FashionNet keyword "
-     "arguments, got dict"),  # fmt: skip
-    ({"model_hparams": 0.5}, "model_hparams must be a dict of FashionNet keyword arguments, "
-     "got 0.5"),  # fmt: skip
+    (
+        {"model_hparams": {"width": [1]}},
+        "model_hparams must be a dict of FashionNet keyword arguments, got dict",
+    ),  # fmt: skip
+    (
+        {"model_hparams": 0.5},
+        "model_hparams must be a dict of FashionNet keyword arguments, got 0.5",
+    ),  # fmt: skip
     ({"config": "x" * 100}, "config must be a dict of config sections, got '" + "x" * 79),
     ({"stage": 3}, "stage must be one of (1, 2), got 3"),
     ({"stage": True}, "stage must be one of (1, 2), got True"),
@@ -219,8 +223,10 @@ SCHEMA_CASES = [
     ({"rng": {}}, "rng must be a list, got dict"),
     ({"history": (1,)}, "history must be a list, got tuple"),
     ({"history": [1]}, "history must be a list of flat dicts (one per epoch), got list"),
-    ({"history": [{"loss": [0.5]}]}, "history must be a list of flat dicts (one per epoch), "
-     "got list"),  # fmt: skip
+    (
+        {"history": [{"loss": [0.5]}]},
+        "history must be a list of flat dicts (one per epoch), got list",
+    ),  # fmt: skip
     ({"world_size": 0}, "world_size must be an integer >= 1, got 0"),
     ({"world_size": "2"}, "world_size must be an integer >= 1, got '2'"),
     ({"notes": {1, 2}}, "'notes' holds a set"),

@@ -128,3 +128,84 @@ def test_map_size_is_checked_by_name_from_one_pixel(name):
 def test_argmax_rejects_wrong_rank():
     with pytest.raises(ValueError, match="heatmaps"):
         heatmap_argmax(torch.zeros(4, 4))
+
+
+_POINTS, _VISIBLE = torch.zeros(1, 2, 2), torch.ones(1, 2, dtype=torch.bool)
+MESSAGE_CASES = [
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 3)), np.ones(2), 4, 4, 1.0),
+        ValueError,
+        "landmarks must have shape (K, 2), got (2, 3)",
+    ),
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 2)), np.ones(3), 4, 4, 1.0),
+        ValueError,
+        "visible must have shape (2,), got (3,)",
+    ),
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 2)), np.ones(2), 4, 4, -1),
+        ValueError,
+        "sigma must be finite and > 0, got -1",
+    ),
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 2)), np.ones(2), 4, True, 1.0),
+        ValueError,
+        "width must be an int >= 1, got True",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(np.zeros((1, 2, 2)), _VISIBLE, 4, 4, 1.0),
+        TypeError,
+        "landmarks and visible must be torch tensors, got ndarray and Tensor",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, [[True, True]], 4, 4, 1.0),
+        TypeError,
+        "landmarks and visible must be torch tensors, got Tensor and list",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(torch.zeros(2, 2), _VISIBLE, 4, 4, 1.0),
+        ValueError,
+        "landmarks must have shape (B, K, 2), got (2, 2)",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(torch.zeros(1, 2, 3), _VISIBLE, 4, 4, 1.0),
+        ValueError,
+        "landmarks must have shape (B, K, 2), got (1, 2, 3)",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, torch.ones(2, 1), 4, 4, 1.0),
+        ValueError,
+        "visible must have shape (1, 2), got (2, 1)",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, _VISIBLE, 4, 4, float("inf")),
+        ValueError,
+        "sigma must be finite, got inf",
+    ),
+    (
+        lambda: heatmap_argmax(np.zeros((1, 1, 2, 2))),
+        TypeError,
+        "heatmaps must be a torch tensor, got ndarray",
+    ),
+    (
+        lambda: heatmap_argmax(torch.zeros(1, 2, 3)),
+        ValueError,
+        "heatmaps must have shape (B, K, H, W), got (1, 2, 3)",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    assert str(error.value) == message
+
+
+def test_argmax_takes_the_row_from_the_flat_index_of_a_wide_map():
+    maps = torch.zeros(1, 2, 3, 5)
+    maps[0, 0, 2, 4] = 1.0  # x = 4, y = 2: the last pixel of a 3 x 5 map
+    maps[0, 1, 1, 0] = 0.5
+    coords, scores = heatmap_argmax(maps)
+    assert coords.dtype == torch.float32 and coords.tolist() == [[[4.0, 2.0], [0.0, 1.0]]]
+    assert scores.tolist() == [[1.0, 0.5]]

@@ -8,6 +8,7 @@ import torch
 
 from fashionnet.heatmaps import gaussian_heatmaps_torch
 from fashionnet.losses import (
+    DEFAULT_POS_WEIGHT,
     IGNORE_CATEGORY,
     TERMS,
     FashionNetLoss,
@@ -163,3 +164,133 @@ def test_term_shape_errors_name_the_argument_and_the_shapes():
 def test_attribute_term_of_mismatched_shapes_names_both():
     with pytest.raises(ValueError, match=r"logits \(2, 3\) and target \(2, 4\) differ"):
         attribute_term(torch.zeros(2, 3), torch.zeros(2, 4))
+
+
+_MAPS, _SHOWN = torch.zeros(1, 2, 3, 3), torch.ones(1, 2)
+MESSAGE_CASES = [
+    (
+        lambda: heatmap_loss([0.0], _MAPS, _SHOWN),
+        TypeError,
+        "pred must be a torch tensor, got list",
+    ),
+    (
+        lambda: heatmap_loss(_MAPS, 0.0, _SHOWN),
+        TypeError,
+        "target must be a torch tensor, got float",
+    ),
+    (
+        lambda: heatmap_loss(_MAPS, _MAPS, torch.ones(2)),
+        ValueError,
+        "visible must have 2 dimensions, got shape (2,)",
+    ),
+    (
+        lambda: heatmap_loss(_MAPS, torch.zeros(1, 2, 3, 4), _SHOWN),
+        ValueError,
+        "pred (1, 2, 3, 3) and target (1, 2, 3, 4) differ",
+    ),
+    (
+        lambda: heatmap_loss(_MAPS, _MAPS, torch.ones(2, 1)),
+        ValueError,
+        "visible must have shape (1, 2), got (2, 1)",
+    ),
+    (
+        lambda: category_loss(torch.zeros(2), torch.zeros(2)),
+        ValueError,
+        "logits must have 2 dimensions, got shape (2,)",
+    ),
+    (
+        lambda: category_loss(torch.zeros(2, 3), torch.zeros(2, 1)),
+        ValueError,
+        "target must have 1 dimensions, got shape (2, 1)",
+    ),
+    (
+        lambda: attribute_pos_weight(torch.zeros(3)),
+        ValueError,
+        "attributes must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: attribute_loss(torch.zeros(2, 3), torch.zeros(3)),
+        ValueError,
+        "target must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: attribute_loss(torch.zeros(3), torch.zeros(2, 3)),
+        ValueError,
+        "logits must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: FashionNetLoss(heatmap_weight=-0.5),
+        ValueError,
+        "heatmap_weight must be finite and >= 0, got -0.5",
+    ),
+    (
+        lambda: FashionNetLoss(category_weight=float("nan")),
+        ValueError,
+        "category_weight must be finite, got nan",
+    ),
+    (
+        lambda: FashionNetLoss(attribute_weight=-1),
+        ValueError,
+        "attribute_weight must be finite and >= 0, got -1",
+    ),
+    (
+        lambda: FashionNetLoss(heatmap_sigma=0),
+        ValueError,
+        "heatmap_sigma must be finite and > 0, got 0",
+    ),
+    (
+        lambda: FashionNetLoss(heatmap_weight="1"),
+        TypeError,
+        "heatmap_weight must be a number, got str '1'",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    assert str(error.value) == message
+
+
+def test_terms_refuses_unknown_names_listing_the_known_ones():
+    outputs = {"heatmaps": torch.zeros(1, 8, 4, 4)}
+    with pytest.raises(ValueError) as error:
+        FashionNetLoss().terms(outputs, {}, ("heatmap", "landmarks"))
+    assert str(error.value) == (
+        "names must be a subset of ('heatmap', 'category', 'attributes'), "
+        "got ['heatmap', 'landmarks']"
+    )
+
+
+def test_default_weights_are_one_and_each_weight_scales_its_own_term():
+    torch.manual_seed(0)
+    outputs = {
+        "heatmaps": torch.rand(2, 8, 4, 4),
+        "category": torch.randn(2, 5),
+        "attributes": torch.randn(2, 3),
+    }
+    batch = {
+        "heatmaps": torch.rand(2, 8, 4, 4),
+        "visible": torch.ones(2, 8),
+        "category": torch.tensor([1, 4]),
+        "attributes": torch.tensor([[1.0, 0, 0], [0, 1, 0]]),
+    }
+    parts = FashionNetLoss()(outputs, batch)
+    assert parts["total"] == pytest.approx(
+        float(parts["heatmap"] + parts["category"] + parts["attributes"]), rel=1e-6
+    )
+    weighted = FashionNetLoss(heatmap_weight=2.0, category_weight=3.0, attribute_weight=0.5)(
+        outputs, batch
+    )
+    expected = 2 * parts["heatmap"] + 3 * parts["category"] + 0.5 * parts["attributes"]
+    assert float(weighted["total"]) == pytest.approx(float(expected), rel=1e-6)
+    criterion = FashionNetLoss(attribute_pos_weight=3.0)
+    assert criterion.attribute_pos_weight.dtype == torch.float32
+    assert float(criterion(outputs, batch)["attributes"]) == pytest.approx(
+        float(attribute_loss(outputs["attributes"], batch["attributes"], 3.0)), rel=1e-6
+    )
+    assert float(parts["attributes"]) == pytest.approx(
+        float(attribute_loss(outputs["attributes"], batch["attributes"], DEFAULT_POS_WEIGHT)),
+        rel=1e-6,
+    )
