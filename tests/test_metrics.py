@@ -301,3 +301,172 @@ def test_markdown_report_has_the_default_label_and_github_table_rules():
     assert "\n|---|---|---|---|---|---|---|---|---|---|\n| Model | 0.0000 |" in text
     tables = (metrics.landmark_table, metrics.category_table, metrics.summary_table)
     assert [table(acc.compute())[1][0] for table in tables] == ["Model"] * 3
+
+
+_P, _V = torch.zeros(1, 8, 2), torch.ones(1, 8, dtype=torch.bool)
+_SETS = torch.ones(1, 3, dtype=torch.bool)
+MESSAGE_CASES = [
+    (
+        lambda: metrics.landmark_errors([[0.0]], _P, _V, 8, 8),
+        TypeError,
+        "pred must be a torch tensor or numpy array, got list",
+    ),
+    (
+        lambda: metrics.landmark_errors(torch.zeros(8, 2), _P, _V, 8, 8),
+        ValueError,
+        "pred must have 3 dimensions, got shape (8, 2)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, torch.zeros(8, 2), _V, 8, 8),
+        ValueError,
+        "target must have 3 dimensions, got shape (8, 2)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, _P, torch.ones(8), 8, 8),
+        ValueError,
+        "visible must have 2 dimensions, got shape (8,)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, torch.zeros(1, 7, 2), _V, 8, 8),
+        ValueError,
+        "pred and target must have the same (N, K, 2) shape, got (1, 8, 2) and (1, 7, 2)",
+    ),
+    (
+        lambda: metrics.landmark_errors(torch.zeros(1, 8, 3), torch.zeros(1, 8, 3), _V, 8, 8),
+        ValueError,
+        "pred and target must have the same (N, K, 2) shape, got (1, 8, 3) and (1, 8, 3)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, _P, torch.ones(1, 7), 8, 8),
+        ValueError,
+        "visible must have shape (1, 8), got torch.Size([1, 7])",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, _P, _V, 8, -2),
+        ValueError,
+        "width and height must be > 0, got 8, -2",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(3), _SETS),
+        ValueError,
+        "logits must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), torch.ones(3)),
+        ValueError,
+        "category_set must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), torch.ones(1, 4)),
+        ValueError,
+        "category_set must have shape (1, 3), got (1, 4)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), _SETS, allowed=torch.ones(1, 3)),
+        ValueError,
+        "allowed must have 1 dimensions, got shape (1, 3)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), _SETS, allowed=torch.ones(4)),
+        ValueError,
+        "allowed must be a non-empty (3,) mask",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), _SETS, allowed=torch.zeros(3)),
+        ValueError,
+        "allowed must be a non-empty (3,) mask",
+    ),
+    (
+        lambda: metrics.attribute_hits(torch.zeros(3), torch.zeros(1, 3)),
+        ValueError,
+        "logits must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.attribute_hits(torch.zeros(1, 3), torch.zeros(3)),
+        ValueError,
+        "attributes must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.attribute_hits(torch.zeros(1, 3), torch.zeros(1, 2)),
+        ValueError,
+        "attributes must have shape (1, 3), got (1, 2)",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=8, height=8, allowed="all"),
+        ValueError,
+        "allowed must be None, a mask or 'dataset', got 'all'",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=8, height=8, allowed=torch.ones(2, 2)),
+        ValueError,
+        "allowed must have 1 dimensions, got shape (2, 2)",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=0, height=8),
+        ValueError,
+        "width must be an int >= 1, got 0",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=8, height=2.0),
+        ValueError,
+        "height must be an int >= 1, got 2.0",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    assert str(error.value) == message
+
+
+@pytest.mark.parametrize(
+    ("key", "bad", "message"),
+    [
+        (
+            "category_logits",
+            torch.zeros(2),
+            "category_logits must have 2 dimensions, got shape (2,)",
+        ),
+        (
+            "category_set",
+            torch.ones(2, dtype=torch.bool),
+            "category_set must have 2 dimensions, got shape (2,)",
+        ),
+        (
+            "category",
+            torch.zeros(2, 1, dtype=torch.long),
+            "category must have 1 dimensions, got shape (2, 1)",
+        ),
+        ("attributes", torch.zeros(2), "attributes must have 2 dimensions, got shape (2,)"),
+    ],
+)
+def test_update_names_the_batch_key_or_prediction_of_a_wrong_rank(key, bad, message):
+    batch = _batch(np.zeros((2, 8, 2)), np.ones((2, 8), bool), [0, 1])
+    batch["attributes"] = torch.zeros(2, 4)
+    logits = torch.zeros(2, NUM_CATEGORIES)
+    if key == "category_logits":
+        logits = bad
+    else:
+        batch[key] = bad
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    with pytest.raises(ValueError) as error:
+        acc.update(torch.zeros(2, 8, 2), logits, torch.zeros(2, 4), batch)
+    assert str(error.value) == message
+
+
+def test_numpy_inputs_score_as_the_same_tensors():
+    rng = np.random.default_rng(3)
+    pred, target = rng.uniform(0, 32, (4, 8, 2)), rng.uniform(0, 32, (4, 8, 2))
+    visible = rng.random((4, 8)) < 0.7
+    from_numpy = metrics.landmark_errors(pred, target, visible, 32, 24)
+    from_torch = metrics.landmark_errors(
+        torch.from_numpy(pred), torch.from_numpy(target), torch.from_numpy(visible), 32, 24
+    )
+    torch.testing.assert_close(from_numpy, from_torch, equal_nan=True)
+    logits, sets = rng.normal(size=(4, 6)), rng.random((4, 6)) < 0.3
+    assert torch.equal(
+        metrics.topk_hits(logits, sets),
+        metrics.topk_hits(torch.from_numpy(logits), torch.from_numpy(sets)),
+    )
