@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import elasticwarp
+from fashionnet import vocab
 from fashionnet.data import open_dataset
 from fashionnet.inputs import warp_parameters
 from fashionnet.transforms import (
@@ -29,6 +30,7 @@ from fashionnet.transforms import (
     RandomRotation,
     Resize,
     ToTensor,
+    Transform,
     current_bbox,
     preset,
 )
@@ -556,3 +558,141 @@ def test_preset_stages(name, geometry):
         *geometry,
         ToTensor,
     ]
+
+
+class _Draws(Transform):
+    p = 0.5
+
+
+MESSAGE_CASES = [
+    (lambda: RandomRotation(degrees=0), ValueError, "degrees must be finite and > 0, got 0"),
+    (lambda: RandomRotation(p=-0.1), ValueError, "p must be a probability in [0, 1], got -0.1"),
+    (lambda: BBoxCrop(margin=-0.5), ValueError, "margin must be finite and >= 0, got -0.5"),
+    (
+        lambda: Resize((32, 24, 3)),
+        ValueError,
+        "size must be an int or (width, height), got (32, 24, 3)",
+    ),
+    (lambda: Resize([32, 0]), ValueError, "size must be an int >= 1, got 0"),
+    (lambda: ElasticWarp(p=2), ValueError, "p must be a probability in [0, 1], got 2"),
+    (lambda: ElasticWarp(n_points=-1), ValueError, "n_points must be an int >= 0, got -1"),
+    (lambda: ElasticWarp(alpha="a"), TypeError, "alpha must be a number, got str 'a'"),
+    (lambda: ElasticWarp(sigma=-3), ValueError, "sigma must be finite and > 0, got -3"),
+    (
+        lambda: ElasticWarp(method="Exact"),
+        ValueError,
+        "method must be one of ('exact', 'paper'), got 'Exact'",
+    ),
+    (lambda: HeatmapTargets(sigma=-1), ValueError, "sigma must be finite and > 0, got -1"),
+    (lambda: Normalize(std=(1.0, 0.0, 1.0)), ValueError, "std must be finite and > 0, got 0.0"),
+    (
+        lambda: Normalize(mean=(0.5, 0.5), std=(1.0, 1.0, 1.0)),
+        ValueError,
+        "mean and std must have equal lengths, got (0.5, 0.5), (1.0, 1.0, 1.0)",
+    ),
+    (lambda: Compose([Resize(8), "crop"]), TypeError, "transforms must be callables, got 'crop'"),
+    (
+        lambda: Compose([ElasticWarp(method="paper"), ElasticWarp()]),
+        ValueError,
+        "elastic warps of one chain need one method, got ['exact', 'paper']",
+    ),
+    (
+        lambda: preset("R+"),
+        ValueError,
+        "name must be one of ('none', 'R', 'EW', 'R+EW') or 'R&EW', got 'R+'",
+    ),
+    (
+        lambda: ToTensor()({**make_sample(), "image": np.zeros((4, 4), np.uint8)}),
+        TypeError,
+        "image must be H x W x C uint8, got uint8 (4, 4)",
+    ),
+    (
+        lambda: ToTensor()({**make_sample(), "image": np.zeros((4, 4, 3), np.float32)}),
+        TypeError,
+        "image must be H x W x C uint8, got float32 (4, 4, 3)",
+    ),
+    (
+        lambda: Normalize()(make_sample()),
+        TypeError,
+        "Normalize needs a tensor image (run ToTensor), got <class 'numpy.ndarray'>",
+    ),
+    (lambda: Resize(8)([make_sample()]), TypeError, "sample must be a dict, got list"),
+    (
+        lambda: Resize(8).apply("sample", {"apply": True}),
+        TypeError,
+        "sample must be a dict, got str",
+    ),
+    (
+        lambda: Transform().apply(make_sample(), {"apply": True}),
+        TypeError,
+        "Transform must define _apply(sample, params)",
+    ),
+    (
+        lambda: _Draws()(make_sample()),
+        TypeError,
+        "_Draws draws random parameters: pass rng, a seeded numpy.random.Generator "
+        "(fashionnet.loader.AugmentedDataset gives each sample its own); fashionnet never draws "
+        "from numpy's global RNG",
+    ),
+    (
+        lambda: Resize(8)(make_sample(), 7),
+        TypeError,
+        "rng must be a numpy.random.Generator, got int",
+    ),
+    (
+        lambda: Compose([Resize(8), ToTensor()]).apply(make_sample(), {"stages": [None]}),
+        ValueError,
+        "params has 1 stages, the Compose 2",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    assert str(error.value) == message
+
+
+def test_defaults_are_the_papers_settings():
+    rotation, elastic = RandomRotation(), ElasticWarp()
+    assert (rotation.degrees, rotation.p) == (vocab.PAPER_ROTATION_DEGREES, vocab.PAPER_ROTATION_P)
+    assert (elastic.p, elastic.n_points, elastic.alpha, elastic.sigma, elastic.method) == (
+        vocab.PAPER_EW_P, vocab.PAPER_EW_POINTS, vocab.PAPER_EW_ALPHA, vocab.PAPER_EW_SIGMA,
+        "exact",
+    )  # fmt: skip
+    assert BBoxCrop().margin == 0.0 and Resize().size == (vocab.PAPER_INPUT_SIZE,) * 2
+    assert HeatmapTargets().sigma == vocab.DEFAULT_HEATMAP_SIGMA
+    assert (Normalize().mean, Normalize().std) == (vocab.IMAGENET_MEAN, vocab.IMAGENET_STD)
+    stages = preset("R+EW").transforms
+    assert [vars(t) for t in stages[:4]] == [vars(rotation), vars(BBoxCrop()), vars(Resize()),
+                                             vars(elastic)]  # fmt: skip
+    assert stages[4].sigma == vocab.DEFAULT_HEATMAP_SIGMA
+
+
+def test_preset_hands_every_setting_to_its_stage():
+    rotation, crop, resize, elastic, heatmaps, _, _ = preset(
+        "R+EW", 48, margin=0.2, degrees=12.0, rotation_p=0.3, elastic_p=0.4, n_points=5,
+        alpha=7.0, sigma=9.0, method="paper", heatmap_sigma=2.5,
+    ).transforms  # fmt: skip
+    assert (rotation.degrees, rotation.p, crop.margin, resize.size) == (12.0, 0.3, 0.2, (48, 48))
+    assert (elastic.p, elastic.n_points, elastic.alpha, elastic.sigma, elastic.method) == (
+        0.4, 5, 7.0, 9.0, "paper",
+    )  # fmt: skip
+    assert heatmaps.sigma == 2.5
+
+
+def test_a_plain_transform_that_does_not_apply_returns_a_copy():
+    sample = make_sample()
+    out = HeatmapTargets().apply(sample, {"apply": False})
+    assert out is not sample and out.keys() == sample.keys() and "heatmaps" not in out
+    assert len(Compose([Resize(8), ToTensor()])) == 2
+    rng = np.random.default_rng(0)
+    unrotated = Compose([RandomRotation(p=0.0)])(sample, rng)
+    assert unrotated is not sample and all(unrotated[k] is sample[k] for k in sample)
+
+
+def test_to_tensor_leaves_values_that_are_not_arrays_as_they_are():
+    heatmaps = torch.zeros(8, 4, 4, dtype=torch.float64)
+    out = ToTensor()({**make_sample(), "heatmaps": heatmaps, "bbox": [1.0, 2.0, 3.0, 4.0]})
+    assert out["heatmaps"] is heatmaps and out["bbox"] == [1.0, 2.0, 3.0, 4.0]
