@@ -195,3 +195,76 @@ def test_defaults_and_argument_messages(base):
         AugmentedDataset(base, 3)
     with pytest.raises(ValueError, match="^epoch must be an int >= 0, got -1$"):
         AugmentedDataset(base, None).set_epoch(-1)
+
+
+@pytest.mark.parametrize(
+    ("call", "kind", "message"),
+    [
+        (lambda b: make_loader(b, batch_size=2, shuffle=False, seed=0, num_workers=-1),
+         ValueError, "num_workers must be an int >= 0, got -1"),
+        (lambda b: make_loader(b, batch_size=2, shuffle=False, seed=1.5), ValueError,
+         "seed must be an int >= 0, got 1.5"),
+        (lambda b: make_loader(b, batch_size=True, shuffle=False, seed=0), ValueError,
+         "batch_size must be an int >= 1, got True"),
+        (lambda b: AugmentedDataset(b, None, seed=-3), ValueError,
+         "seed must be an int >= 0, got -3"),
+        (lambda b: AugmentedDataset(b, "R+EW"), TypeError,
+         "transform must be callable, got 'R+EW'"),
+    ],
+)  # fmt: skip
+def test_every_refusal_names_the_argument_and_what_it_got(base, call, kind, message):
+    with pytest.raises(kind) as error:
+        call(base)
+    assert str(error.value) == message
+
+
+def test_without_a_transform_or_with_a_plain_callable_samples_pass_as_given(base):
+    plain = AugmentedDataset(base, None)
+    assert len(plain) == N and plain[3]["path"] == base[3]["path"]
+    assert plain[(5, 3)]["path"] == base[3]["path"]
+    tagged = AugmentedDataset(base, lambda sample: {**sample, "tag": sample["path"]})
+    assert tagged[(2, 4)]["tag"] == base[4]["path"]
+    loader = make_loader(base, batch_size=4, shuffle=False, seed=0)
+    assert len(loader.dataset) == N and len(loader) == N // 4
+    assert [p for b in loader for p in b["path"]] == [base[i]["path"] for i in range(N)]
+
+
+def test_default_seed_is_zero_and_the_rng_follows_seed_epoch_and_index(base):
+    dataset = AugmentedDataset(base, None)
+    assert dataset.seed == 0 and dataset.epoch == 0
+    expected = np.random.default_rng([0, 0, 7]).random()
+    assert dataset.rng(7).random() == expected
+    dataset.set_epoch(3)
+    assert dataset.rng(7).random() == np.random.default_rng([0, 3, 7]).random()
+    assert dataset.rng(7, epoch=0).random() == expected
+
+
+def test_worker_options_and_loader_settings_reach_the_dataloader(base):
+    workers = make_loader(base, batch_size=2, shuffle=False, seed=4, num_workers=1,
+                          drop_last=True, pin_memory=True)  # fmt: skip
+    assert workers.persistent_workers is True and workers.drop_last and workers.pin_memory
+    assert workers.worker_init_fn.func is seed_worker
+    assert workers.worker_init_fn.keywords == {"base_seed": 4}
+    assert workers.multiprocessing_context.get_start_method() == "fork"
+    transient = make_loader(base, batch_size=2, shuffle=False, seed=0, num_workers=1,
+                            persistent_workers=False)  # fmt: skip
+    assert transient.persistent_workers is False
+    serial = make_loader(base, batch_size=3, shuffle=False, seed=0)
+    assert serial.worker_init_fn is None and not serial.persistent_workers
+    assert not serial.drop_last and not serial.pin_memory and len(serial) == -(-N // 3)
+
+
+def test_epoch_sampler_order_and_its_distributed_drop_last(base):
+    plain = EpochSampler(base, shuffle=False, seed=0)
+    assert list(plain) == [(0, i) for i in range(N)] and len(plain) == N
+    shuffled = EpochSampler(base, shuffle=True, seed=2)
+    first = shuffled.indices()
+    assert sorted(first) == list(range(N)) and first != list(range(N))
+    assert EpochSampler(base, shuffle=True, seed=2).indices() == first
+    shuffled.set_epoch(1)
+    assert shuffled.indices() != first and sorted(shuffled.indices()) == list(range(N))
+    assert EpochSampler(base, shuffle=True, seed=3).indices() != first
+    kept = EpochSampler(base, shuffle=False, seed=0, distributed=True, rank=0, world_size=3)
+    dropped = EpochSampler(base, shuffle=False, seed=0, distributed=True, rank=0, world_size=3,
+                           drop_last=True)  # fmt: skip
+    assert (len(kept), len(dropped)) == (6, 5)  # 16 samples over 3 ranks: padded or cut
