@@ -385,3 +385,285 @@ def test_messages_name_the_argument_and_shorten_long_values():
         warp.rotate(10.0, center=list(range(100)))
     described = str(error.value).split("got ", 1)[1]
     assert len(described) == 80 and described.endswith("...")
+
+
+# ------------------------------------------------------ every refusal, by its exact message
+
+_SIDE = "in [1, 2147483648]"
+_SEED = "in [0, 18446744073709551615]"
+_FIELD = ew.ElasticField.sample(6, 4, n_points=2, alpha=3.0, sigma=2.0, seed=7)
+_WARP = ew.Warp(6, 4)
+_IMG = np.zeros((6, 4, 3), np.uint8)
+_PTS = np.zeros((2, 2))
+
+
+def _tampered_warp(stages, input_shape=(6, 4)):
+    """What unpickling a Warp with the given pickled state calls."""
+    rebuild, _ = _WARP.__reduce__()
+    return rebuild(input_shape, stages)
+
+
+def _tampered_field_seed(seed):
+    rebuild, args = _FIELD.__reduce__()
+    return rebuild(*args[:-1], seed)
+
+
+MESSAGE_CASES = [
+    # module functions
+    (lambda: ew.set_num_threads(1025), ValueError, "n must be in [1, 1024], got 1025"),
+    (lambda: ew.peak_displacement(-1, 1), ValueError, "alpha must be >= 0, got -1"),
+    (lambda: ew.peak_displacement(1, 0), ValueError, "sigma must be > 0, got 0"),
+    (lambda: ew.peak_displacement(1e200, 1e-200), ValueError,
+     "alpha/sigma: alpha=1e+200, sigma=1e-200 give a peak displacement beyond float64"),
+    # ElasticField
+    (lambda: ew.ElasticField(None, alpha=1.0, sigma=1.0, seed=0), TypeError,
+     "ElasticField is built with ElasticField.sample / from_impulses / from_arrays"),
+    (lambda: ew.ElasticField.sample(0, 4, seed=0), ValueError, f"height must be {_SIDE}, got 0"),
+    (lambda: ew.ElasticField.sample(4, 0, seed=0), ValueError, f"width must be {_SIDE}, got 0"),
+    (lambda: ew.ElasticField.sample(4, 4, n_points=2**20 + 1, seed=0), ValueError,
+     "n_points must be in [0, 1048576], got 1048577"),
+    (lambda: ew.ElasticField.sample(4, 4, n_points=True, seed=0), TypeError,
+     "n_points must be an int, got True"),
+    (lambda: ew.ElasticField.sample(4, 4, alpha=-2.5, seed=0), ValueError,
+     "alpha must be >= 0, got -2.5"),
+    (lambda: ew.ElasticField.sample(4, 4, sigma=-1, seed=0), ValueError,
+     "sigma must be > 0, got -1"),
+    (lambda: ew.ElasticField.sample(4, 4, seed=2**64), ValueError,
+     f"seed must be {_SEED}, got 18446744073709551616"),
+    (lambda: ew.ElasticField.sample(4, 4, seed=1.5), TypeError, "seed must be an int, got 1.5"),
+    (lambda: ew.ElasticField.from_impulses(0, 4, _PTS, _PTS, alpha=1, sigma=1), ValueError,
+     f"height must be {_SIDE}, got 0"),
+    (lambda: ew.ElasticField.from_impulses(4, -1, _PTS, _PTS, alpha=1, sigma=1), ValueError,
+     f"width must be {_SIDE}, got -1"),
+    (lambda: ew.ElasticField.from_impulses(4, 4, np.zeros((2, 3)), _PTS, alpha=1, sigma=1),
+     ValueError, "points must have shape (K, 2), got (2, 3)"),
+    (lambda: ew.ElasticField.from_impulses(4, 4, _PTS, [[0, 0], [0, np.inf]], alpha=1, sigma=1),
+     ValueError, "values must be finite"),
+    (lambda: ew.ElasticField.from_impulses(4, 4, _PTS, np.zeros((3, 2)), alpha=1, sigma=1),
+     ValueError, "values must have one row per point (2), got 3"),
+    (lambda: ew.ElasticField.from_impulses(4, 4, np.zeros((2**20 + 1, 2)),
+                                           np.zeros((2**20 + 1, 2)), alpha=1, sigma=1),
+     ValueError, "points: at most 1048576 impulses, got 1048577"),
+    (lambda: ew.ElasticField.from_impulses(2048, 2048, np.zeros((1025, 2)), np.zeros((1025, 2)),
+                                           alpha=1, sigma=1),
+     ValueError, "points: 1025 impulses on 2048 x 2048 pixels are 4299161600 impulse-pixel "
+     "terms, over the limit MAX_IMPULSE_WORK = 4294967296"),
+    (lambda: ew.ElasticField.from_arrays(np.zeros((2, 3)), np.zeros((3, 2))), ValueError,
+     "dy must have the shape of dx (2, 3), got (3, 2)"),
+    (lambda: ew.ElasticField.from_arrays(np.zeros(3), np.zeros((3, 2))), ValueError,
+     "dx must be a non-empty 2-D (H, W) array, got shape (3,)"),
+    (lambda: ew.ElasticField.from_arrays(np.zeros((2, 2)), np.zeros((2, 2), complex)), TypeError,
+     "dy must hold real numbers, got dtype complex128"),
+    (lambda: ew.ElasticField.from_arrays(np.zeros((2, 2)), np.full((2, 2), 1e39)), ValueError,
+     "dy must be finite (in float32)"),
+    (lambda: _FIELD.warp_image(np.zeros((6, 5), np.uint8)), ValueError,
+     "image shape (6, 5) does not match the field's (H, W) = (6, 4)"),
+    (lambda: _FIELD.warp_image(_IMG, border=None), TypeError,
+     "border must be a str, one of 'constant', 'replicate', 'reflect', got None"),
+    (lambda: _FIELD.warp_image(_IMG, border="wrap"), ValueError,
+     "border must be one of 'constant', 'replicate', 'reflect', got 'wrap'"),
+    (lambda: _FIELD.warp_landmarks(np.zeros(2)), ValueError,
+     "landmarks must have shape (K, 2), got (2,)"),
+    (lambda: _FIELD.warp_landmarks(_PTS, [True]), ValueError,
+     "visible must have shape (2,) like its points, got (1,)"),
+    (lambda: _FIELD.warp_landmarks(_PTS, [[True], [True, False]]), ValueError,
+     "visible must be a rectangular array: "),
+    (lambda: _FIELD.warp_landmarks(_PTS, np.array([0.0, 1.0])), TypeError,
+     "visible must be bool (or 0/1 integers), got dtype float64"),
+    (lambda: _FIELD.warp_landmarks(_PTS, method="Paper"), ValueError,
+     "method must be one of 'exact', 'paper', got 'Paper'"),
+    (lambda: _FIELD.warp_landmarks(_PTS, n_candidates=0), ValueError,
+     "n_candidates must be in [1, 16777216], got 0"),
+    (lambda: _FIELD.warp_landmarks(_PTS, n_candidates=2.0), TypeError,
+     "n_candidates must be an int, got 2.0"),
+    (lambda: _FIELD.warp_landmarks(_PTS, max_residual=0), ValueError,
+     "max_residual must be > 0, got 0"),
+    (lambda: _tampered_field_seed(-1), ValueError, f"seed must be {_SEED}, got -1"),
+    # warp()
+    (lambda: ew.warp(_IMG, visible=[True]), ValueError, "visible was given without landmarks"),
+    (lambda: ew.warp([[0]]), TypeError, "image must be a numpy.ndarray, got list"),
+    (lambda: ew.warp(np.zeros((4, 4), np.int64)), TypeError,
+     "image dtype must be one of uint8, uint16, float32, float64, got int64"),
+    (lambda: ew.warp(np.zeros(4, np.uint8)), ValueError,
+     "image must be 2-D (H, W) or 3-D (H, W, C), got shape (4,)"),
+    (lambda: ew.warp(np.zeros((0, 4), np.uint8)), ValueError,
+     "image must not be empty, got shape (0, 4)"),
+    (lambda: ew.warp(_IMG, border="clamp"), ValueError,
+     "border must be one of 'constant', 'replicate', 'reflect', got 'clamp'"),
+    (lambda: ew.warp(_IMG, _PTS, method=1), TypeError,
+     "method must be a str, one of 'exact', 'paper', got 1"),
+    # rotate()
+    (lambda: ew.rotate(_IMG, angle_deg=None), TypeError,
+     "angle_deg must be a real number, got None"),
+    (lambda: ew.rotate(_IMG, angle_deg=1.0, center=3), ValueError,
+     "center must be a pair (x, y), got 3"),
+    (lambda: ew.rotate(_IMG, angle_deg=1.0, center=[[1], [1, 2]]), ValueError,
+     "center must be a pair (x, y), got [[1], [1, 2]]"),
+    (lambda: ew.rotate(_IMG, angle_deg=1.0, expand=1), TypeError, "expand must be a bool, got 1"),
+    (lambda: ew.rotate(_IMG, angle_deg=1.0, border="wrap"), ValueError,
+     "border must be one of 'constant', 'replicate', 'reflect', got 'wrap'"),
+    (lambda: ew.rotate(_IMG, np.zeros((2, 3)), angle_deg=1.0), ValueError,
+     "landmarks must have shape (K, 2), got (2, 3)"),
+    (lambda: ew.rotate(_IMG, bbox=np.zeros(3), angle_deg=1.0), ValueError,
+     "bbox must be 4 finite numbers (x1, y1, x2, y2), got array of shape (3,) and dtype float64"),
+    (lambda: ew.rotate(_IMG, bbox=[0, 0, np.nan, 1], angle_deg=1.0), ValueError,
+     "bbox must be 4 finite numbers (x1, y1, x2, y2), got [0, 0, nan, 1]"),
+    # Warp
+    (lambda: ew.Warp(4, 2.0), TypeError, "width must be an int, got 2.0"),
+    (lambda: _WARP.affine(np.eye(3)), ValueError,
+     "matrix must have shape (2, 3) (a forward affine map), got (3, 3)"),
+    (lambda: _WARP.affine([[np.inf, 0, 0], [0, 1, 0]]), ValueError,
+     "matrix must be finite, got [[inf, 0.0, 0.0], [0.0, 1.0, 0.0]]"),
+    (lambda: _WARP.affine(np.eye(2, 3), out_shape=5), TypeError,
+     "out_shape must be a pair (height, width) of ints, got 5"),
+    (lambda: _WARP.affine(np.eye(2, 3), out_shape="ab"), TypeError,
+     "out_shape must be a pair (height, width) of ints, got 'ab'"),
+    (lambda: _WARP.affine(np.eye(2, 3), out_shape=(3, 0)), ValueError,
+     f"out_shape[1] must be {_SIDE}, got 0"),
+    (lambda: _WARP.affine(np.eye(2, 3), out_shape=(0, 3)), ValueError,
+     f"out_shape[0] must be {_SIDE}, got 0"),
+    (lambda: _WARP.rotate(np.nan), ValueError, "angle_deg must be finite, got nan"),
+    (lambda: _WARP.rotate(1.0, center=(1.0, "a")), TypeError,
+     "center must be a real number, got 'a'"),
+    (lambda: _WARP.rotate(1.0, expand=None), TypeError, "expand must be a bool, got None"),
+    (lambda: _WARP.crop(np.nan, 0, 2, 2), ValueError, "x must be finite, got nan"),
+    (lambda: _WARP.crop(0, True, 2, 2), TypeError, "y must be a real number, got True"),
+    (lambda: _WARP.crop(0, 0, 0, 2), ValueError, f"width must be {_SIDE}, got 0"),
+    (lambda: _WARP.crop(0, 0, 2, -2), ValueError, f"height must be {_SIDE}, got -2"),
+    (lambda: _WARP.resize(0, 2), ValueError, f"height must be {_SIDE}, got 0"),
+    (lambda: _WARP.resize(2, 0), ValueError, f"width must be {_SIDE}, got 0"),
+    (lambda: _WARP.elastic("field"), TypeError,
+     "field must be an elasticwarp.ElasticField, got str"),
+    (lambda: _WARP.elastic(_FIELD, seed=3), TypeError,
+     "elastic takes a field or n_points/alpha/sigma/seed, not both"),
+    (lambda: _WARP.elastic(_FIELD, n_points=4), TypeError,
+     "elastic takes a field or n_points/alpha/sigma/seed, not both"),
+    (lambda: _WARP.elastic(ew.ElasticField.sample(4, 6, seed=0)), ValueError,
+     "field shape (4, 6) does not match the current shape (6, 4)"),
+    (lambda: _WARP.apply_image(np.zeros((4, 6), np.uint8)), ValueError,
+     "image shape (4, 6) does not match the Warp's input (H, W) = (6, 4)"),
+    (lambda: _WARP.apply_image(_IMG, border="edge"), ValueError,
+     "border must be one of 'constant', 'replicate', 'reflect', got 'edge'"),
+    (lambda: _WARP.apply_image(_IMG, interpolation="cubic"), ValueError,
+     "interpolation must be one of 'bilinear', 'nearest', got 'cubic'"),
+    (lambda: _WARP.apply_image(_IMG, antialias=1), TypeError, "antialias must be a bool, got 1"),
+    (lambda: _WARP.apply_image(_IMG, fill=[1, 2]), ValueError,
+     "fill must be one number or 3 (one per channel), got [1, 2]"),
+    (lambda: _WARP.apply_points(np.zeros((2, 1))), ValueError,
+     "points must have shape (K, 2), got (2, 1)"),
+    (lambda: _WARP.apply_points(_PTS, [1, 0, 1]), ValueError,
+     "visible must have shape (2,) like its points, got (3,)"),
+    (lambda: _WARP.apply_points(_PTS, method="fast"), ValueError,
+     "method must be one of 'exact', 'paper', got 'fast'"),
+    (lambda: _WARP.apply_points(_PTS, n_candidates=2**24 + 1), ValueError,
+     "n_candidates must be in [1, 16777216], got 16777217"),
+    (lambda: _WARP.apply_points(_PTS, max_residual=-1), ValueError,
+     "max_residual must be > 0, got -1"),
+    (lambda: _WARP.apply_boxes([0, 0, 1, 1]), ValueError,
+     "boxes must have shape (N, 4) as (x1, y1, x2, y2), got (4,)"),
+    (lambda: _WARP.apply_boxes([["a", "b", "c", "d"]]), TypeError,
+     "boxes must hold real numbers, got dtype <U1"),
+    (lambda: _WARP.source_map(np.float16), TypeError,
+     "dtype must be float32 or float64, got float16"),
+    (lambda: _tampered_warp([("resize", 2, 2)]), TypeError,
+     "Warp pickle: stages must be a tuple, got list"),
+    (lambda: _tampered_warp((), input_shape=5), TypeError,
+     "input_shape must be a pair (height, width) of ints, got 5"),
+    (lambda: _tampered_warp((("resize", 2, 2), ("shear", 1))), ValueError,
+     "Warp pickle: stage 1 is not a known stage: ('shear', 1)"),
+    (lambda: _tampered_warp(((),)), ValueError, "Warp pickle: stage 0 is not a known stage: ()"),
+    (lambda: _tampered_warp((["crop", 0, 0, 2, 2],)), ValueError,
+     "Warp pickle: stage 0 is not a known stage: ['crop', 0, 0, 2, 2]"),
+    (lambda: _tampered_warp((("crop", 0, 0, 2),)), ValueError,
+     "Warp pickle: stage 0 (crop) has 3 arguments, expected 4"),
+    (lambda: _tampered_warp((("elastic", ("sampled", 3, 1.0, 2.0)),)), ValueError,
+     "Warp pickle: stage 0 has a malformed field record ('sampled', 3, 1.0, 2.0)"),
+    (lambda: _tampered_warp((("elastic", ("seeded", 3, 1.0, 2.0, 5)),)), ValueError,
+     "Warp pickle: stage 0 has a malformed field record ('seeded', 3, 1.0, 2.0, 5)"),
+    (lambda: _tampered_warp((("resize", 0, 2),)), ValueError, f"height must be {_SIDE}, got 0"),
+    # warp_batch()
+    (lambda: ew.warp_batch(np.zeros((4, 4)), seeds=[0]), ValueError,
+     "images must be a (B, H, W) or (B, H, W, C) array or a list of images, got shape (4, 4)"),
+    (lambda: ew.warp_batch("images", seeds=[0]), TypeError,
+     "images must be an array or a list of arrays, got str"),
+    (lambda: ew.warp_batch([_IMG, _IMG[..., 0].astype(bool)], seeds=[0, 1]), TypeError,
+     "images[1] dtype must be one of uint8, uint16, float32, float64, got bool"),
+    (lambda: ew.warp_batch([_IMG], seeds=5), TypeError,
+     "seeds must be a sequence of 1 ints, got 5"),
+    (lambda: ew.warp_batch([_IMG], seeds="0"), TypeError,
+     "seeds must be a sequence of 1 ints, got '0'"),
+    (lambda: ew.warp_batch([_IMG, _IMG], seeds=[0]), ValueError,
+     "seeds must have one seed per image (2), got 1"),
+    (lambda: ew.warp_batch([_IMG, _IMG], seeds=[0, -1]), ValueError,
+     f"seeds[1] must be {_SEED}, got -1"),
+    (lambda: ew.warp_batch([_IMG], visible=[[True]], seeds=[0]), ValueError,
+     "visible was given without landmarks"),
+    (lambda: ew.warp_batch([_IMG], 5, seeds=[0]), TypeError,
+     "landmarks must be a sequence with one entry per image, got 5"),
+    (lambda: ew.warp_batch([_IMG], [_PTS, _PTS], seeds=[0]), ValueError,
+     "landmarks must have one entry per image (1), got 2"),
+    (lambda: ew.warp_batch([_IMG], [_PTS], "v", seeds=[0]), TypeError,
+     "visible must be a sequence with one entry per image, got 'v'"),
+    (lambda: ew.warp_batch([_IMG, _IMG], [_PTS, None], [None, [True]], seeds=[0, 1]), ValueError,
+     "visible[1] was given without landmarks[1]"),
+    (lambda: ew.warp_batch([_IMG, _IMG], [_PTS, np.zeros(3)], seeds=[0, 1]), ValueError,
+     "landmarks[1] must have shape (K, 2), got (3,)"),
+    (lambda: ew.warp_batch([_IMG], [_PTS], [[True]], seeds=[0]), ValueError,
+     "visible[0] must have shape (2,) like its points, got (1,)"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], n_points=-1), ValueError,
+     "n_points must be in [0, 1048576], got -1"),
+    (lambda: ew.warp_batch([np.zeros((2048, 2048), np.uint8)], seeds=[0], n_points=1025),
+     ValueError, "n_points: 1025 impulses on 2048 x 2048 pixels are 4299161600 impulse-pixel "
+     "terms, over the limit MAX_IMPULSE_WORK = 4294967296"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], alpha=-1), ValueError, "alpha must be >= 0, got -1"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], sigma=0), ValueError, "sigma must be > 0, got 0"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], border="wrap"), ValueError,
+     "border must be one of 'constant', 'replicate', 'reflect', got 'wrap'"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], method="fast"), ValueError,
+     "method must be one of 'exact', 'paper', got 'fast'"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], n_candidates=0), ValueError,
+     "n_candidates must be in [1, 16777216], got 0"),
+    (lambda: ew.warp_batch([_IMG], seeds=[0], max_residual=0), ValueError,
+     "max_residual must be > 0, got 0"),
+    (lambda: ew.warp_batch([_IMG[..., 0]], seeds=[0], fill=[1, 2]), ValueError,
+     "fill must be one number or 1 (one per channel), got [1, 2]"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    text = str(error.value)
+    assert text.startswith(message) if message.endswith(": ") else text == message
+    assert type(error.value).__name__ != "PanicException"
+
+
+def test_reprs_name_the_parameters():
+    assert (
+        repr(_FIELD) == "ElasticField(height=6, width=4, n_points=2, alpha=3.0, sigma=2.0, seed=7)"
+    )
+    arrays = ew.ElasticField.from_arrays(np.zeros((2, 3)), np.zeros((2, 3)))
+    assert repr(arrays) == (
+        "ElasticField(height=2, width=3, n_points=0, alpha=None, sigma=None, seed=None)"
+    )
+    chain = _WARP.crop(1.0, 0.5, 3, 4).elastic(_FIELD.__class__.sample(4, 3, seed=2))
+    assert repr(chain) == "Warp(6, 4).crop(1.0, 0.5, 3, 4).elastic(seed=2, alpha=500.0, sigma=40.0)"
+
+
+@pytest.mark.parametrize("dtype", ["<u2", ">u2", ">f4", ">f8"])
+def test_a_big_endian_image_warps_as_its_native_twin(dtype):
+    values = np.random.default_rng(1).integers(0, 1000, (6, 4, 3))
+    image = values.astype(dtype)
+    native = values.astype(np.dtype(dtype).newbyteorder("="))
+    out = _FIELD.warp_image(image, border="reflect")
+    assert out.dtype.isnative and out.dtype == native.dtype
+    np.testing.assert_array_equal(out, _FIELD.warp_image(native, border="reflect"))
+
+
+def test_a_fill_array_per_channel_is_the_fill_list():
+    image = np.full((6, 4, 3), 9, np.uint8)
+    moved = ew.Warp(6, 4).crop(2.0, 0.0, 4, 6)  # the two right columns lie outside
+    listed = moved.apply_image(image, fill=[1, 2, 3])
+    np.testing.assert_array_equal(moved.apply_image(image, fill=np.array([1, 2, 3])), listed)
+    assert listed[:, 3].tolist() == [[1, 2, 3]] * 6 and listed[:, 0].tolist() == [[9, 9, 9]] * 6
