@@ -400,3 +400,45 @@ def test_visibility_uses_the_true_minimum_on_the_frame_edge():
     assert residual <= best + 1e-3
     assert visible[0]
     assert field.warp_landmarks(landmark, method="paper")[1][0]
+
+
+def test_spec_defaults_are_the_ones_used():
+    """SPEC §1.3 / §3.1: n_points=3, alpha=500, sigma=40, border "constant" with fill 0,
+    method "exact", max_residual 1 px; a Warp's bilinear antialiased image, float32 source map,
+    expanding rotation and unchanged affine canvas."""
+    sampled = ew.ElasticField.sample(16, 12, seed=4)
+    assert (len(sampled.points), sampled.alpha, sampled.sigma) == (3, 500.0, 40.0)
+    assert np.array_equal(
+        sampled.dx, ew.ElasticField.sample(16, 12, n_points=3, alpha=500.0, sigma=40.0, seed=4).dx
+    )
+    image = np.random.default_rng(0).integers(0, 256, (16, 12, 3), dtype=np.uint8)
+    explicit = sampled.warp_image(image, border="constant", fill=0)
+    assert np.array_equal(sampled.warp_image(image), explicit)
+    assert not np.array_equal(explicit, sampled.warp_image(image, fill=1))
+    # A constant shift of 1.25 px: the landmark at x = 0 has its nearest source 1.25 px away
+    # (invisible), the one at x = 0.5 0.75 px away (visible) under the 1 px default.
+    shift = ew.ElasticField.from_arrays(np.full((8, 8), 1.25), np.zeros((8, 8)))
+    edge = np.array([[0.0, 3.0], [0.5, 3.0]])
+    assert shift.warp_landmarks(edge)[1].tolist() == [False, True]
+    assert ew.Warp(8, 8).elastic(shift).apply_points(edge)[1].tolist() == [False, True]
+    assert shift.warp_landmarks(edge, max_residual=1.3)[1].tolist() == [True, True]
+    gentle, inner = ew.ElasticField.sample(16, 12, alpha=30.0, sigma=4.0, seed=4), [[5.3, 7.6]]
+    exact, paper = (gentle.warp_landmarks(inner, method=m)[0] for m in ("exact", "paper"))
+    assert np.array_equal(gentle.warp_landmarks(inner)[0], exact)
+    assert np.array_equal(ew.Warp(16, 12).elastic(gentle).apply_points(inner)[0], exact)
+    assert not np.array_equal(exact, paper)
+    warp = ew.Warp(16, 12).rotate(30.0)
+    assert warp.shape != (16, 12)  # expanded
+    assert warp.shape == ew.Warp(16, 12).rotate(30.0, expand=True).shape
+    assert ew.Warp(16, 12).affine(np.eye(2, 3)).shape == (16, 12)
+    assert warp.source_map().dtype == np.float32
+    shrink = ew.Warp(16, 12).resize(4, 3)
+    grey = image[..., 0]  # random values: a box reduction changes them
+    assert np.array_equal(shrink.apply_image(grey),
+                          shrink.apply_image(grey, border="constant", fill=0,
+                                             interpolation="bilinear", antialias=True))  # fmt: skip
+    assert not np.array_equal(shrink.apply_image(grey), shrink.apply_image(grey, antialias=False))
+    assert np.array_equal(
+        ew.rotate(image, angle_deg=20.0).image,
+        ew.rotate(image, angle_deg=20.0, expand=True, border="replicate", fill=0).image,
+    )
