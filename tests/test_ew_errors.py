@@ -667,3 +667,33 @@ def test_a_fill_array_per_channel_is_the_fill_list():
     listed = moved.apply_image(image, fill=[1, 2, 3])
     np.testing.assert_array_equal(moved.apply_image(image, fill=np.array([1, 2, 3])), listed)
     assert listed[:, 3].tolist() == [[1, 2, 3]] * 6 and listed[:, 0].tolist() == [[9, 9, 9]] * 6
+
+
+def test_values_at_each_documented_limit_are_accepted():
+    """The inclusive ends of every range check: 1-pixel sides, 0 impulses, alpha 0, seeds 0 and
+    2**64 - 1, MAX_POINTS impulses, exactly MAX_IMPULSE_WORK, 2**24 candidates, 1 thread."""
+    tiny = ew.ElasticField.sample(1, 1, n_points=0, alpha=0.0, sigma=1e-9, seed=0)
+    assert tiny.shape == (1, 1) and len(tiny.points) == 0 and tiny.seed == 0
+    assert ew.ElasticField.sample(1, 2, seed=2**64 - 1).seed == 2**64 - 1
+    assert len(ew.ElasticField.sample(1, 1, n_points=2**20, seed=1).points) == 2**20
+    side = 2048  # n_points x side² = MAX_IMPULSE_WORK exactly (evaluated only on first use)
+    assert side * side * 1024 == ew._field.MAX_IMPULSE_WORK
+    assert ew.ElasticField.sample(side, side, n_points=1024, seed=1).shape == (side, side)
+    many = np.zeros((2**20, 2))
+    assert (
+        len(ew.ElasticField.from_impulses(1, 1, many, many, alpha=0.0, sigma=1.0).points) == 2**20
+    )
+    moved, shown = _FIELD.warp_landmarks([[1.0, 2.0]], method="paper", n_candidates=2**24,
+                                         max_residual=1e-300)  # fmt: skip
+    assert moved.shape == (1, 2) and shown.shape == (1,)
+    one = ew.Warp(1, 1).crop(0.0, 0.0, 1, 1).resize(1, 1)
+    assert one.shape == (1, 1)
+    assert ew.Warp(6, 4).affine(np.eye(2, 3), out_shape=(1, 1)).shape == (1, 1)
+    batch = ew.warp_batch([_IMG], seeds=[2**64 - 1], n_points=0, alpha=0.0)
+    assert batch[0].field.seed == 2**64 - 1 and np.array_equal(batch[0].image, _IMG)
+    before = ew.get_num_threads()
+    try:
+        ew.set_num_threads(1)
+        assert ew.get_num_threads() == 1
+    finally:
+        ew.set_num_threads(before)

@@ -209,3 +209,8 @@ def test_argmax_takes_the_row_from_the_flat_index_of_a_wide_map():
     coords, scores = heatmap_argmax(maps)
     assert coords.dtype == torch.float32 and coords.tolist() == [[[4.0, 2.0], [0.0, 1.0]]]
     assert scores.tolist() == [[1.0, 0.5]]
+
+
+def test_the_torch_twin_accepts_a_one_pixel_map():
+    maps = gaussian_heatmaps_torch(torch.zeros(1, 1, 2), torch.ones(1, 1), 1, 1, 1e-9)
+    assert maps.shape == (1, 1, 1, 1) and float(maps) == 1.0

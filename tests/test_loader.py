@@ -268,3 +268,11 @@ def test_epoch_sampler_order_and_its_distributed_drop_last(base):
     dropped = EpochSampler(base, shuffle=False, seed=0, distributed=True, rank=0, world_size=3,
                            drop_last=True)  # fmt: skip
     assert (len(kept), len(dropped)) == (6, 5)  # 16 samples over 3 ranks: padded or cut
+
+
+def test_values_at_each_documented_limit_are_accepted(base):
+    loader = make_loader(base, batch_size=1, shuffle=False, seed=0, num_workers=0)
+    assert len(loader) == N and loader.batch_size == 1
+    dataset = AugmentedDataset(base, None, seed=0)
+    dataset.set_epoch(0)
+    assert dataset.epoch == 0

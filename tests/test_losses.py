@@ -294,3 +294,13 @@ def test_default_weights_are_one_and_each_weight_scales_its_own_term():
         float(attribute_loss(outputs["attributes"], batch["attributes"], DEFAULT_POS_WEIGHT)),
         rel=1e-6,
     )
+
+
+def test_zero_weights_are_accepted_and_drop_their_term():
+    outputs = {"heatmaps": torch.rand(1, 8, 4, 4), "category": torch.randn(1, 5),
+               "attributes": torch.randn(1, 3)}  # fmt: skip
+    batch = {"heatmaps": torch.rand(1, 8, 4, 4), "visible": torch.ones(1, 8),
+             "category": torch.tensor([2]), "attributes": torch.tensor([[1.0, 0, 1]])}  # fmt: skip
+    parts = FashionNetLoss(heatmap_weight=0, category_weight=0, attribute_weight=1)(outputs, batch)
+    assert float(parts["total"]) == float(parts["attributes"]) and float(parts["heatmap"]) > 0
+    assert FashionNetLoss(heatmap_sigma=1e-9).heatmap_sigma == 1e-9

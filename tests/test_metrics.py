@@ -470,3 +470,12 @@ def test_numpy_inputs_score_as_the_same_tensors():
         metrics.topk_hits(logits, sets),
         metrics.topk_hits(torch.from_numpy(logits), torch.from_numpy(sets)),
     )
+
+
+def test_a_one_pixel_input_is_accepted():
+    acc = metrics.EvaluationAccumulator(width=1, height=1)
+    assert (acc.width, acc.height) == (1, 1)
+    errors = metrics.landmark_errors(
+        torch.ones(1, 8, 2), torch.zeros(1, 8, 2), torch.ones(1, 8), 1, 1
+    )
+    torch.testing.assert_close(errors, torch.full((1, 8), 2**0.5, dtype=torch.float64))

@@ -696,3 +696,13 @@ def test_to_tensor_leaves_values_that_are_not_arrays_as_they_are():
     heatmaps = torch.zeros(8, 4, 4, dtype=torch.float64)
     out = ToTensor()({**make_sample(), "heatmaps": heatmaps, "bbox": [1.0, 2.0, 3.0, 4.0]})
     assert out["heatmaps"] is heatmaps and out["bbox"] == [1.0, 2.0, 3.0, 4.0]
+
+
+def test_values_at_each_documented_limit_are_accepted():
+    assert Resize(1).size == (1, 1) and Resize((1, 2)).size == (1, 2)
+    assert BBoxCrop(margin=0).margin == 0.0
+    for p in (0, 1):
+        assert RandomRotation(degrees=1e-9, p=p).p == p
+        assert ElasticWarp(p=p, n_points=0, alpha=0, sigma=1e-9).p == p
+    assert HeatmapTargets(sigma=1e-9).sigma == 1e-9
+    assert Normalize(mean=(0.0,), std=(1e-9,)).std == (1e-9,)
