@@ -697,3 +697,35 @@ def test_values_at_each_documented_limit_are_accepted():
         assert ew.get_num_threads() == 1
     finally:
         ew.set_num_threads(before)
+
+
+@pytest.mark.parametrize(
+    ("argument", "value", "kind", "message"),
+    [
+        ("alpha", -1.0, ValueError, "alpha must be >= 0, got -1"),
+        ("alpha", "big", TypeError, "alpha must be a real number, got 'big'"),
+        ("sigma", 0.0, ValueError, "sigma must be > 0, got 0"),
+        ("n_points", 2**20 + 1, ValueError, "n_points must be in [0, 1048576], got 1048577"),
+        ("p", 1.5, ValueError, "p must be in [0, 1], got 1.5"),
+        ("p", -0.25, ValueError, "p must be in [0, 1], got -0.25"),
+        ("p", "often", TypeError, "p must be a real number, got 'often'"),
+        ("p", float("nan"), ValueError, "p must be finite, got nan"),
+        ("border", "bogus", ValueError,
+         "border must be one of 'constant', 'replicate', 'reflect', got 'bogus'"),
+        ("method", "magic", ValueError, "method must be one of 'exact', 'paper', got 'magic'"),
+    ],
+)  # fmt: skip
+def test_adapter_settings_refusals_by_their_exact_message(argument, value, kind, message):
+    """The settings check the adapters share (albumentations' pydantic schema answers first
+    there, so the torchvision one shows it)."""
+    from elasticwarp.torchvision import ElasticWarp
+
+    with pytest.raises(kind) as error:
+        ElasticWarp(**{argument: value})
+    assert str(error.value) == message
+
+
+def test_adapter_settings_accept_the_ends_of_p():
+    from elasticwarp.torchvision import ElasticWarp
+
+    assert [ElasticWarp(p=p, n_points=0, alpha=0.0).p for p in (0, 1)] == [0.0, 1.0]

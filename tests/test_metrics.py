@@ -479,3 +479,41 @@ def test_a_one_pixel_input_is_accepted():
         torch.ones(1, 8, 2), torch.zeros(1, 8, 2), torch.ones(1, 8), 1, 1
     )
     torch.testing.assert_close(errors, torch.full((1, 8), 2**0.5, dtype=torch.float64))
+
+
+def test_tables_show_ne_to_4_decimals_and_accuracies_in_percent_to_2():
+    ne = dict(
+        zip(LANDMARK_NAMES, (0.01, 0.02, None, 0.04, 0.05, 0.06, 0.07, 0.123456), strict=True)
+    )
+    result = {
+        "ne": {**ne, "mean": 0.0532},
+        "top1": 0.5, "top3": 0.75, "top5": 1.0, "attr_recall@3": 0.25, "attr_recall@5": 1 / 3,
+        "n_images": 4,
+        "per_class": {"Tee": {"n": 3, "top1": 2 / 3, "top3": 1.0},
+                      "Dress": {"n": 1, "top1": 0.0, "top3": None}},
+    }  # fmt: skip
+    assert metrics.landmark_table(result, "M")[1] == [
+        "M", "0.0100", "0.0200", "n/a", "0.0400", "0.0500", "0.0600", "0.0700", "0.1235", "0.0532",
+    ]  # fmt: skip
+    assert metrics.category_table(result, "M") == [
+        ["Method", "Tee top-1", "Tee top-3", "Dress top-1", "Dress top-3", "Overall top-1",
+         "Overall top-3"],
+        ["M", "66.67", "100.00", "0.00", "n/a", "50.00", "75.00"],
+    ]  # fmt: skip
+    assert metrics.summary_table(result, "M") == [
+        ["Method", "top-1", "top-3", "top-5", "attr recall@3", "attr recall@5", "images"],
+        ["M", "50.00", "75.00", "100.00", "25.00", "33.33", "4"],
+    ]
+
+
+def test_tied_logits_rank_the_lower_class_first():
+    """A constant model (every logit equal) is scored deterministically: ties go to the lower
+    class index, so its top-k is classes 0..k-1."""
+    sets = torch.zeros(3, NUM_CATEGORIES, dtype=torch.bool)
+    sets[0, 0] = sets[1, 2] = sets[2, 7] = True
+    hits = metrics.topk_hits(torch.zeros(3, NUM_CATEGORIES), sets)
+    assert hits.tolist() == [[True, True, True], [False, True, True], [False, False, False]]
+    attributes = torch.zeros(2, 40)
+    attributes[0, 1] = attributes[1, 30] = 1
+    found, positives = metrics.attribute_hits(torch.zeros(2, 40), attributes)
+    assert found.tolist() == [[1, 1], [0, 0]] and positives.tolist() == [1, 1]

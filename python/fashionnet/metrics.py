@@ -103,7 +103,8 @@ def topk_hits(
     ks: tuple[int, ...] = TOPK,
     allowed: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Whether each sample's masked top-k contains an accepted class.
+    """Whether each sample's masked top-k contains an accepted class (equal logits rank the
+    lower class index first, so a constant model is scored deterministically).
 
     Args:
         logits: (N, C) category scores.
@@ -135,7 +136,8 @@ def topk_hits(
 def attribute_hits(
     logits: torch.Tensor, attributes: torch.Tensor, ks: tuple[int, ...] = ATTRIBUTE_TOPK
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per image: |top-k ∩ positives| for each k, and |positives|.
+    """Per image: |top-k ∩ positives| for each k, and |positives| (equal logits rank the lower
+    attribute index first).
 
     Args:
         logits: (N, A) attribute scores.
