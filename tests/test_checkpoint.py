@@ -277,3 +277,43 @@ def test_restoring_names_the_file_and_the_part_and_keeps_checkpoint_errors():
     with pytest.raises(ZeroDivisionError):  # not a malformed-checkpoint error: passes through
         with ckpt.restoring("last.pt", "x"):
             raise ZeroDivisionError
+
+
+def test_code_is_refused_under_torch_before_2_6_too(tmp_path, monkeypatch):
+    """torch < 2.6 (supported: torch>=2.4) loads full pickles by default: load must ask for
+    weights_only itself."""
+    real_load = torch.load
+
+    def old_default_load(*args, weights_only=False, **kwargs):
+        return real_load(*args, weights_only=weights_only, **kwargs)
+
+    monkeypatch.setattr(ckpt.torch, "load", old_default_load)
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": ckpt.FORMAT, "version": 1, "model": _Payload(marker)}, evil)
+    with pytest.raises(ckpt.CheckpointError, match="refused"):
+        ckpt.load(evil)
+    assert not marker.exists()
+
+
+def test_cuda_states_are_captured_and_restored_only_where_cuda_is(monkeypatch):
+    """Simulated CUDA: capture_rng adds the devices' states under "cuda", restore_rng sets them
+    back; without CUDA a state that has them (from a GPU machine) restores the rest."""
+    cuda = ckpt.torch.cuda
+    fake = [torch.tensor([1, 2], dtype=torch.uint8)]
+    restored = []
+    monkeypatch.setattr(cuda, "is_available", lambda: True)
+    monkeypatch.setattr(cuda, "get_rng_state_all", lambda: list(fake))
+    monkeypatch.setattr(cuda, "set_rng_state_all", restored.append)
+    state = ckpt.capture_rng()
+    assert state["cuda"] == fake
+    ckpt.restore_rng(state)
+    assert restored == [fake]
+    monkeypatch.setattr(cuda, "is_available", lambda: False)
+    assert "cuda" not in ckpt.capture_rng()
+    random.seed(5)
+    expected = random.random()
+    random.seed(5)
+    without = ckpt.capture_rng()
+    ckpt.restore_rng({**without, "cuda": fake})  # a GPU machine's checkpoint on a CPU one
+    assert restored == [fake] and random.random() == expected

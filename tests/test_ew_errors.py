@@ -729,3 +729,16 @@ def test_adapter_settings_accept_the_ends_of_p():
     from elasticwarp.torchvision import ElasticWarp
 
     assert [ElasticWarp(p=p, n_points=0, alpha=0.0).p for p in (0, 1)] == [0.0, 1.0]
+
+
+def test_field_arrays_are_read_only():
+    """SPEC: fields are immutable; their arrays cannot be written (for every constructor)."""
+    sampled = ew.ElasticField.sample(5, 4, n_points=2, seed=3)
+    built = ew.ElasticField.from_impulses(5, 4, sampled.points, sampled.values, alpha=1, sigma=2)
+    given = ew.ElasticField.from_arrays(np.zeros((5, 4)), np.ones((5, 4)))
+    for field in (sampled, built, given):
+        for name in ("dx", "dy", "points", "values"):
+            array = getattr(field, name)
+            assert not array.flags.writeable, name
+            with pytest.raises(ValueError, match="read-only"):
+                array[...] = 0

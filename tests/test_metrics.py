@@ -517,3 +517,16 @@ def test_tied_logits_rank_the_lower_class_first():
     attributes[0, 1] = attributes[1, 30] = 1
     found, positives = metrics.attribute_hits(torch.zeros(2, 40), attributes)
     assert found.tolist() == [[1, 1], [0, 0]] and positives.tolist() == [1, 1]
+
+
+def test_an_empty_state_has_the_dtypes_of_a_filled_one():
+    """A rank that saw no samples gathers arrays of the same dtypes, so concatenating the
+    ranks' states never promotes counts or flags to floats."""
+    batch = _batch(np.zeros((2, 8, 2)), np.ones((2, 8), bool), [0, 1], attributes=np.ones((2, 5)))
+    filled = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True)
+    filled.update(torch.zeros(2, 8, 2), torch.zeros(2, NUM_CATEGORIES), torch.zeros(2, 5), batch)
+    empty = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True).state()
+    for key, value in filled.state().items():
+        if isinstance(value, torch.Tensor):
+            assert empty[key].dtype == value.dtype, key
+            assert empty[key].shape[1:] == value.shape[1:] and len(empty[key]) == 0, key

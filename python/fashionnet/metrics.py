@@ -238,7 +238,7 @@ class EvaluationAccumulator:
             "ne_swapped": (
                 cat(self._ne_swapped, (0, len(LANDMARK_NAMES))) if self.symmetric else None
             ),
-            "logits": cat(self._logits, (0, NUM_CATEGORIES)),
+            "logits": cat(self._logits, (0, NUM_CATEGORIES), torch.float32),
             "sets": cat(self._sets, (0, NUM_CATEGORIES), torch.bool),
             "groups": list(self._groups),
             "attr_hits": cat(self._attr_hits, (0, len(ATTRIBUTE_TOPK)), torch.long),
