@@ -215,7 +215,10 @@ def test_report_prints_the_paper_tables():
     assert "| Method | L.Collar | R.Collar |" in text
     assert "| Ours | 0.0000 |" in text
     assert "Tee top-1" in text and "Overall top-3" in text
-    assert "L.Hem" in metrics.report(acc.compute(), fmt="plain")
+    assert text.count("\n| Ours |") == 3 and "Model" not in text  # the label in every table
+    plain = metrics.report(acc.compute(), label="Ours", fmt="plain")
+    assert "L.Hem" in plain and "Model" not in plain
+    assert [line.split()[0] for line in plain.splitlines() if "0.00" in line] == ["Ours"] * 3
 
 
 def test_report_plain_is_a_fixed_width_table_and_markdown_the_default():
