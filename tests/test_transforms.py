@@ -504,6 +504,16 @@ def test_elastic_warp_seeds_span_the_seed_range():
     assert len(set(seeds)) == 200 and max(seeds) >= 2**62 and min(seeds) >= 0
 
 
+def test_rotation_angles_are_uniform_over_plus_minus_degrees():
+    """U(-degrees, degrees): 400 draws fill both halves of the range, none beyond it."""
+    rng = np.random.default_rng(9)
+    angles = np.array([RandomRotation(30.0).get_params(make_sample(), rng)["angle"]
+                       for _ in range(400)])  # fmt: skip
+    assert np.abs(angles).max() <= 30.0 and len(set(angles.tolist())) == 400
+    assert (angles < -15).mean() > 0.15 and (angles > 15).mean() > 0.15
+    assert abs(angles.mean()) < 3.0
+
+
 def test_elastic_warp_paper_method_recovers_landmarks_by_the_paper_method():
     sample = make_sample()
     transform = ElasticWarp(p=1.0, alpha=150.0, sigma=20.0, method="paper")
