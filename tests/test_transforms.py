@@ -716,3 +716,14 @@ def test_values_at_each_documented_limit_are_accepted():
         assert ElasticWarp(p=p, n_points=0, alpha=0, sigma=1e-9).p == p
     assert HeatmapTargets(sigma=1e-9).sigma == 1e-9
     assert Normalize(mean=(0.0,), std=(1e-9,)).std == (1e-9,)
+
+
+def test_compose_applies_stages_whose_params_lack_apply_as_transform_apply_does():
+    """A stage's params without "apply" apply it, in a Compose as in Transform.apply."""
+    chain = Compose([BBoxCrop(margin=0.1), Resize(16)])
+    sample = make_sample()
+    expected = chain(sample)
+    replayed = chain.apply(sample, {"stages": [{}, {}]})
+    np.testing.assert_array_equal(replayed["image"], expected["image"])
+    np.testing.assert_array_equal(replayed["landmarks"], expected["landmarks"])
+    assert Resize(16).apply(sample, {})["image"].shape == (16, 16, 3)
