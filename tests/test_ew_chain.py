@@ -469,3 +469,18 @@ def test_bad_apply_arguments_name_the_argument():
     for call, kind, name in cases:
         with pytest.raises(kind, match=name):
             call()
+
+
+def test_a_pickle_keeps_every_stage_argument_and_the_fields_seeds():
+    import pickle
+
+    field = ew.ElasticField.sample(12, 10, n_points=5, alpha=40.0, sigma=6.0, seed=17)
+    again = pickle.loads(pickle.dumps(field))
+    assert again.seed == 17 and np.array_equal(again.dx, field.dx)
+    warp = (ew.Warp(20, 16).affine([[1.0, 0.1, 2.0], [0.0, 1.0, 1.0]], out_shape=(18, 14))
+            .rotate(20.0, center=(3.0, 4.0), expand=False).crop(1.5, 2.0, 10, 12)
+            .elastic(n_points=5, alpha=40.0, sigma=6.0, seed=3))  # fmt: skip
+    copy = pickle.loads(pickle.dumps(warp))
+    assert copy.shape == warp.shape == (12, 10) and repr(copy) == repr(warp)
+    assert [len(f.points) for f in copy.fields] == [5] and copy.fields[0].seed == 3
+    np.testing.assert_array_equal(copy.source_map(np.float64), warp.source_map(np.float64))

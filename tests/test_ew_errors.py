@@ -437,6 +437,8 @@ MESSAGE_CASES = [
      f"width must be {_SIDE}, got -1"),
     (lambda: ew.ElasticField.from_impulses(4, 4, np.zeros((2, 3)), _PTS, alpha=1, sigma=1),
      ValueError, "points must have shape (K, 2), got (2, 3)"),
+    (lambda: ew.ElasticField.from_impulses(4, 4, [[0, 0], [np.nan, 1]], _PTS, alpha=1, sigma=1),
+     ValueError, "points must be finite"),
     (lambda: ew.ElasticField.from_impulses(4, 4, _PTS, [[0, 0], [0, np.inf]], alpha=1, sigma=1),
      ValueError, "values must be finite"),
     (lambda: ew.ElasticField.from_impulses(4, 4, _PTS, np.zeros((3, 2)), alpha=1, sigma=1),
@@ -742,3 +744,47 @@ def test_field_arrays_are_read_only():
             assert not array.flags.writeable, name
             with pytest.raises(ValueError, match="read-only"):
                 array[...] = 0
+
+
+def test_numbers_from_10_to_the_20_on_are_shown_like_g():
+    """compact(): ints below 10**20 whole, from 10**20 on as %g."""
+    for seed, shown in ((10**20 - 1, "99999999999999999999"), (10**20, "1e+20")):
+        with pytest.raises(ValueError) as error:
+            ew.ElasticField.sample(2, 2, seed=seed)
+        assert str(error.value) == f"seed must be {_SEED}, got {shown}"
+
+
+def test_from_arrays_copies_even_a_float32_c_array():
+    dx, dy = np.zeros((3, 4), np.float32), np.ones((3, 4), np.float32)
+    field = ew.ElasticField.from_arrays(dx, dy)
+    assert dx.flags.writeable and dy.flags.writeable  # the caller's arrays are untouched
+    dx[0, 0] = 5.0
+    assert field.dx[0, 0] == 0.0 and not np.shares_memory(field.dy, dy)
+
+
+def test_rotate_takes_integer_boxes_and_a_fill_per_channel():
+    image = np.full((9, 11, 3), 200, np.uint8)
+    as_int = ew.rotate(image, bbox=np.array([2, 1, 8, 6]), angle_deg=25.0)
+    as_float = ew.rotate(image, bbox=np.array([2.0, 1.0, 8.0, 6.0]), angle_deg=25.0)
+    assert as_int.bbox.dtype == np.float64 and np.array_equal(as_int.bbox, as_float.bbox)
+    with pytest.raises(TypeError) as error:
+        ew.rotate(image, bbox=["a", "b", "c", "d"], angle_deg=1.0)
+    assert str(error.value) == "bbox must hold real numbers, got dtype <U1"
+    filled = ew.rotate(image, angle_deg=45.0, border="constant", fill=[1, 2, 3]).image
+    assert filled[0, 0].tolist() == [1, 2, 3] and filled[filled.shape[0] // 2, 5].tolist() == [
+        200, 200, 200,
+    ]  # fmt: skip
+
+
+def test_the_adapters_step_uses_every_setting_and_keeps_label_maps_exact():
+    from elasticwarp._augment import ElasticSettings, warp_array
+
+    settings = ElasticSettings(alpha=7.0, sigma=3.0, n_points=5, p=1.0, border="constant",
+                               method="exact")  # fmt: skip
+    field = settings.warp(9, 8, seed=4).fields[0]
+    assert (len(field.points), field.alpha, field.sigma, field.seed) == (5, 7.0, 3.0, 4)
+    labels = np.arange(72, dtype=np.int32).reshape(9, 8)
+    shifted = ew.Warp(9, 8).crop(2.0, 0.0, 8, 9)  # the two right columns lie outside
+    out = warp_array(shifted, labels, nearest=True, border="constant", fill=-7)
+    assert out.dtype == np.int32
+    assert (out[:, 6:] == -7).all() and np.array_equal(out[:, :6], labels[:, 2:])

@@ -312,3 +312,34 @@ def test_bad_inputs_raise_clear_errors(call, error, match):
 def test_bad_settings_raise_clear_errors(kwargs, error, match):
     with pytest.raises(error, match=match):
         ElasticWarp(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "stages",
+    [lambda w: w, lambda w: w.rotate(33.0), lambda w: w.resize(13, 29),
+     lambda w: w.elastic(n_points=3, alpha=60.0, sigma=5.0, seed=2)],
+)  # fmt: skip
+def test_a_rectangle_given_by_its_corners_moves_as_the_box(stages):
+    """move_quads (rotated boxes) on an axis-aligned rectangle is move_boxes (the Rust hull):
+    the same pixels have their source inside, small boxes near pixel centres included."""
+    from elasticwarp._augment import move_boxes, move_quads
+
+    warp = stages(ew.Warp(17, 23))
+    boxes = np.array([[2.3, 3.3, 2.7, 3.7], [4.2, 1.1, 15.6, 9.9], [0.0, 0.0, 23.0, 17.0],
+                      [7.45, 8.05, 9.55, 8.95]])  # fmt: skip
+    corners = boxes[:, [0, 1, 2, 1, 2, 3, 0, 3]].reshape(-1, 4, 2)
+    np.testing.assert_array_equal(move_quads(warp, corners), move_boxes(warp, boxes))
+    np.testing.assert_array_equal(move_quads(warp, corners[:, ::-1]), move_boxes(warp, boxes))
+
+
+def test_points_move_by_the_method_asked_for():
+    from elasticwarp._augment import move_points
+
+    warp = ew.Warp(16, 12).elastic(n_points=3, alpha=30.0, sigma=4.0, seed=4)
+    points = np.array([[5.3, 7.6], [2.2, 3.9]])
+    for method in ("exact", "paper"):
+        moved, shown = warp.apply_points(points, method=method)
+        np.testing.assert_array_equal(move_points(warp, points, method)[shown], moved[shown])
+    assert not np.array_equal(
+        move_points(warp, points, "exact"), move_points(warp, points, "paper")
+    )

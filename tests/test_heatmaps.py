@@ -183,6 +183,16 @@ MESSAGE_CASES = [
         "sigma must be finite, got inf",
     ),
     (
+        lambda: gaussian_heatmaps_torch(_POINTS, _VISIBLE, 4, 0, 1.0),
+        ValueError,
+        "width must be an int >= 1, got 0",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, _VISIBLE, 0, 4, 1.0),
+        ValueError,
+        "height must be an int >= 1, got 0",
+    ),
+    (
         lambda: heatmap_argmax(np.zeros((1, 1, 2, 2))),
         TypeError,
         "heatmaps must be a torch tensor, got ndarray",
@@ -214,3 +224,15 @@ def test_argmax_takes_the_row_from_the_flat_index_of_a_wide_map():
 def test_the_torch_twin_accepts_a_one_pixel_map():
     maps = gaussian_heatmaps_torch(torch.zeros(1, 1, 2), torch.ones(1, 1), 1, 1, 1e-9)
     assert maps.shape == (1, 1, 1, 1) and float(maps) == 1.0
+
+
+@pytest.mark.parametrize("sigma", [0.7, 3.0])
+def test_torch_twin_matches_numpy_for_any_sigma_and_a_nan_zeroes_only_its_own_map(sigma):
+    points = torch.tensor([[[3.2, 7.5], [np.nan, 4.0], [11.0, 2.5]],
+                           [[0.0, 15.0], [8.0, 8.0], [5.5, 5.5]]])  # fmt: skip
+    visible = torch.ones(2, 3, dtype=torch.bool)
+    batch = gaussian_heatmaps_torch(points, visible, 16, 13, sigma)
+    for b in range(2):
+        expected = gaussian_heatmaps(points[b].numpy(), visible[b].numpy(), 16, 13, sigma)
+        np.testing.assert_allclose(batch[b].numpy(), expected, atol=1e-6)
+    assert float(batch[0, 1].abs().max()) == 0.0 and float(batch[0, 0].max()) > 0.5

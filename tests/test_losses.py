@@ -304,3 +304,29 @@ def test_zero_weights_are_accepted_and_drop_their_term():
     parts = FashionNetLoss(heatmap_weight=0, category_weight=0, attribute_weight=1)(outputs, batch)
     assert float(parts["total"]) == float(parts["attributes"]) and float(parts["heatmap"]) > 0
     assert FashionNetLoss(heatmap_sigma=1e-9).heatmap_sigma == 1e-9
+
+
+def test_pos_weight_is_clipped_at_max_weight_100_by_default():
+    labels = torch.zeros(300, 3)
+    labels[0, 0] = 1  # 299 negatives per positive
+    labels[:150, 1] = 1  # balanced; attribute 2 is never positive
+    assert attribute_pos_weight(labels).tolist() == [100.0, 1.0, 100.0]
+    assert attribute_pos_weight(labels, max_weight=50.0).tolist() == [50.0, 1.0, 50.0]
+
+
+def test_one_labelled_entry_is_its_own_mean():
+    logits, target = torch.tensor([[0.3, -2.0]]), torch.tensor([[1.0, -1.0]])
+    term = attribute_term(logits, target, pos_weight=1.0)
+    assert int(term.count) == 1
+    assert float(term.loss) == pytest.approx(math.log1p(math.exp(-0.3)), rel=1e-6)
+
+
+def test_heatmap_loss_is_the_mean_squared_difference_over_visible_maps():
+    pred = torch.arange(2 * 3 * 2 * 2, dtype=torch.float32).reshape(2, 3, 2, 2) / 10
+    target = torch.full((2, 3, 2, 2), 0.5)
+    visible = torch.tensor([[True, False, False], [False, False, False]])  # one visible map
+    expected = float(((pred[0, 0] - target[0, 0]) ** 2).mean())
+    assert float(heatmap_loss(pred, target, visible)) == pytest.approx(expected, rel=1e-6)
+    visible[1, 2] = True
+    both = (expected + float(((pred[1, 2] - target[1, 2]) ** 2).mean())) / 2
+    assert float(heatmap_loss(pred, target, visible)) == pytest.approx(both, rel=1e-6)

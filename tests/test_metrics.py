@@ -533,3 +533,32 @@ def test_an_empty_state_has_the_dtypes_of_a_filled_one():
         if isinstance(value, torch.Tensor):
             assert empty[key].dtype == value.dtype, key
             assert empty[key].shape[1:] == value.shape[1:] and len(empty[key]) == 0, key
+
+
+def test_report_sections_are_titled_and_end_with_one_newline():
+    batch = _batch(np.zeros((1, 8, 2)), np.ones((1, 8), bool), [CATEGORY_INDEX["Tee"]])
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(1, 8, 2), torch.zeros(1, 50), None, batch)
+    for fmt, prefix, start in (("markdown", "### ", "|"), ("plain", "", "Method")):
+        text = metrics.report(acc.compute(), fmt=fmt)
+        titles = ["Landmarks (normalised error)", "Categories (accuracy %, per class)", "Summary"]
+        assert text.split("\n\n")[0::2] == [prefix + title for title in titles], fmt
+        assert text.startswith(f"{prefix}Landmarks (normalised error)\n\n{start}"), fmt
+        assert text.endswith(("| 1 |\n", "  1\n")) and not text.endswith("\n\n"), fmt
+
+
+def test_symmetric_scoring_chooses_per_sample_even_with_one_visible_landmark():
+    """Sample 0 is right as predicted (2 visible); sample 1, with only its left collar
+    visible, has left and right confused: only sample 1 is scored swapped."""
+    target = np.zeros((2, 8, 2))
+    target[:, 0], target[:, 1] = (10, 50), (90, 50)
+    pred = target.copy()
+    pred[0, 0] += (1, 0)
+    pred[1, [0, 1]] = pred[1, [1, 0]]
+    visible = np.zeros((2, 8), bool)
+    visible[0, :2] = visible[1, 0] = True
+    acc = metrics.EvaluationAccumulator(width=100, height=100, symmetric=True)
+    acc.update(torch.tensor(pred), torch.zeros(2, 50), None, _batch(target, visible, [0, 1]))
+    ne = acc.compute()["ne"]
+    assert ne[LANDMARK_NAMES[0]] == pytest.approx(0.005) and ne[LANDMARK_NAMES[1]] == 0.0
+    assert ne["mean"] == pytest.approx(0.0025)

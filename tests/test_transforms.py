@@ -727,3 +727,10 @@ def test_compose_applies_stages_whose_params_lack_apply_as_transform_apply_does(
     np.testing.assert_array_equal(replayed["image"], expected["image"])
     np.testing.assert_array_equal(replayed["landmarks"], expected["landmarks"])
     assert Resize(16).apply(sample, {})["image"].shape == (16, 16, 3)
+
+
+def test_repr_lists_the_public_settings_only():
+    assert repr(ElasticWarp(p=0.5, n_points=2, alpha=3.0, sigma=4.0)) == (
+        "ElasticWarp(p=0.5, n_points=2, alpha=3.0, sigma=4.0, method='exact')"
+    )
+    assert repr(Normalize((0.5, 0.25), (1.0, 2.0))) == "Normalize(mean=(0.5, 0.25), std=(1.0, 2.0))"
