@@ -343,3 +343,29 @@ def test_points_move_by_the_method_asked_for():
     assert not np.array_equal(
         move_points(warp, points, "exact"), move_points(warp, points, "paper")
     )
+
+
+@pytest.mark.parametrize("angle", [0.0, 27.0, -61.0])
+def test_a_rotated_box_holds_the_pixels_whose_source_is_inside_it(angle):
+    """move_quads against an independent test: a pixel's source, turned into the box's own
+    frame, lies within its half sides (the box edges here pass through pixel centres too)."""
+    from elasticwarp._augment import move_quads
+
+    warp = ew.Warp(19, 23).rotate(angle, expand=False)
+    sources = warp.source_map(np.float64).reshape(-1, 2)
+    ys, xs = np.divmod(np.arange(19 * 23), 23)
+    for centre, (half_w, half_h), turn in (((10.5, 9.5), (4.0, 2.0), 0.0),
+                                           ((11.3, 8.7), (5.2, 2.6), 0.6),
+                                           ((6.5, 12.5), (1.0, 1.0), 0.0)):  # fmt: skip
+        c, s = np.cos(turn), np.sin(turn)
+        local = np.array(
+            [[-half_w, -half_h], [half_w, -half_h], [half_w, half_h], [-half_w, half_h]]
+        )
+        quad = local @ np.array([[c, s], [-s, c]]) + centre
+        offset = sources - (np.array(centre) - 0.5)  # the frameworks' pixel i spans [i, i + 1)
+        u, v = (offset @ np.array([[c, -s], [s, c]])).T  # turned back by -turn
+        inside = (np.abs(u) <= half_w + 1e-9) & (np.abs(v) <= half_h + 1e-9)
+        expected = [xs[inside].min(), ys[inside].min(), xs[inside].max() + 1.0,
+                    ys[inside].max() + 1.0]  # fmt: skip
+        np.testing.assert_array_equal(move_quads(warp, quad[None])[0], expected)
+        np.testing.assert_array_equal(move_quads(warp, quad[None, ::-1])[0], expected)
