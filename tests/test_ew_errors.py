@@ -788,3 +788,12 @@ def test_the_adapters_step_uses_every_setting_and_keeps_label_maps_exact():
     out = warp_array(shifted, labels, nearest=True, border="constant", fill=-7)
     assert out.dtype == np.int32
     assert (out[:, 6:] == -7).all() and np.array_equal(out[:, :6], labels[:, 2:])
+
+
+def test_a_field_beyond_float32_is_a_clean_error_without_a_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's overflow warning would surface as an error
+        with pytest.raises(ValueError, match=r"^dx must be finite \(in float32\)$"):
+            ew.ElasticField.from_arrays(np.full((2, 2), 1e39), np.zeros((2, 2)))

@@ -330,3 +330,10 @@ def test_heatmap_loss_is_the_mean_squared_difference_over_visible_maps():
     visible[1, 2] = True
     both = (expected + float(((pred[1, 2] - target[1, 2]) ** 2).mean())) / 2
     assert float(heatmap_loss(pred, target, visible)) == pytest.approx(both, rel=1e-6)
+
+
+def test_a_float64_pos_weight_tensor_gives_the_float32_loss():
+    logits, target = torch.tensor([[0.3, -2.0, 1.0]]), torch.tensor([[1.0, 0.0, 1.0]])
+    single = attribute_loss(logits, target, torch.tensor([2.0, 3.0, 4.0]))
+    double = attribute_loss(logits, target, torch.tensor([2.0, 3.0, 4.0], dtype=torch.float64))
+    assert single.dtype == double.dtype == torch.float32 and torch.equal(single, double)
