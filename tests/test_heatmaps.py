@@ -128,3 +128,111 @@ def test_map_size_is_checked_by_name_from_one_pixel(name):
 def test_argmax_rejects_wrong_rank():
     with pytest.raises(ValueError, match="heatmaps"):
         heatmap_argmax(torch.zeros(4, 4))
+
+
+_POINTS, _VISIBLE = torch.zeros(1, 2, 2), torch.ones(1, 2, dtype=torch.bool)
+MESSAGE_CASES = [
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 3)), np.ones(2), 4, 4, 1.0),
+        ValueError,
+        "landmarks must have shape (K, 2), got (2, 3)",
+    ),
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 2)), np.ones(3), 4, 4, 1.0),
+        ValueError,
+        "visible must have shape (2,), got (3,)",
+    ),
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 2)), np.ones(2), 4, 4, -1),
+        ValueError,
+        "sigma must be finite and > 0, got -1",
+    ),
+    (
+        lambda: gaussian_heatmaps(np.zeros((2, 2)), np.ones(2), 4, True, 1.0),
+        ValueError,
+        "width must be an int >= 1, got True",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(np.zeros((1, 2, 2)), _VISIBLE, 4, 4, 1.0),
+        TypeError,
+        "landmarks and visible must be torch tensors, got ndarray and Tensor",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, [[True, True]], 4, 4, 1.0),
+        TypeError,
+        "landmarks and visible must be torch tensors, got Tensor and list",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(torch.zeros(2, 2), _VISIBLE, 4, 4, 1.0),
+        ValueError,
+        "landmarks must have shape (B, K, 2), got (2, 2)",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(torch.zeros(1, 2, 3), _VISIBLE, 4, 4, 1.0),
+        ValueError,
+        "landmarks must have shape (B, K, 2), got (1, 2, 3)",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, torch.ones(2, 1), 4, 4, 1.0),
+        ValueError,
+        "visible must have shape (1, 2), got (2, 1)",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, _VISIBLE, 4, 4, float("inf")),
+        ValueError,
+        "sigma must be finite, got inf",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, _VISIBLE, 4, 0, 1.0),
+        ValueError,
+        "width must be an int >= 1, got 0",
+    ),
+    (
+        lambda: gaussian_heatmaps_torch(_POINTS, _VISIBLE, 0, 4, 1.0),
+        ValueError,
+        "height must be an int >= 1, got 0",
+    ),
+    (
+        lambda: heatmap_argmax(np.zeros((1, 1, 2, 2))),
+        TypeError,
+        "heatmaps must be a torch tensor, got ndarray",
+    ),
+    (
+        lambda: heatmap_argmax(torch.zeros(1, 2, 3)),
+        ValueError,
+        "heatmaps must have shape (B, K, H, W), got (1, 2, 3)",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    assert str(error.value) == message
+
+
+def test_argmax_takes_the_row_from_the_flat_index_of_a_wide_map():
+    maps = torch.zeros(1, 2, 3, 5)
+    maps[0, 0, 2, 4] = 1.0  # x = 4, y = 2: the last pixel of a 3 x 5 map
+    maps[0, 1, 1, 0] = 0.5
+    coords, scores = heatmap_argmax(maps)
+    assert coords.dtype == torch.float32 and coords.tolist() == [[[4.0, 2.0], [0.0, 1.0]]]
+    assert scores.tolist() == [[1.0, 0.5]]
+
+
+def test_the_torch_twin_accepts_a_one_pixel_map():
+    maps = gaussian_heatmaps_torch(torch.zeros(1, 1, 2), torch.ones(1, 1), 1, 1, 1e-9)
+    assert maps.shape == (1, 1, 1, 1) and float(maps) == 1.0
+
+
+@pytest.mark.parametrize("sigma", [0.7, 3.0])
+def test_torch_twin_matches_numpy_for_any_sigma_and_a_nan_zeroes_only_its_own_map(sigma):
+    points = torch.tensor([[[3.2, 7.5], [np.nan, 4.0], [11.0, 2.5]],
+                           [[0.0, 15.0], [8.0, 8.0], [5.5, 5.5]]])  # fmt: skip
+    visible = torch.ones(2, 3, dtype=torch.bool)
+    batch = gaussian_heatmaps_torch(points, visible, 16, 13, sigma)
+    for b in range(2):
+        expected = gaussian_heatmaps(points[b].numpy(), visible[b].numpy(), 16, 13, sigma)
+        np.testing.assert_allclose(batch[b].numpy(), expected, atol=1e-6)
+    assert float(batch[0, 1].abs().max()) == 0.0 and float(batch[0, 0].max()) > 0.5

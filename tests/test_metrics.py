@@ -215,7 +215,10 @@ def test_report_prints_the_paper_tables():
     assert "| Method | L.Collar | R.Collar |" in text
     assert "| Ours | 0.0000 |" in text
     assert "Tee top-1" in text and "Overall top-3" in text
-    assert "L.Hem" in metrics.report(acc.compute(), fmt="plain")
+    assert text.count("\n| Ours |") == 3 and "Model" not in text  # the label in every table
+    plain = metrics.report(acc.compute(), label="Ours", fmt="plain")
+    assert "L.Hem" in plain and "Model" not in plain
+    assert [line.split()[0] for line in plain.splitlines() if "0.00" in line] == ["Ours"] * 3
 
 
 def test_report_plain_is_a_fixed_width_table_and_markdown_the_default():
@@ -301,3 +304,261 @@ def test_markdown_report_has_the_default_label_and_github_table_rules():
     assert "\n|---|---|---|---|---|---|---|---|---|---|\n| Model | 0.0000 |" in text
     tables = (metrics.landmark_table, metrics.category_table, metrics.summary_table)
     assert [table(acc.compute())[1][0] for table in tables] == ["Model"] * 3
+
+
+_P, _V = torch.zeros(1, 8, 2), torch.ones(1, 8, dtype=torch.bool)
+_SETS = torch.ones(1, 3, dtype=torch.bool)
+MESSAGE_CASES = [
+    (
+        lambda: metrics.landmark_errors([[0.0]], _P, _V, 8, 8),
+        TypeError,
+        "pred must be a torch tensor or numpy array, got list",
+    ),
+    (
+        lambda: metrics.landmark_errors(torch.zeros(8, 2), _P, _V, 8, 8),
+        ValueError,
+        "pred must have 3 dimensions, got shape (8, 2)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, torch.zeros(8, 2), _V, 8, 8),
+        ValueError,
+        "target must have 3 dimensions, got shape (8, 2)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, _P, torch.ones(8), 8, 8),
+        ValueError,
+        "visible must have 2 dimensions, got shape (8,)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, torch.zeros(1, 7, 2), _V, 8, 8),
+        ValueError,
+        "pred and target must have the same (N, K, 2) shape, got (1, 8, 2) and (1, 7, 2)",
+    ),
+    (
+        lambda: metrics.landmark_errors(torch.zeros(1, 8, 3), torch.zeros(1, 8, 3), _V, 8, 8),
+        ValueError,
+        "pred and target must have the same (N, K, 2) shape, got (1, 8, 3) and (1, 8, 3)",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, _P, torch.ones(1, 7), 8, 8),
+        ValueError,
+        "visible must have shape (1, 8), got torch.Size([1, 7])",
+    ),
+    (
+        lambda: metrics.landmark_errors(_P, _P, _V, 8, -2),
+        ValueError,
+        "width and height must be > 0, got 8, -2",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(3), _SETS),
+        ValueError,
+        "logits must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), torch.ones(3)),
+        ValueError,
+        "category_set must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), torch.ones(1, 4)),
+        ValueError,
+        "category_set must have shape (1, 3), got (1, 4)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), _SETS, allowed=torch.ones(1, 3)),
+        ValueError,
+        "allowed must have 1 dimensions, got shape (1, 3)",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), _SETS, allowed=torch.ones(4)),
+        ValueError,
+        "allowed must be a non-empty (3,) mask",
+    ),
+    (
+        lambda: metrics.topk_hits(torch.zeros(1, 3), _SETS, allowed=torch.zeros(3)),
+        ValueError,
+        "allowed must be a non-empty (3,) mask",
+    ),
+    (
+        lambda: metrics.attribute_hits(torch.zeros(3), torch.zeros(1, 3)),
+        ValueError,
+        "logits must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.attribute_hits(torch.zeros(1, 3), torch.zeros(3)),
+        ValueError,
+        "attributes must have 2 dimensions, got shape (3,)",
+    ),
+    (
+        lambda: metrics.attribute_hits(torch.zeros(1, 3), torch.zeros(1, 2)),
+        ValueError,
+        "attributes must have shape (1, 3), got (1, 2)",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=8, height=8, allowed="all"),
+        ValueError,
+        "allowed must be None, a mask or 'dataset', got 'all'",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=8, height=8, allowed=torch.ones(2, 2)),
+        ValueError,
+        "allowed must have 1 dimensions, got shape (2, 2)",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=0, height=8),
+        ValueError,
+        "width must be an int >= 1, got 0",
+    ),
+    (
+        lambda: metrics.EvaluationAccumulator(width=8, height=2.0),
+        ValueError,
+        "height must be an int >= 1, got 2.0",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
+def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
+    with pytest.raises(kind) as error:
+        call()
+    assert str(error.value) == message
+
+
+@pytest.mark.parametrize(
+    ("key", "bad", "message"),
+    [
+        (
+            "category_logits",
+            torch.zeros(2),
+            "category_logits must have 2 dimensions, got shape (2,)",
+        ),
+        (
+            "category_set",
+            torch.ones(2, dtype=torch.bool),
+            "category_set must have 2 dimensions, got shape (2,)",
+        ),
+        (
+            "category",
+            torch.zeros(2, 1, dtype=torch.long),
+            "category must have 1 dimensions, got shape (2, 1)",
+        ),
+        ("attributes", torch.zeros(2), "attributes must have 2 dimensions, got shape (2,)"),
+    ],
+)
+def test_update_names_the_batch_key_or_prediction_of_a_wrong_rank(key, bad, message):
+    batch = _batch(np.zeros((2, 8, 2)), np.ones((2, 8), bool), [0, 1])
+    batch["attributes"] = torch.zeros(2, 4)
+    logits = torch.zeros(2, NUM_CATEGORIES)
+    if key == "category_logits":
+        logits = bad
+    else:
+        batch[key] = bad
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    with pytest.raises(ValueError) as error:
+        acc.update(torch.zeros(2, 8, 2), logits, torch.zeros(2, 4), batch)
+    assert str(error.value) == message
+
+
+def test_numpy_inputs_score_as_the_same_tensors():
+    rng = np.random.default_rng(3)
+    pred, target = rng.uniform(0, 32, (4, 8, 2)), rng.uniform(0, 32, (4, 8, 2))
+    visible = rng.random((4, 8)) < 0.7
+    from_numpy = metrics.landmark_errors(pred, target, visible, 32, 24)
+    from_torch = metrics.landmark_errors(
+        torch.from_numpy(pred), torch.from_numpy(target), torch.from_numpy(visible), 32, 24
+    )
+    torch.testing.assert_close(from_numpy, from_torch, equal_nan=True)
+    logits, sets = rng.normal(size=(4, 6)), rng.random((4, 6)) < 0.3
+    assert torch.equal(
+        metrics.topk_hits(logits, sets),
+        metrics.topk_hits(torch.from_numpy(logits), torch.from_numpy(sets)),
+    )
+
+
+def test_a_one_pixel_input_is_accepted():
+    acc = metrics.EvaluationAccumulator(width=1, height=1)
+    assert (acc.width, acc.height) == (1, 1)
+    errors = metrics.landmark_errors(
+        torch.ones(1, 8, 2), torch.zeros(1, 8, 2), torch.ones(1, 8), 1, 1
+    )
+    torch.testing.assert_close(errors, torch.full((1, 8), 2**0.5, dtype=torch.float64))
+
+
+def test_tables_show_ne_to_4_decimals_and_accuracies_in_percent_to_2():
+    ne = dict(
+        zip(LANDMARK_NAMES, (0.01, 0.02, None, 0.04, 0.05, 0.06, 0.07, 0.123456), strict=True)
+    )
+    result = {
+        "ne": {**ne, "mean": 0.0532},
+        "top1": 0.5, "top3": 0.75, "top5": 1.0, "attr_recall@3": 0.25, "attr_recall@5": 1 / 3,
+        "n_images": 4,
+        "per_class": {"Tee": {"n": 3, "top1": 2 / 3, "top3": 1.0},
+                      "Dress": {"n": 1, "top1": 0.0, "top3": None}},
+    }  # fmt: skip
+    assert metrics.landmark_table(result, "M")[1] == [
+        "M", "0.0100", "0.0200", "n/a", "0.0400", "0.0500", "0.0600", "0.0700", "0.1235", "0.0532",
+    ]  # fmt: skip
+    assert metrics.category_table(result, "M") == [
+        ["Method", "Tee top-1", "Tee top-3", "Dress top-1", "Dress top-3", "Overall top-1",
+         "Overall top-3"],
+        ["M", "66.67", "100.00", "0.00", "n/a", "50.00", "75.00"],
+    ]  # fmt: skip
+    assert metrics.summary_table(result, "M") == [
+        ["Method", "top-1", "top-3", "top-5", "attr recall@3", "attr recall@5", "images"],
+        ["M", "50.00", "75.00", "100.00", "25.00", "33.33", "4"],
+    ]
+
+
+def test_tied_logits_rank_the_lower_class_first():
+    """A constant model (every logit equal) is scored deterministically: ties go to the lower
+    class index, so its top-k is classes 0..k-1."""
+    sets = torch.zeros(3, NUM_CATEGORIES, dtype=torch.bool)
+    sets[0, 0] = sets[1, 2] = sets[2, 7] = True
+    hits = metrics.topk_hits(torch.zeros(3, NUM_CATEGORIES), sets)
+    assert hits.tolist() == [[True, True, True], [False, True, True], [False, False, False]]
+    attributes = torch.zeros(2, 40)
+    attributes[0, 1] = attributes[1, 30] = 1
+    found, positives = metrics.attribute_hits(torch.zeros(2, 40), attributes)
+    assert found.tolist() == [[1, 1], [0, 0]] and positives.tolist() == [1, 1]
+
+
+def test_an_empty_state_has_the_dtypes_of_a_filled_one():
+    """A rank that saw no samples gathers arrays of the same dtypes, so concatenating the
+    ranks' states never promotes counts or flags to floats."""
+    batch = _batch(np.zeros((2, 8, 2)), np.ones((2, 8), bool), [0, 1], attributes=np.ones((2, 5)))
+    filled = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True)
+    filled.update(torch.zeros(2, 8, 2), torch.zeros(2, NUM_CATEGORIES), torch.zeros(2, 5), batch)
+    empty = metrics.EvaluationAccumulator(width=32, height=32, symmetric=True).state()
+    for key, value in filled.state().items():
+        if isinstance(value, torch.Tensor):
+            assert empty[key].dtype == value.dtype, key
+            assert empty[key].shape[1:] == value.shape[1:] and len(empty[key]) == 0, key
+
+
+def test_report_sections_are_titled_and_end_with_one_newline():
+    batch = _batch(np.zeros((1, 8, 2)), np.ones((1, 8), bool), [CATEGORY_INDEX["Tee"]])
+    acc = metrics.EvaluationAccumulator(width=32, height=32)
+    acc.update(torch.zeros(1, 8, 2), torch.zeros(1, 50), None, batch)
+    for fmt, prefix, start in (("markdown", "### ", "|"), ("plain", "", "Method")):
+        text = metrics.report(acc.compute(), fmt=fmt)
+        titles = ["Landmarks (normalised error)", "Categories (accuracy %, per class)", "Summary"]
+        assert text.split("\n\n")[0::2] == [prefix + title for title in titles], fmt
+        assert text.startswith(f"{prefix}Landmarks (normalised error)\n\n{start}"), fmt
+        assert text.endswith(("| 1 |\n", "  1\n")) and not text.endswith("\n\n"), fmt
+
+
+def test_symmetric_scoring_chooses_per_sample_even_with_one_visible_landmark():
+    """Sample 0 is right as predicted (2 visible); sample 1, with only its left collar
+    visible, has left and right confused: only sample 1 is scored swapped."""
+    target = np.zeros((2, 8, 2))
+    target[:, 0], target[:, 1] = (10, 50), (90, 50)
+    pred = target.copy()
+    pred[0, 0] += (1, 0)
+    pred[1, [0, 1]] = pred[1, [1, 0]]
+    visible = np.zeros((2, 8), bool)
+    visible[0, :2] = visible[1, 0] = True
+    acc = metrics.EvaluationAccumulator(width=100, height=100, symmetric=True)
+    acc.update(torch.tensor(pred), torch.zeros(2, 50), None, _batch(target, visible, [0, 1]))
+    ne = acc.compute()["ne"]
+    assert ne[LANDMARK_NAMES[0]] == pytest.approx(0.005) and ne[LANDMARK_NAMES[1]] == 0.0
+    assert ne["mean"] == pytest.approx(0.0025)
