@@ -6,6 +6,7 @@ import re
 
 import numpy as np
 import pytest
+from refusals import assert_refusal
 
 import elasticwarp as ew
 
@@ -634,11 +635,7 @@ MESSAGE_CASES = [
 
 @pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
 def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
-    with pytest.raises(kind) as error:
-        call()
-    text = str(error.value)
-    assert text.startswith(message) if message.endswith(": ") else text == message
-    assert type(error.value).__name__ != "PanicException"
+    assert_refusal(call, kind, message)
 
 
 def test_reprs_name_the_parameters():

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from refusals import assert_refusal
 
 from fashionnet.heatmaps import gaussian_heatmaps, gaussian_heatmaps_torch, heatmap_argmax
 
@@ -207,9 +208,7 @@ MESSAGE_CASES = [
 
 @pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
 def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
-    with pytest.raises(kind) as error:
-        call()
-    assert str(error.value) == message
+    assert_refusal(call, kind, message)
 
 
 def test_argmax_takes_the_row_from_the_flat_index_of_a_wide_map():

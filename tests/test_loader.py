@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from refusals import assert_refusal
 
 from fashionnet.data import open_dataset
 from fashionnet.data.synthetic import generate
@@ -213,9 +214,7 @@ def test_defaults_and_argument_messages(base):
     ],
 )  # fmt: skip
 def test_every_refusal_names_the_argument_and_what_it_got(base, call, kind, message):
-    with pytest.raises(kind) as error:
-        call(base)
-    assert str(error.value) == message
+    assert_refusal(lambda: call(base), kind, message)
 
 
 def test_without_a_transform_or_with_a_plain_callable_samples_pass_as_given(base):

@@ -5,6 +5,7 @@ import math
 
 import pytest
 import torch
+from refusals import assert_refusal
 
 from fashionnet.heatmaps import gaussian_heatmaps_torch
 from fashionnet.losses import (
@@ -248,9 +249,7 @@ MESSAGE_CASES = [
 
 @pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
 def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
-    with pytest.raises(kind) as error:
-        call()
-    assert str(error.value) == message
+    assert_refusal(call, kind, message)
 
 
 def test_terms_refuses_unknown_names_listing_the_known_ones():

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from refusals import assert_refusal
 
 from fashionnet import metrics
 from fashionnet.data.labels import (
@@ -419,9 +420,7 @@ MESSAGE_CASES = [
 
 @pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
 def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
-    with pytest.raises(kind) as error:
-        call()
-    assert str(error.value) == message
+    assert_refusal(call, kind, message)
 
 
 @pytest.mark.parametrize(

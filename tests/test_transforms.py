@@ -15,6 +15,7 @@ import torch
 import torchvision
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from refusals import assert_refusal
 
 import elasticwarp
 from fashionnet import vocab
@@ -659,9 +660,7 @@ MESSAGE_CASES = [
 
 @pytest.mark.parametrize(("call", "kind", "message"), MESSAGE_CASES)
 def test_every_refusal_names_the_argument_and_what_it_got(call, kind, message):
-    with pytest.raises(kind) as error:
-        call()
-    assert str(error.value) == message
+    assert_refusal(call, kind, message)
 
 
 def test_defaults_are_the_papers_settings():
