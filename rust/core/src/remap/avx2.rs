@@ -7,8 +7,8 @@
 use std::arch::x86_64::*;
 
 use super::pixel::{
-    BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT, HORIZONTAL_SHIFT,
-    WEIGHT_BITS, WEIGHT_ONE,
+    Border, BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT,
+    HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE,
 };
 
 /// Pixels per step.
@@ -336,30 +336,131 @@ pub(crate) unsafe fn nearest_taps_displaced(
     super::pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
 }
 
-/// The border path's float arithmetic (`Sampler::sample_border` for uint8, three channels) on
-/// eight pixels at once, bit-identical to it: per pixel the fixed-point fractions `fx`, `fy`
-/// (in 0..WEIGHT_ONE), the byte offsets of its four taps in tap order (top-left, top-right,
-/// bottom-left, bottom-right; -1 where the tap reads `fill`), and the result in `out`. The
-/// weights and sums are float32 in the portable order, without fused operations.
+/// The border path (`Sampler::sample_border` for uint8, three channels) of eight pixels at
+/// once, bit-identical to it: per pixel its source `(xs[lane], ys[lane])`, rounded and split
+/// as `<u8 as Sample>::split` of the clamped coordinate ([`border_axis`]), the four taps of
+/// `border_index` under `border` (top-left, top-right, bottom-left, bottom-right), and the
+/// result in `out`. The weights and sums are float32 in the portable order, without fused
+/// operations.
+///
+/// # Safety
+/// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
+/// `height, width >= 2` and `data.len() < i32::MAX`.
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn border_pixels(
+    data: &[u8],
+    height: usize,
+    width: usize,
+    xs: &[f64; LANES],
+    ys: &[f64; LANES],
+    border: Border,
+    fill: [f32; CHANNELS],
+    out: &mut [[u8; CHANNELS]; LANES],
+) {
+    debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
+    debug_assert!(height >= 2 && width >= 2);
+    let (fx, [x0, x1]) = border_axis(xs, width, border);
+    let (fy, [y0, y1]) = border_axis(ys, height, border);
+    let zero = _mm256_setzero_si256();
+    let row = _mm256_set1_epi32(width as i32);
+    let three = |v: __m256i| _mm256_add_epi32(v, _mm256_add_epi32(v, v));
+    // The first byte of pixel (tx, ty), or -1 where either index is -1 (the fill).
+    let tap = |ty: __m256i, tx: __m256i| {
+        let fills = _mm256_or_si256(_mm256_cmpgt_epi32(zero, tx), _mm256_cmpgt_epi32(zero, ty));
+        let offset = three(_mm256_add_epi32(_mm256_mullo_epi32(ty, row), tx));
+        _mm256_or_si256(offset, fills)
+    };
+    let taps = [tap(y0, x0), tap(y0, x1), tap(y1, x0), tap(y1, x1)];
+    border_blend(data, fx, fy, taps, fill, out)
+}
+
+/// One axis of [`border_pixels`] for the eight coordinates `v` on an axis of `n >= 2`
+/// pixels: the fixed-point fraction (in 0..WEIGHT_ONE) and the two taps `border_index(i0)`,
+/// `border_index(i0 + 1)` of the floor `i0`, as i32 lanes (-1 where the constant border reads
+/// the fill). All in f64, exact: the clamped coordinate scaled by 2^11 is exact, q = its
+/// floor after adding 0.5 is an integer below 2^52, i0 = floor(q / 2^11) and the fraction
+/// q - 2^11 i0 are exact, as are the integer operations of the border modes (below 2^53).
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn border_axis(v: &[f64; LANES], n: usize, border: Border) -> (__m256i, [__m256i; 2]) {
+    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
+    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+    let (scale, inverse) = (
+        _mm256_set1_pd(WEIGHT_ONE as f64),
+        _mm256_set1_pd(1.0 / WEIGHT_ONE as f64),
+    );
+    let (zero, one, half) = (
+        _mm256_setzero_pd(),
+        _mm256_set1_pd(1.0),
+        _mm256_set1_pd(0.5),
+    );
+    let last = _mm256_set1_pd((n - 1) as f64);
+    let period = _mm256_set1_pd(2.0 * (n - 1) as f64);
+    let minus_one = _mm256_set1_pd(-1.0);
+    // border_index of the integers i (f64 lanes): the index, or -1 for the fill.
+    let index = |i: __m256d| {
+        let inside = _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GE_OQ>(i, zero),
+            _mm256_cmp_pd::<_CMP_LE_OQ>(i, last),
+        );
+        match border {
+            Border::Constant => _mm256_blendv_pd(minus_one, i, inside),
+            Border::Replicate => _mm256_min_pd(_mm256_max_pd(i, zero), last),
+            Border::Reflect => {
+                // i mod period (rem_euclid), then mirrored about `last`. The quotient's floor
+                // is exact: |i| <= 2^40 + 1 keeps i / period at least 1 / period from the
+                // next integer, far beyond its rounding error.
+                let r = _mm256_sub_pd(
+                    i,
+                    _mm256_mul_pd(period, _mm256_floor_pd(_mm256_div_pd(i, period))),
+                );
+                let mirrored = _mm256_blendv_pd(
+                    r,
+                    _mm256_sub_pd(period, r),
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(r, last),
+                );
+                _mm256_blendv_pd(mirrored, i, inside)
+            }
+        }
+    };
+    let mut fractions = [_mm_setzero_si128(); 2];
+    let mut taps = [[_mm_setzero_si128(); 2]; 2];
+    for half_lanes in 0..2 {
+        let v = _mm256_loadu_pd(v.as_ptr().add(4 * half_lanes));
+        // clamp_coordinate (NaN -> -limit), then the split of `<u8 as Sample>::split`.
+        let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+        let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
+        let i0 = _mm256_floor_pd(_mm256_mul_pd(q, inverse));
+        fractions[half_lanes] = _mm256_cvtpd_epi32(_mm256_sub_pd(q, _mm256_mul_pd(i0, scale)));
+        taps[0][half_lanes] = _mm256_cvtpd_epi32(index(i0));
+        taps[1][half_lanes] = _mm256_cvtpd_epi32(index(_mm256_add_pd(i0, one)));
+    }
+    let join = |pair: [__m128i; 2]| _mm256_setr_m128i(pair[0], pair[1]);
+    (join(fractions), taps.map(join))
+}
+
+/// The float arithmetic of [`border_pixels`]: per lane the fixed-point fractions `fx`, `fy`
+/// (in 0..WEIGHT_ONE) and the byte offsets of the four taps (-1 where the tap reads `fill`).
 ///
 /// # Safety
 /// The CPU must support AVX2 ([`available`]); every offset is -1 or the first byte of a pixel
 /// of `data` (a multiple of 3 below `data.len()`), and `data.len() >= 4`.
 #[target_feature(enable = "avx2")]
-pub(crate) unsafe fn border_blend(
+#[inline]
+unsafe fn border_blend(
     data: &[u8],
-    fx: &[i32; LANES],
-    fy: &[i32; LANES],
-    taps: &[[i32; LANES]; 4],
+    fx: __m256i,
+    fy: __m256i,
+    taps: [__m256i; 4],
     fill: [f32; CHANNELS],
     out: &mut [[u8; CHANNELS]; LANES],
 ) {
     debug_assert!(data.len() >= 4);
-    let load = |v: &[i32; LANES]| _mm256_loadu_si256(v.as_ptr().cast());
     let one = _mm256_set1_ps(1.0);
     let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
-    let ax = _mm256_div_ps(_mm256_cvtepi32_ps(load(fx)), scale);
-    let ay = _mm256_div_ps(_mm256_cvtepi32_ps(load(fy)), scale);
+    let ax = _mm256_div_ps(_mm256_cvtepi32_ps(fx), scale);
+    let ay = _mm256_div_ps(_mm256_cvtepi32_ps(fy), scale);
     let (bx, by) = (_mm256_sub_ps(one, ax), _mm256_sub_ps(one, ay));
     let weights = [
         _mm256_mul_ps(bx, by),
@@ -371,7 +472,6 @@ pub(crate) unsafe fn border_blend(
     let byte = _mm256_set1_epi32(0xff);
     let mut sums = [_mm256_setzero_ps(); CHANNELS];
     for (weight, offsets) in weights.iter().zip(taps) {
-        let offsets = load(offsets);
         let reads_fill = _mm256_castsi256_ps(_mm256_cmpgt_epi32(zero, offsets));
         // A dword from one byte before the tap (so the last pixel's read ends at the last
         // byte), shifted down by that byte; offset 0 and the fill lanes read from byte 0.

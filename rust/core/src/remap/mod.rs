@@ -10,15 +10,17 @@
 //! whose four taps lie inside the image takes the interior kernel (`Sample::blend`; integer
 //! fixed-point for uint8), any other pixel the border path.
 //!
-//! Modules: `pixel` (sample types, their arithmetic, the uint8 fixed-point format) and
-//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step, and the nearest
-//! taps); this file drives them row by row. Imports run one way: mod -> avx2 -> pixel.
+//! Modules: `pixel` (border modes, sample types, their arithmetic, the uint8 fixed-point
+//! format) and `avx2` (the uint8 three-channel interior and border kernels, eight pixels per
+//! step, and the nearest taps); this file drives them row by row. Imports run one way:
+//! mod -> avx2 -> pixel.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 mod pixel;
 
-pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
+pub(crate) use pixel::border_index;
+pub use pixel::{Accumulator, Border, BoxSum, Divisor, Sample};
 
 use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
@@ -32,32 +34,6 @@ pub(crate) const CHUNK: usize = 256;
 /// and of the portable one (for [`Executor::for_each_row`]'s choice of serial or parallel).
 const VECTOR_NS_PER_VALUE: f64 = 1.0;
 const PORTABLE_NS_PER_VALUE: f64 = 4.0;
-
-/// How taps outside the image are read.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Border {
-    /// The fill value.
-    Constant,
-    /// The nearest edge pixel.
-    Replicate,
-    /// Mirrored about the edge pixel (edge not repeated).
-    Reflect,
-}
-
-impl Border {
-    /// Parses "constant", "replicate" or "reflect".
-    pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "constant" => Ok(Border::Constant),
-            "replicate" => Ok(Border::Replicate),
-            "reflect" => Ok(Border::Reflect),
-            other => Err(Error::invalid(
-                "border",
-                format!("must be one of 'constant', 'replicate', 'reflect', got {other:?}"),
-            )),
-        }
-    }
-}
 
 /// The source coordinates of a run of output pixels of one row, as a vector kernel reads them.
 #[derive(Debug, Clone, Copy)]
@@ -132,10 +108,10 @@ fn vector_groups<T: Sample, const C: usize>(
     (0, 0)
 }
 
-/// The border path of the AVX2 kernel's image (uint8, three channels) on the leading whole
-/// groups of eight of the `listed` pixels of a run: the taps and fractions per pixel as
-/// `Sampler::sample_border` finds them, the arithmetic by `avx2::border_blend`; returns how
-/// many of `listed` it wrote (0 elsewhere).
+/// The border path of the AVX2 kernel's image (uint8, three channels) on the `listed`
+/// pixels of a run, eight at a time (`avx2::border_pixels`: the taps, fractions and
+/// arithmetic of `Sampler::sample_border`; a last partial group is padded with its last
+/// pixel); returns how many of `listed` it wrote (all of them, 0 elsewhere).
 #[inline(always)]
 fn vector_border<T: Sample, const C: usize>(
     sampler: &Sampler<'_, T>,
@@ -147,44 +123,35 @@ fn vector_border<T: Sample, const C: usize>(
     if C == 3 && sampler.image.vector {
         if let (Some(data), Some(out)) = (T::bytes(sampler.image.data), T::bytes_mut(out)) {
             use avx2::LANES;
-            let (width, height, border) =
-                (sampler.image.width, sampler.image.height, sampler.border);
+            let (width, height) = (sampler.image.width, sampler.image.height);
             let fill = [0, 1, 2].map(|c| sampler.fill[c].to_f64() as f32);
-            let groups = listed.chunks_exact(LANES);
-            let blended = listed.len() - groups.remainder().len();
-            for group in groups {
-                let (mut fx, mut fy) = ([0i32; LANES], [0i32; LANES]);
-                let mut taps = [[-1i32; LANES]; 4];
-                for (lane, &i) in group.iter().enumerate() {
-                    let [sx, sy] = coordinates.at(usize::from(i));
-                    let (x0, wx) = <u8 as Sample>::split(clamp_coordinate(sx));
-                    let (y0, wy) = <u8 as Sample>::split(clamp_coordinate(sy));
-                    (fx[lane], fy[lane]) = (wx as i32, wy as i32);
-                    let xs = [
-                        border_index(x0, width, border),
-                        border_index(x0 + 1, width, border),
-                    ];
-                    let ys = [
-                        border_index(y0, height, border),
-                        border_index(y0 + 1, height, border),
-                    ];
-                    for (k, tap) in taps.iter_mut().enumerate() {
-                        if let (Some(ty), Some(tx)) = (ys[k / 2], xs[k % 2]) {
-                            tap[lane] = ((ty * width + tx) * 3) as i32;
-                        }
-                    }
+            for group in listed.chunks(LANES) {
+                let (mut xs, mut ys) = ([0.0; LANES], [0.0; LANES]);
+                for lane in 0..LANES {
+                    let i = usize::from(group[lane.min(group.len() - 1)]);
+                    [xs[lane], ys[lane]] = coordinates.at(i);
                 }
                 let mut pixels = [[0u8; 3]; LANES];
                 // SAFETY: `vector` was set only where the CPU has AVX2 and the image has
-                // fewer than i32::MAX bytes and at least 2 x 2 pixels (Image::new); the
-                // offsets are -1 or the first bytes of pixels of the image.
-                unsafe { avx2::border_blend(data, &fx, &fy, &taps, fill, &mut pixels) };
+                // fewer than i32::MAX bytes and at least 2 x 2 pixels (Image::new).
+                unsafe {
+                    avx2::border_pixels(
+                        data,
+                        height,
+                        width,
+                        &xs,
+                        &ys,
+                        sampler.border,
+                        fill,
+                        &mut pixels,
+                    )
+                };
                 for (&i, pixel) in group.iter().zip(pixels) {
                     let i = usize::from(i);
                     out[3 * i..3 * i + 3].copy_from_slice(&pixel);
                 }
             }
-            return blended;
+            return listed.len();
         }
     }
     let _ = (sampler, coordinates, listed, out);
@@ -413,27 +380,6 @@ impl SourceMap for AffineMap {
         let m = &self.0;
         let (x, y) = (x as i64 as f64, y as i64 as f64);
         [m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5]]
-    }
-}
-
-/// Index of tap `i` (any integer) inside `0..n`, or `None` for a constant border.
-#[inline]
-pub(crate) fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
-    let last = n as i64 - 1;
-    if (0..=last).contains(&i) {
-        return Some(i as usize);
-    }
-    match border {
-        Border::Constant => None,
-        Border::Replicate => Some(i.clamp(0, last) as usize),
-        Border::Reflect => {
-            if last == 0 {
-                return Some(0);
-            }
-            let period = 2 * last;
-            let r = i.rem_euclid(period);
-            Some(if r > last { period - r } else { r } as usize)
-        }
     }
 }
 
@@ -1008,6 +954,73 @@ mod tests {
             image.vector = false;
             let portable = run(image);
             assert_eq!(fast, portable, "{border:?}");
+        }
+    }
+
+    #[test]
+    fn vector_border_path_is_bit_identical_far_outside() {
+        // Sources only outside the image: near and far (up to the coordinate limit and
+        // beyond), next to whole periods of the mirror, at half steps of the fixed point,
+        // infinite and NaN; every run length, so partial groups too.
+        let mut rng = crate::rng::PortableRng::new(31);
+        for (h, w) in [(2, 3), (5, 4), (19, 33)] {
+            let data: Vec<u8> = (0..h * w * 3)
+                .map(|_| (rng.next_f64() * 256.0) as u8)
+                .collect();
+            let far = |rng: &mut crate::rng::PortableRng, n: usize| -> f64 {
+                let period = 2.0 * (n - 1) as f64;
+                let k =
+                    (rng.below(1 << 20) as f64 - (1 << 19) as f64) * 1e5_f64.powf(rng.next_f64());
+                let half_step = (rng.below(9) as f64 - 4.0) / WEIGHT_ONE as f64;
+                match rng.below(8) {
+                    0 => (k * period).round() + half_step,
+                    1 => [f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300][rng.below(4) as usize],
+                    2 => {
+                        COORDINATE_LIMIT * [1.0, -1.0, 0.5, -0.25][rng.below(4) as usize]
+                            + half_step
+                    }
+                    3 => -1.0 + rng.next_f64() * 0.999,
+                    4 => (n - 1) as f64 + rng.next_f64() * 2.0,
+                    _ => (rng.next_f64() - 0.5) * 6.0 * n as f64,
+                }
+            };
+            let (out_h, out_w) = (23, 61);
+            let table: Vec<[f64; 2]> = (0..out_h * out_w)
+                .map(|i| {
+                    let (x, y) = (far(&mut rng, w), far(&mut rng, h));
+                    // Some pixels with one axis inside.
+                    match i % 5 {
+                        0 => [rng.next_f64() * (w - 1) as f64, y],
+                        1 => [x, rng.next_f64() * (h - 1) as f64],
+                        _ => [x, y],
+                    }
+                })
+                .collect();
+            let mut image = Image::new(&data, h, w, 3).unwrap();
+            for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+                for out_w in [61, 24] {
+                    let map = TableMap {
+                        width: out_w,
+                        sources: &table[..out_h * out_w],
+                    };
+                    let run = |image: Image<'_, u8>| {
+                        remap(
+                            image,
+                            out_h,
+                            out_w,
+                            &map,
+                            border,
+                            &[200.0],
+                            &Executor::Serial,
+                        )
+                        .unwrap()
+                    };
+                    image.vector = vector_kernel_fits(h, w, data.len());
+                    let fast = run(image);
+                    image.vector = false;
+                    assert_eq!(fast, run(image), "{border:?} {h} x {w}, {out_w} columns");
+                }
+            }
         }
     }
 

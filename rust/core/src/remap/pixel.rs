@@ -1,7 +1,57 @@
-//! Pixel arithmetic of the remap kernels: the sample types, their interpolation arithmetic
-//! and the fixed-point format of the uint8 kernel (shared with its AVX2 version).
+//! Pixel arithmetic of the remap kernels: the border modes and their taps, the sample types,
+//! their interpolation arithmetic and the fixed-point format of the uint8 kernel (shared with
+//! its AVX2 version).
 
 use std::ops::{Add, AddAssign, Mul, Sub};
+
+use crate::error::{Error, Result};
+
+/// How taps outside the image are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Border {
+    /// The fill value.
+    Constant,
+    /// The nearest edge pixel.
+    Replicate,
+    /// Mirrored about the edge pixel (edge not repeated).
+    Reflect,
+}
+
+impl Border {
+    /// Parses "constant", "replicate" or "reflect".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "constant" => Ok(Border::Constant),
+            "replicate" => Ok(Border::Replicate),
+            "reflect" => Ok(Border::Reflect),
+            other => Err(Error::invalid(
+                "border",
+                format!("must be one of 'constant', 'replicate', 'reflect', got {other:?}"),
+            )),
+        }
+    }
+}
+
+/// Index of tap `i` (any integer) inside `0..n`, or `None` for a constant border.
+#[inline]
+pub(crate) fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
+    let last = n as i64 - 1;
+    if (0..=last).contains(&i) {
+        return Some(i as usize);
+    }
+    match border {
+        Border::Constant => None,
+        Border::Replicate => Some(i.clamp(0, last) as usize),
+        Border::Reflect => {
+            if last == 0 {
+                return Some(0);
+            }
+            let period = 2 * last;
+            let r = i.rem_euclid(period);
+            Some(if r > last { period - r } else { r } as usize)
+        }
+    }
+}
 
 /// Source coordinates are clamped to +-this before flooring (far outside any image; the
 /// uint8 kernel's fixed-point coordinates stay exact in f64 and i64).
