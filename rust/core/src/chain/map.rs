@@ -14,7 +14,7 @@ use multiversion::multiversion;
 use crate::error::Result;
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
-use crate::remap::{Coordinates, ElasticMap, SourceMap, CHUNK};
+use crate::remap::{with_run_buffer, Coordinates, ElasticMap, SourceMap};
 
 use super::{apply_affine, compose, Chain, Stage};
 
@@ -202,10 +202,10 @@ impl SourceMap for ComposedMap<'_> {
         if let [Step::Elastic(field)] = self.steps[..] {
             return ElasticMap(field).with_coordinates(x_start, y, n, kernel);
         }
-        let mut sources = [[0.0f64; 2]; CHUNK];
-        let sources = &mut sources[..n];
-        self.evaluate_run(x_start, y, sources);
-        kernel(Coordinates::Sources(sources))
+        with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+            self.evaluate_run(x_start, y, sources);
+            kernel(Coordinates::Sources(sources))
+        })
     }
 }
 

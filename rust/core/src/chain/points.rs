@@ -17,7 +17,7 @@
 use crate::error::{Error, Result};
 use crate::landmarks::{recover_landmarks, Method};
 use crate::parallel::Executor;
-use crate::remap::SourceMap;
+use crate::remap::{SourceMap, SHORT_RUN};
 
 use super::{apply_affine, Chain, Stage};
 
@@ -27,8 +27,8 @@ const WINDOW_MARGIN: f64 = 1.0;
 const NS_PER_TESTED_PIXEL: f64 = 5.0;
 
 /// Output pixels evaluated together while a box's window is searched (small, as a search
-/// stops at its first hit).
-const SCAN_RUN: usize = 64;
+/// stops at its first hit; a short run's buffer is cheap to set up).
+const SCAN_RUN: usize = SHORT_RUN;
 
 /// The first (`from_left`) or last pixel `x` of `xs` (inclusive bounds, `lo <= hi`) on row `y`
 /// whose source `S(x, y)` lies in the closed box `b`, evaluating the sources a run at a time.

@@ -30,6 +30,9 @@ use crate::parallel::Executor;
 
 /// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
 pub(crate) const CHUNK: usize = 256;
+/// Runs of at most this many pixels (the box searches' runs) take a short stack buffer in
+/// [`with_run_buffer`].
+pub(crate) const SHORT_RUN: usize = 64;
 /// Estimated single-thread time (ns) per output value (pixel x channel) of the AVX2 kernel
 /// and of the portable one (for [`Executor::for_each_row`]'s choice of serial or parallel).
 const VECTOR_NS_PER_VALUE: f64 = 1.0;
@@ -266,6 +269,17 @@ pub trait SourceMap: Sync {
     }
 }
 
+/// `f` on `n <= CHUNK` zeroed values on the stack: a [`SHORT_RUN`] buffer for short runs
+/// (zeroing a whole chunk's buffer, 4 KiB of sources, costs more than a short run's work).
+#[inline(always)]
+pub(crate) fn with_run_buffer<T: Copy + Default, R>(n: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    if n <= SHORT_RUN {
+        f(&mut [T::default(); SHORT_RUN][..n])
+    } else {
+        f(&mut [T::default(); CHUNK][..n])
+    }
+}
+
 /// [`SourceMap::with_coordinates`] through explicit sources (computed on the stack).
 fn with_sources<M: SourceMap + ?Sized, R>(
     map: &M,
@@ -274,12 +288,12 @@ fn with_sources<M: SourceMap + ?Sized, R>(
     n: usize,
     kernel: impl FnOnce(Coordinates<'_>) -> R,
 ) -> R {
-    let mut sources = [[0.0f64; 2]; CHUNK];
-    let sources = &mut sources[..n];
-    for (i, s) in sources.iter_mut().enumerate() {
-        *s = map.source(x_start + i, y);
-    }
-    kernel(Coordinates::Sources(sources))
+    with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+        for (i, s) in sources.iter_mut().enumerate() {
+            *s = map.source(x_start + i, y);
+        }
+        kernel(Coordinates::Sources(sources))
+    })
 }
 
 /// `p + d(p)` for a displacement field.
@@ -328,19 +342,19 @@ impl SourceMap for ImpulseMap<'_> {
         kernel: impl FnOnce(Coordinates<'_>) -> R,
     ) -> R {
         let field = self.0;
-        let mut row = [[0.0f32; 2]; CHUNK];
-        let row = &mut row[..n];
-        field.evaluate_span(&field.row_weights(y), x_start, row);
-        let displaced = Coordinates::Displaced { row, x_start, y };
-        if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
-            let mut sources = [[0.0f64; 2]; CHUNK];
-            let sources = &mut sources[..n];
-            for (i, s) in sources.iter_mut().enumerate() {
-                *s = displaced.at(i);
+        with_run_buffer(n, |row: &mut [[f32; 2]]| {
+            field.evaluate_span(&field.row_weights(y), x_start, row);
+            let displaced = Coordinates::Displaced { row, x_start, y };
+            if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
+                return with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+                    for (i, s) in sources.iter_mut().enumerate() {
+                        *s = displaced.at(i);
+                    }
+                    kernel(Coordinates::Sources(sources))
+                });
             }
-            return kernel(Coordinates::Sources(sources));
-        }
-        kernel(displaced)
+            kernel(displaced)
+        })
     }
 }
 
