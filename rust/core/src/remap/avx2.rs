@@ -28,7 +28,9 @@ pub(crate) fn available() -> bool {
 /// many pixels that is. Pixels with a tap outside the `height x width x 3` image `data` are not
 /// computed here: their indices (into the run) go to `border`, in order, and the count of them
 /// is returned second, so the caller can fill them in with the border path; groups without
-/// any such pixel take no extra work.
+/// any such pixel take no extra work. With `replicate` (the replicate border) the fixed-point
+/// coordinates are clamped to the image first, which is the integer blend of the replicated
+/// taps (`Sampler::sample_border` for uint8): only invalid lanes are left to the caller.
 ///
 /// # Safety (both entry points)
 /// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
@@ -44,17 +46,30 @@ pub(crate) unsafe fn source_groups(
     sources: &[[f64; 2]],
     out: &mut [u8],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
-    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
-    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+    // clamp_coordinate (NaN -> the lower limit); with `replicate` to one pixel beyond the
+    // image instead, so that every lane stays within i32 and its clamp in blend_groups is
+    // that of the unclamped coordinate.
+    let limits = |n: usize| {
+        if replicate {
+            (_mm256_set1_pd(-1.0), _mm256_set1_pd(n as f64))
+        } else {
+            (
+                _mm256_set1_pd(-COORDINATE_LIMIT),
+                _mm256_set1_pd(COORDINATE_LIMIT),
+            )
+        }
+    };
+    let (x_limits, y_limits) = (limits(width), limits(height));
     let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
     let half = _mm256_set1_pd(0.5);
     // Lane order 0 2 1 3 | 4 6 5 7 after the unpacks, restored by one permute.
     let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
-    let fixed = |v: __m256d| {
-        // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
-        // beyond i32 become i32::MIN and fail the interior test).
-        let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+    let fixed = |v: __m256d, (low, high): (__m256d, __m256d)| {
+        // Clamped, then floor(v * 2^11 + 0.5) as i32 (lanes beyond i32 become i32::MIN and
+        // fail the interior test).
+        let v = _mm256_min_pd(_mm256_max_pd(v, low), high);
         let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
         _mm256_cvttpd_epi32(q)
     };
@@ -68,8 +83,8 @@ pub(crate) unsafe fn source_groups(
         let p67 = _mm256_loadu_pd(src.add(12));
         let (xa, ya) = (_mm256_unpacklo_pd(p01, p23), _mm256_unpackhi_pd(p01, p23));
         let (xb, yb) = (_mm256_unpacklo_pd(p45, p67), _mm256_unpackhi_pd(p45, p67));
-        let qx = _mm256_setr_m128i(fixed(xa), fixed(xb));
-        let qy = _mm256_setr_m128i(fixed(ya), fixed(yb));
+        let qx = _mm256_setr_m128i(fixed(xa, x_limits), fixed(xb, x_limits));
+        let qy = _mm256_setr_m128i(fixed(ya, y_limits), fixed(yb, y_limits));
         let all = _mm256_set1_epi32(-1);
         (
             _mm256_permutevar8x32_epi32(qx, order),
@@ -77,7 +92,16 @@ pub(crate) unsafe fn source_groups(
             all,
         )
     };
-    blend_groups(data, height, width, sources.len(), group, out, border)
+    blend_groups(
+        data,
+        height,
+        width,
+        sources.len(),
+        group,
+        out,
+        border,
+        replicate,
+    )
 }
 
 /// This one reads pixels `(x_start + i, y)` displaced by the float32 shifts `row[i]`, of a
@@ -94,6 +118,7 @@ pub(crate) unsafe fn displaced_groups(
     y: usize,
     out: &mut [u8],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
     debug_assert!(height <= DISPLACED_EXTENT && width <= DISPLACED_EXTENT);
     let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
@@ -135,15 +160,28 @@ pub(crate) unsafe fn displaced_groups(
         let (qy, y_ok) = fixed(row_q, dy);
         (qx, qy, _mm256_and_si256(x_ok, y_ok))
     };
-    blend_groups(data, height, width, row.len(), group, out, border)
+    blend_groups(
+        data,
+        height,
+        width,
+        row.len(),
+        group,
+        out,
+        border,
+        replicate,
+    )
 }
 
 /// The body of [`source_groups`] and [`displaced_groups`] for `n` pixels whose fixed-point
 /// coordinates (x, y with
 /// [`WEIGHT_BITS`] fractional bits, in pixel order) and validity mask `group(start)` gives
-/// for the group of pixels `start..start + LANES`; invalid lanes take the border path.
+/// for the group of pixels `start..start + LANES`; invalid lanes take the border path. With
+/// `replicate` the coordinates are clamped to [0, W-1] x [0, H-1] first; one on the last
+/// column (row) blends the last two with the full weight on the last one, so every valid lane
+/// is interior.
 #[target_feature(enable = "avx2")]
 #[inline]
+#[allow(clippy::too_many_arguments)]
 unsafe fn blend_groups(
     data: &[u8],
     height: usize,
@@ -152,12 +190,17 @@ unsafe fn blend_groups(
     group: impl Fn(usize) -> (__m256i, __m256i, __m256i),
     out: &mut [u8],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
     debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
     debug_assert!(out.len() >= CHANNELS * n && height >= 2 && width >= 2);
     debug_assert!(border.len() >= n && n <= u16::MAX as usize);
-    let frac_mask = _mm256_set1_epi32(WEIGHT_ONE as i32 - 1);
     let one = _mm256_set1_epi32(WEIGHT_ONE as i32);
+    let zero = _mm256_setzero_si256();
+    let x_last = _mm256_set1_epi32(((width - 1) << WEIGHT_BITS) as i32);
+    let y_last = _mm256_set1_epi32(((height - 1) << WEIGHT_BITS) as i32);
+    let x_pair = _mm256_set1_epi32(width as i32 - 2);
+    let y_pair = _mm256_set1_epi32(height as i32 - 2);
     let minus_one = _mm256_set1_epi32(-1);
     let x_end = _mm256_set1_epi32(width as i32 - 1);
     let y_end = _mm256_set1_epi32(height as i32 - 1);
@@ -192,9 +235,15 @@ unsafe fn blend_groups(
     let mut done = 0;
     let mut borders = 0;
     while done + LANES <= n {
-        let (qx, qy, valid) = group(done);
-        let x0 = _mm256_srai_epi32(qx, WEIGHT_BITS as i32);
-        let y0 = _mm256_srai_epi32(qy, WEIGHT_BITS as i32);
+        let (mut qx, mut qy, valid) = group(done);
+        let mut x0 = _mm256_srai_epi32(qx, WEIGHT_BITS as i32);
+        let mut y0 = _mm256_srai_epi32(qy, WEIGHT_BITS as i32);
+        if replicate {
+            qx = _mm256_min_epi32(_mm256_max_epi32(qx, zero), x_last);
+            qy = _mm256_min_epi32(_mm256_max_epi32(qy, zero), y_last);
+            x0 = _mm256_min_epi32(_mm256_srai_epi32(qx, WEIGHT_BITS as i32), x_pair);
+            y0 = _mm256_min_epi32(_mm256_srai_epi32(qy, WEIGHT_BITS as i32), y_pair);
+        }
         let inside = _mm256_and_si256(
             _mm256_and_si256(
                 _mm256_and_si256(
@@ -219,8 +268,9 @@ unsafe fn blend_groups(
                 continue;
             }
         }
-        let wx = _mm256_and_si256(qx, frac_mask);
-        let wy = _mm256_and_si256(qy, frac_mask);
+        // In 0..WEIGHT_ONE (the fraction of q), or WEIGHT_ONE on a clamped last column / row.
+        let wx = _mm256_sub_epi32(qx, _mm256_slli_epi32(x0, WEIGHT_BITS as i32));
+        let wy = _mm256_sub_epi32(qy, _mm256_slli_epi32(y0, WEIGHT_BITS as i32));
         // (1 - w) | w << 16 for madd: both fit i16.
         let wxp = _mm256_or_si256(_mm256_sub_epi32(one, wx), _mm256_slli_epi32(wx, 16));
         let wyp = _mm256_or_si256(_mm256_sub_epi32(one, wy), _mm256_slli_epi32(wy, 16));
@@ -336,8 +386,8 @@ pub(crate) unsafe fn nearest_taps_displaced(
     super::pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
 }
 
-/// The border path (`Sampler::sample_border` for uint8, three channels) of eight pixels at
-/// once, bit-identical to it: per pixel its source `(xs[lane], ys[lane])`, rounded and split
+/// The border path (`Sampler::sample_border` for uint8, three channels, constant and reflect
+/// borders) of eight pixels at once, bit-identical to it: per pixel its source `(xs[lane], ys[lane])`, rounded and split
 /// as `<u8 as Sample>::split` of the clamped coordinate ([`border_axis`]), the four taps of
 /// `border_index` under `border` (top-left, top-right, bottom-left, bottom-right), and the
 /// result in `out`. The weights and sums are float32 in the portable order, without fused

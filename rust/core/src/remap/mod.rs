@@ -8,7 +8,9 @@
 //!
 //! Rows are processed in chunks: the chunk's source coordinates first, then the taps. A pixel
 //! whose four taps lie inside the image takes the interior kernel (`Sample::blend`; integer
-//! fixed-point for uint8), any other pixel the border path.
+//! fixed-point for uint8), any other pixel the border path: for uint8 under the replicate
+//! border the same integer blend of the replicated taps (the AVX2 kernel clamps the
+//! coordinate to the image instead, with the same result), else float arithmetic.
 //!
 //! Modules: `pixel` (border modes, sample types, their arithmetic, the uint8 fixed-point
 //! format) and `avx2` (the uint8 three-channel interior and border kernels, eight pixels per
@@ -87,6 +89,7 @@ fn vector_groups<T: Sample, const C: usize>(
     coordinates: Coordinates<'_>,
     out: &mut [T],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
     #[cfg(target_arch = "x86_64")]
     if C == 3 && image.vector {
@@ -98,21 +101,21 @@ fn vector_groups<T: Sample, const C: usize>(
             return unsafe {
                 match coordinates {
                     Coordinates::Sources(sources) => {
-                        avx2::source_groups(data, height, width, sources, out, border)
+                        avx2::source_groups(data, height, width, sources, out, border, replicate)
                     }
-                    Coordinates::Displaced { row, x_start, y } => {
-                        avx2::displaced_groups(data, height, width, row, x_start, y, out, border)
-                    }
+                    Coordinates::Displaced { row, x_start, y } => avx2::displaced_groups(
+                        data, height, width, row, x_start, y, out, border, replicate,
+                    ),
                 }
             };
         }
     }
-    let _ = (image, coordinates, out, border);
+    let _ = (image, coordinates, out, border, replicate);
     (0, 0)
 }
 
-/// The border path of the AVX2 kernel's image (uint8, three channels) on the `listed`
-/// pixels of a run, eight at a time (`avx2::border_pixels`: the taps, fractions and
+/// The border path of the AVX2 kernel's image (uint8, three channels; constant and reflect
+/// borders: replicate ones take the integer blend) on the `listed` pixels of a run, eight at a time (`avx2::border_pixels`: the taps, fractions and
 /// arithmetic of `Sampler::sample_border`; a last partial group is padded with its last
 /// pixel); returns how many of `listed` it wrote (all of them, 0 elsewhere).
 #[inline(always)]
@@ -123,7 +126,7 @@ fn vector_border<T: Sample, const C: usize>(
     out: &mut [T],
 ) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if C == 3 && sampler.image.vector {
+    if C == 3 && sampler.image.vector && sampler.border != Border::Replicate {
         if let (Some(data), Some(out)) = (T::bytes(sampler.image.data), T::bytes_mut(out)) {
             use avx2::LANES;
             let (width, height) = (sampler.image.width, sampler.image.height);
@@ -425,13 +428,23 @@ impl<T: Sample> Sampler<'_, T> {
             }
             return;
         }
-        let weights = float_weights(T::frac(fx), T::frac(fy));
-        self.sample_border::<C>(x0, y0, weights, out);
+        self.sample_border::<C>(x0, y0, fx, fy, out);
     }
 
     /// The border path of [`Self::sample`]: taps outside the image follow the border mode.
+    /// Under the replicate border every tap exists, and a sample type with an integer blend
+    /// (uint8) takes that blend of the replicated taps (the same as the blend at the
+    /// coordinate clamped to the image: equal taps blend exactly); all others blend in
+    /// `Acc` arithmetic with the fill where a tap reads it.
     #[inline(never)]
-    fn sample_border<const C: usize>(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
+    fn sample_border<const C: usize>(
+        &self,
+        x0: i64,
+        y0: i64,
+        fx: T::Frac,
+        fy: T::Frac,
+        out: &mut [T],
+    ) {
         let channels = if C == 0 { self.image.channels } else { C };
         let (width, height) = (self.image.width, self.image.height);
         let data = self.image.data;
@@ -452,6 +465,21 @@ impl<T: Sample> Sampler<'_, T> {
             tap(ys[1], xs[0]),
             tap(ys[1], xs[1]),
         ];
+        if T::INTEGER_BLEND && self.border == Border::Replicate {
+            let [t00, t10, t01, t11] = taps.map(|t| t.expect("replicated taps exist"));
+            for (c, out) in out[..channels].iter_mut().enumerate() {
+                *out = T::blend(
+                    fx,
+                    fy,
+                    data[t00 + c],
+                    data[t10 + c],
+                    data[t01 + c],
+                    data[t11 + c],
+                );
+            }
+            return;
+        }
+        let weights = float_weights(T::frac(fx), T::frac(fy));
         if C > 0 {
             // Tap by tap across the channels (the same sums as below, in the same order per
             // channel), which the compiler vectorises.
@@ -534,6 +562,7 @@ pub fn remap<T: Sample, M: SourceMap>(
         executor.for_each_row(out, out_width * channels, work_ns, |y, row| {
             // A local copy keeps the image's pointer and sizes in registers.
             let sampler = *sampler;
+            let replicate = sampler.border == Border::Replicate;
             let mut border = [0u16; CHUNK];
             for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
                 let (x_start, n) = (k * CHUNK, pixels.len() / channels);
@@ -541,7 +570,13 @@ pub fn remap<T: Sample, M: SourceMap>(
                 // leaves (border taps, the tail, or all of them without it).
                 map.with_coordinates(x_start, y, n, |coordinates| {
                     let (done, listed) = if sampler.image.vector {
-                        vector_groups::<T, C>(&sampler.image, coordinates, pixels, &mut border)
+                        vector_groups::<T, C>(
+                            &sampler.image,
+                            coordinates,
+                            pixels,
+                            &mut border,
+                            replicate,
+                        )
                     } else {
                         (0, 0)
                     };
@@ -1034,6 +1069,60 @@ mod tests {
                     image.vector = false;
                     assert_eq!(fast, run(image), "{border:?} {h} x {w}, {out_w} columns");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn uint8_replicate_border_is_the_integer_blend_of_the_edge_padded_image() {
+        // Any channel count, vector kernel or not: a source beyond the edge reads the image
+        // padded by its edge pixels, blended as an interior pixel is (far sources as the
+        // nearest one a pixel beyond the edge).
+        const PAD: usize = 4;
+        let mut rng = crate::rng::PortableRng::new(41);
+        for (h, w, c) in [(2, 3, 3), (19, 33, 3), (17, 13, 1), (9, 11, 4)] {
+            let data: Vec<u8> = (0..h * w * c)
+                .map(|_| (rng.next_f64() * 256.0) as u8)
+                .collect();
+            let (ph, pw) = (h + 2 * PAD, w + 2 * PAD);
+            let padded: Vec<u8> = (0..ph * pw * c)
+                .map(|i| {
+                    let (x, y, k) = ((i / c) % pw, i / c / pw, i % c);
+                    let clamp = |v: usize, n: usize| v.saturating_sub(PAD).min(n - 1);
+                    data[(clamp(y, h) * w + clamp(x, w)) * c + k]
+                })
+                .collect();
+            let (out_h, out_w) = (13, 45);
+            let coordinate = |rng: &mut crate::rng::PortableRng, n: usize| match rng.below(6) {
+                0 => [-1e12, 3e9, -7.5, n as f64 + 9.25][rng.below(4) as usize],
+                1 => (rng.below(2 * n as u64 + 2) as f64 - 1.0) / 2.0,
+                _ => rng.next_f64() * (n as f64 + 5.0) - 2.5,
+            };
+            let table: Vec<[f64; 2]> = (0..out_h * out_w)
+                .map(|_| [coordinate(&mut rng, w), coordinate(&mut rng, h)])
+                .collect();
+            let shifted: Vec<[f64; 2]> = table
+                .iter()
+                .map(|s| [s[0].clamp(-1.0, w as f64), s[1].clamp(-1.0, h as f64)])
+                .map(|s| [s[0] + PAD as f64, s[1] + PAD as f64])
+                .collect();
+            let run = |image: Image<'_, u8>, sources: &[[f64; 2]], border: Border| {
+                let map = TableMap {
+                    width: out_w,
+                    sources,
+                };
+                remap(image, out_h, out_w, &map, border, &[0.0], &Executor::Serial).unwrap()
+            };
+            let mut image = Image::new(&data, h, w, c).unwrap();
+            let mut wide = Image::new(&padded, ph, pw, c).unwrap();
+            let fits = (image.vector, wide.vector);
+            for vector in [false, true] {
+                (image.vector, wide.vector) = (fits.0 && vector, fits.1 && vector);
+                assert_eq!(
+                    run(image, &table, Border::Replicate),
+                    run(wide, &shifted, Border::Constant),
+                    "{h} x {w} x {c}, vector {vector}"
+                );
             }
         }
     }

@@ -158,8 +158,12 @@ pub trait Sample: Copy + Send + Sync + 'static {
     fn split(v: f64) -> (i64, Self::Frac);
     /// The fraction in `Acc` arithmetic (border path).
     fn frac(f: Self::Frac) -> Self::Acc;
+    /// Whether [`Self::blend`] is integer arithmetic, exact on equal taps (uint8): pixels
+    /// with taps beyond the edge under the replicate border take it too, with the replicated
+    /// taps (`Acc` arithmetic otherwise).
+    const INTEGER_BLEND: bool = false;
     /// Bilinear blend of the taps top-left, top-right, bottom-left, bottom-right at the
-    /// fractional offsets (fx, fy) from the top-left one.
+    /// fractional offsets (fx, fy) from the top-left one (fractions up to one whole step).
     fn blend(fx: Self::Frac, fy: Self::Frac, t00: Self, t10: Self, t01: Self, t11: Self) -> Self;
     /// Box sums: u32 for uint8 (exact for boxes up to 2^22 samples), u64 for uint16, f64 for
     /// floats.
@@ -258,6 +262,7 @@ macro_rules! round_to {
 }
 
 impl Sample for u8 {
+    const INTEGER_BLEND: bool = true;
     type Sum = u32;
     #[inline(always)]
     fn to_sum(self) -> u32 {
