@@ -403,17 +403,20 @@ impl ImpulseField {
 
     /// The factors of row `y` for [`Self::evaluate_span`].
     pub fn row_weights(&self, y: usize) -> RowWeights {
-        self.impulses
-            .points
-            .iter()
-            .zip(&self.impulses.values)
-            .enumerate()
-            .filter_map(|(i, (p, v))| {
-                let dist = y as f64 - p[1];
-                let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
-                (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
-            })
-            .collect()
+        let mut weights = Vec::with_capacity(self.impulses.points.len());
+        self.fill_row_weights(y, &mut weights);
+        weights
+    }
+
+    /// [`Self::row_weights`] into `weights` (cleared first; a buffer reused across rows).
+    fn fill_row_weights(&self, y: usize, weights: &mut RowWeights) {
+        weights.clear();
+        let rows = self.impulses.points.iter().zip(&self.impulses.values);
+        weights.extend(rows.enumerate().filter_map(|(i, (p, v))| {
+            let dist = y as f64 - p[1];
+            let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
+            (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
+        }));
     }
 
     /// Displacements of pixels `(x_start + k, y)` into `out[k]`, `weights` those of row `y`
@@ -431,22 +434,23 @@ impl ImpulseField {
         let pixels = height * width;
         let n = self.impulses.points.len();
         let work_ns = pixels as f64 * (n.max(1) as f64) * NS_PER_TERM;
-        let evaluate = |y: usize, row: &mut [[f32; 2]]| {
-            self.evaluate_span(&self.row_weights(y), 0, row);
-        };
         let (d, scan) = if executor.parallel_for(work_ns) {
             let mut d = try_filled(pixels, [0.0f32; 2], "field")?;
-            executor.for_each_row(&mut d, width, work_ns, evaluate);
+            executor.for_each_row(&mut d, width, work_ns, |y, row| {
+                self.evaluate_span(&self.row_weights(y), 0, row);
+            });
             let scan = Scan::of(&d);
             (d, scan)
         } else {
             // Row by row, each scanned while it is in cache: no zero fill of the field and no
-            // second pass over it.
+            // second pass over it (and one buffer of row factors).
             let mut d = try_with_capacity(pixels, "field")?;
             let mut row = try_filled(width, [0.0f32; 2], "field row")?;
+            let mut weights = try_with_capacity(n, "field row factors")?;
             let mut scan = Scan::default();
             for y in 0..height {
-                evaluate(y, &mut row);
+                self.fill_row_weights(y, &mut weights);
+                self.evaluate_span(&weights, 0, &mut row);
                 scan.merge(Scan::of(&row));
                 d.extend_from_slice(&row);
             }
