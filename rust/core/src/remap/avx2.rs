@@ -7,8 +7,8 @@
 use std::arch::x86_64::*;
 
 use super::pixel::{
-    BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT, HORIZONTAL_SHIFT,
-    WEIGHT_BITS, WEIGHT_ONE,
+    Border, BLEND_SHIFT, COORDINATE_LIMIT, DISPLACED_EXTENT, DISPLACED_SHIFT_LIMIT,
+    HORIZONTAL_SHIFT, WEIGHT_BITS, WEIGHT_ONE,
 };
 
 /// Pixels per step.
@@ -28,7 +28,9 @@ pub(crate) fn available() -> bool {
 /// many pixels that is. Pixels with a tap outside the `height x width x 3` image `data` are not
 /// computed here: their indices (into the run) go to `border`, in order, and the count of them
 /// is returned second, so the caller can fill them in with the border path; groups without
-/// any such pixel take no extra work.
+/// any such pixel take no extra work. With `replicate` (the replicate border) the fixed-point
+/// coordinates are clamped to the image first, which is the integer blend of the replicated
+/// taps (`Sampler::sample_border` for uint8): only invalid lanes are left to the caller.
 ///
 /// # Safety (both entry points)
 /// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
@@ -44,17 +46,30 @@ pub(crate) unsafe fn source_groups(
     sources: &[[f64; 2]],
     out: &mut [u8],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
-    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
-    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+    // clamp_coordinate (NaN -> the lower limit); with `replicate` to one pixel beyond the
+    // image instead, so that every lane stays within i32 and its clamp in blend_groups is
+    // that of the unclamped coordinate.
+    let limits = |n: usize| {
+        if replicate {
+            (_mm256_set1_pd(-1.0), _mm256_set1_pd(n as f64))
+        } else {
+            (
+                _mm256_set1_pd(-COORDINATE_LIMIT),
+                _mm256_set1_pd(COORDINATE_LIMIT),
+            )
+        }
+    };
+    let (x_limits, y_limits) = (limits(width), limits(height));
     let scale = _mm256_set1_pd(WEIGHT_ONE as f64);
     let half = _mm256_set1_pd(0.5);
     // Lane order 0 2 1 3 | 4 6 5 7 after the unpacks, restored by one permute.
     let order = _mm256_setr_epi32(0, 2, 1, 3, 4, 6, 5, 7);
-    let fixed = |v: __m256d| {
-        // clamp_coordinate (NaN -> -limit), then floor(v * 2^11 + 0.5) as i32 (lanes
-        // beyond i32 become i32::MIN and fail the interior test).
-        let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+    let fixed = |v: __m256d, (low, high): (__m256d, __m256d)| {
+        // Clamped, then floor(v * 2^11 + 0.5) as i32 (lanes beyond i32 become i32::MIN and
+        // fail the interior test).
+        let v = _mm256_min_pd(_mm256_max_pd(v, low), high);
         let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
         _mm256_cvttpd_epi32(q)
     };
@@ -68,8 +83,8 @@ pub(crate) unsafe fn source_groups(
         let p67 = _mm256_loadu_pd(src.add(12));
         let (xa, ya) = (_mm256_unpacklo_pd(p01, p23), _mm256_unpackhi_pd(p01, p23));
         let (xb, yb) = (_mm256_unpacklo_pd(p45, p67), _mm256_unpackhi_pd(p45, p67));
-        let qx = _mm256_setr_m128i(fixed(xa), fixed(xb));
-        let qy = _mm256_setr_m128i(fixed(ya), fixed(yb));
+        let qx = _mm256_setr_m128i(fixed(xa, x_limits), fixed(xb, x_limits));
+        let qy = _mm256_setr_m128i(fixed(ya, y_limits), fixed(yb, y_limits));
         let all = _mm256_set1_epi32(-1);
         (
             _mm256_permutevar8x32_epi32(qx, order),
@@ -77,7 +92,16 @@ pub(crate) unsafe fn source_groups(
             all,
         )
     };
-    blend_groups(data, height, width, sources.len(), group, out, border)
+    blend_groups(
+        data,
+        height,
+        width,
+        sources.len(),
+        group,
+        out,
+        border,
+        replicate,
+    )
 }
 
 /// This one reads pixels `(x_start + i, y)` displaced by the float32 shifts `row[i]`, of a
@@ -94,6 +118,7 @@ pub(crate) unsafe fn displaced_groups(
     y: usize,
     out: &mut [u8],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
     debug_assert!(height <= DISPLACED_EXTENT && width <= DISPLACED_EXTENT);
     let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
@@ -135,15 +160,28 @@ pub(crate) unsafe fn displaced_groups(
         let (qy, y_ok) = fixed(row_q, dy);
         (qx, qy, _mm256_and_si256(x_ok, y_ok))
     };
-    blend_groups(data, height, width, row.len(), group, out, border)
+    blend_groups(
+        data,
+        height,
+        width,
+        row.len(),
+        group,
+        out,
+        border,
+        replicate,
+    )
 }
 
 /// The body of [`source_groups`] and [`displaced_groups`] for `n` pixels whose fixed-point
 /// coordinates (x, y with
 /// [`WEIGHT_BITS`] fractional bits, in pixel order) and validity mask `group(start)` gives
-/// for the group of pixels `start..start + LANES`; invalid lanes take the border path.
+/// for the group of pixels `start..start + LANES`; invalid lanes take the border path. With
+/// `replicate` the coordinates are clamped to [0, W-1] x [0, H-1] first; one on the last
+/// column (row) blends the last two with the full weight on the last one, so every valid lane
+/// is interior.
 #[target_feature(enable = "avx2")]
 #[inline]
+#[allow(clippy::too_many_arguments)]
 unsafe fn blend_groups(
     data: &[u8],
     height: usize,
@@ -152,12 +190,17 @@ unsafe fn blend_groups(
     group: impl Fn(usize) -> (__m256i, __m256i, __m256i),
     out: &mut [u8],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
     debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
     debug_assert!(out.len() >= CHANNELS * n && height >= 2 && width >= 2);
     debug_assert!(border.len() >= n && n <= u16::MAX as usize);
-    let frac_mask = _mm256_set1_epi32(WEIGHT_ONE as i32 - 1);
     let one = _mm256_set1_epi32(WEIGHT_ONE as i32);
+    let zero = _mm256_setzero_si256();
+    let x_last = _mm256_set1_epi32(((width - 1) << WEIGHT_BITS) as i32);
+    let y_last = _mm256_set1_epi32(((height - 1) << WEIGHT_BITS) as i32);
+    let x_pair = _mm256_set1_epi32(width as i32 - 2);
+    let y_pair = _mm256_set1_epi32(height as i32 - 2);
     let minus_one = _mm256_set1_epi32(-1);
     let x_end = _mm256_set1_epi32(width as i32 - 1);
     let y_end = _mm256_set1_epi32(height as i32 - 1);
@@ -192,9 +235,15 @@ unsafe fn blend_groups(
     let mut done = 0;
     let mut borders = 0;
     while done + LANES <= n {
-        let (qx, qy, valid) = group(done);
-        let x0 = _mm256_srai_epi32(qx, WEIGHT_BITS as i32);
-        let y0 = _mm256_srai_epi32(qy, WEIGHT_BITS as i32);
+        let (mut qx, mut qy, valid) = group(done);
+        let mut x0 = _mm256_srai_epi32(qx, WEIGHT_BITS as i32);
+        let mut y0 = _mm256_srai_epi32(qy, WEIGHT_BITS as i32);
+        if replicate {
+            qx = _mm256_min_epi32(_mm256_max_epi32(qx, zero), x_last);
+            qy = _mm256_min_epi32(_mm256_max_epi32(qy, zero), y_last);
+            x0 = _mm256_min_epi32(_mm256_srai_epi32(qx, WEIGHT_BITS as i32), x_pair);
+            y0 = _mm256_min_epi32(_mm256_srai_epi32(qy, WEIGHT_BITS as i32), y_pair);
+        }
         let inside = _mm256_and_si256(
             _mm256_and_si256(
                 _mm256_and_si256(
@@ -219,8 +268,9 @@ unsafe fn blend_groups(
                 continue;
             }
         }
-        let wx = _mm256_and_si256(qx, frac_mask);
-        let wy = _mm256_and_si256(qy, frac_mask);
+        // In 0..WEIGHT_ONE (the fraction of q), or WEIGHT_ONE on a clamped last column / row.
+        let wx = _mm256_sub_epi32(qx, _mm256_slli_epi32(x0, WEIGHT_BITS as i32));
+        let wy = _mm256_sub_epi32(qy, _mm256_slli_epi32(y0, WEIGHT_BITS as i32));
         // (1 - w) | w << 16 for madd: both fit i16.
         let wxp = _mm256_or_si256(_mm256_sub_epi32(one, wx), _mm256_slli_epi32(wx, 16));
         let wyp = _mm256_or_si256(_mm256_sub_epi32(one, wy), _mm256_slli_epi32(wy, 16));
@@ -336,30 +386,131 @@ pub(crate) unsafe fn nearest_taps_displaced(
     super::pixel::nearest_taps_displaced(row, x_start, y, width, height, taps)
 }
 
-/// The border path's float arithmetic (`Sampler::sample_border` for uint8, three channels) on
-/// eight pixels at once, bit-identical to it: per pixel the fixed-point fractions `fx`, `fy`
-/// (in 0..WEIGHT_ONE), the byte offsets of its four taps in tap order (top-left, top-right,
-/// bottom-left, bottom-right; -1 where the tap reads `fill`), and the result in `out`. The
-/// weights and sums are float32 in the portable order, without fused operations.
+/// The border path (`Sampler::sample_border` for uint8, three channels, constant and reflect
+/// borders) of eight pixels at once, bit-identical to it: per pixel its source `(xs[lane], ys[lane])`, rounded and split
+/// as `<u8 as Sample>::split` of the clamped coordinate ([`border_axis`]), the four taps of
+/// `border_index` under `border` (top-left, top-right, bottom-left, bottom-right), and the
+/// result in `out`. The weights and sums are float32 in the portable order, without fused
+/// operations.
+///
+/// # Safety
+/// The CPU must support AVX2 ([`available`]); `data.len() == height * width * 3`,
+/// `height, width >= 2` and `data.len() < i32::MAX`.
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn border_pixels(
+    data: &[u8],
+    height: usize,
+    width: usize,
+    xs: &[f64; LANES],
+    ys: &[f64; LANES],
+    border: Border,
+    fill: [f32; CHANNELS],
+    out: &mut [[u8; CHANNELS]; LANES],
+) {
+    debug_assert!(data.len() == height * width * CHANNELS && data.len() < i32::MAX as usize);
+    debug_assert!(height >= 2 && width >= 2);
+    let (fx, [x0, x1]) = border_axis(xs, width, border);
+    let (fy, [y0, y1]) = border_axis(ys, height, border);
+    let zero = _mm256_setzero_si256();
+    let row = _mm256_set1_epi32(width as i32);
+    let three = |v: __m256i| _mm256_add_epi32(v, _mm256_add_epi32(v, v));
+    // The first byte of pixel (tx, ty), or -1 where either index is -1 (the fill).
+    let tap = |ty: __m256i, tx: __m256i| {
+        let fills = _mm256_or_si256(_mm256_cmpgt_epi32(zero, tx), _mm256_cmpgt_epi32(zero, ty));
+        let offset = three(_mm256_add_epi32(_mm256_mullo_epi32(ty, row), tx));
+        _mm256_or_si256(offset, fills)
+    };
+    let taps = [tap(y0, x0), tap(y0, x1), tap(y1, x0), tap(y1, x1)];
+    border_blend(data, fx, fy, taps, fill, out)
+}
+
+/// One axis of [`border_pixels`] for the eight coordinates `v` on an axis of `n >= 2`
+/// pixels: the fixed-point fraction (in 0..WEIGHT_ONE) and the two taps `border_index(i0)`,
+/// `border_index(i0 + 1)` of the floor `i0`, as i32 lanes (-1 where the constant border reads
+/// the fill). All in f64, exact: the clamped coordinate scaled by 2^11 is exact, q = its
+/// floor after adding 0.5 is an integer below 2^52, i0 = floor(q / 2^11) and the fraction
+/// q - 2^11 i0 are exact, as are the integer operations of the border modes (below 2^53).
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn border_axis(v: &[f64; LANES], n: usize, border: Border) -> (__m256i, [__m256i; 2]) {
+    let limit = _mm256_set1_pd(COORDINATE_LIMIT);
+    let neg_limit = _mm256_set1_pd(-COORDINATE_LIMIT);
+    let (scale, inverse) = (
+        _mm256_set1_pd(WEIGHT_ONE as f64),
+        _mm256_set1_pd(1.0 / WEIGHT_ONE as f64),
+    );
+    let (zero, one, half) = (
+        _mm256_setzero_pd(),
+        _mm256_set1_pd(1.0),
+        _mm256_set1_pd(0.5),
+    );
+    let last = _mm256_set1_pd((n - 1) as f64);
+    let period = _mm256_set1_pd(2.0 * (n - 1) as f64);
+    let minus_one = _mm256_set1_pd(-1.0);
+    // border_index of the integers i (f64 lanes): the index, or -1 for the fill.
+    let index = |i: __m256d| {
+        let inside = _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GE_OQ>(i, zero),
+            _mm256_cmp_pd::<_CMP_LE_OQ>(i, last),
+        );
+        match border {
+            Border::Constant => _mm256_blendv_pd(minus_one, i, inside),
+            Border::Replicate => _mm256_min_pd(_mm256_max_pd(i, zero), last),
+            Border::Reflect => {
+                // i mod period (rem_euclid), then mirrored about `last`. The quotient's floor
+                // is exact: |i| <= 2^40 + 1 keeps i / period at least 1 / period from the
+                // next integer, far beyond its rounding error.
+                let r = _mm256_sub_pd(
+                    i,
+                    _mm256_mul_pd(period, _mm256_floor_pd(_mm256_div_pd(i, period))),
+                );
+                let mirrored = _mm256_blendv_pd(
+                    r,
+                    _mm256_sub_pd(period, r),
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(r, last),
+                );
+                _mm256_blendv_pd(mirrored, i, inside)
+            }
+        }
+    };
+    let mut fractions = [_mm_setzero_si128(); 2];
+    let mut taps = [[_mm_setzero_si128(); 2]; 2];
+    for half_lanes in 0..2 {
+        let v = _mm256_loadu_pd(v.as_ptr().add(4 * half_lanes));
+        // clamp_coordinate (NaN -> -limit), then the split of `<u8 as Sample>::split`.
+        let v = _mm256_min_pd(_mm256_max_pd(v, neg_limit), limit);
+        let q = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(v, scale), half));
+        let i0 = _mm256_floor_pd(_mm256_mul_pd(q, inverse));
+        fractions[half_lanes] = _mm256_cvtpd_epi32(_mm256_sub_pd(q, _mm256_mul_pd(i0, scale)));
+        taps[0][half_lanes] = _mm256_cvtpd_epi32(index(i0));
+        taps[1][half_lanes] = _mm256_cvtpd_epi32(index(_mm256_add_pd(i0, one)));
+    }
+    let join = |pair: [__m128i; 2]| _mm256_setr_m128i(pair[0], pair[1]);
+    (join(fractions), taps.map(join))
+}
+
+/// The float arithmetic of [`border_pixels`]: per lane the fixed-point fractions `fx`, `fy`
+/// (in 0..WEIGHT_ONE) and the byte offsets of the four taps (-1 where the tap reads `fill`).
 ///
 /// # Safety
 /// The CPU must support AVX2 ([`available`]); every offset is -1 or the first byte of a pixel
 /// of `data` (a multiple of 3 below `data.len()`), and `data.len() >= 4`.
 #[target_feature(enable = "avx2")]
-pub(crate) unsafe fn border_blend(
+#[inline]
+unsafe fn border_blend(
     data: &[u8],
-    fx: &[i32; LANES],
-    fy: &[i32; LANES],
-    taps: &[[i32; LANES]; 4],
+    fx: __m256i,
+    fy: __m256i,
+    taps: [__m256i; 4],
     fill: [f32; CHANNELS],
     out: &mut [[u8; CHANNELS]; LANES],
 ) {
     debug_assert!(data.len() >= 4);
-    let load = |v: &[i32; LANES]| _mm256_loadu_si256(v.as_ptr().cast());
     let one = _mm256_set1_ps(1.0);
     let scale = _mm256_set1_ps(WEIGHT_ONE as f32);
-    let ax = _mm256_div_ps(_mm256_cvtepi32_ps(load(fx)), scale);
-    let ay = _mm256_div_ps(_mm256_cvtepi32_ps(load(fy)), scale);
+    let ax = _mm256_div_ps(_mm256_cvtepi32_ps(fx), scale);
+    let ay = _mm256_div_ps(_mm256_cvtepi32_ps(fy), scale);
     let (bx, by) = (_mm256_sub_ps(one, ax), _mm256_sub_ps(one, ay));
     let weights = [
         _mm256_mul_ps(bx, by),
@@ -371,7 +522,6 @@ pub(crate) unsafe fn border_blend(
     let byte = _mm256_set1_epi32(0xff);
     let mut sums = [_mm256_setzero_ps(); CHANNELS];
     for (weight, offsets) in weights.iter().zip(taps) {
-        let offsets = load(offsets);
         let reads_fill = _mm256_castsi256_ps(_mm256_cmpgt_epi32(zero, offsets));
         // A dword from one byte before the tap (so the last pixel's read ends at the last
         // byte), shifted down by that byte; offset 0 and the fill lanes read from byte 0.

@@ -8,17 +8,21 @@
 //!
 //! Rows are processed in chunks: the chunk's source coordinates first, then the taps. A pixel
 //! whose four taps lie inside the image takes the interior kernel (`Sample::blend`; integer
-//! fixed-point for uint8), any other pixel the border path.
+//! fixed-point for uint8), any other pixel the border path: for uint8 under the replicate
+//! border the same integer blend of the replicated taps (the AVX2 kernel clamps the
+//! coordinate to the image instead, with the same result), else float arithmetic.
 //!
-//! Modules: `pixel` (sample types, their arithmetic, the uint8 fixed-point format) and
-//! `avx2` (the uint8 three-channel interior kernel, eight pixels per step, and the nearest
-//! taps); this file drives them row by row. Imports run one way: mod -> avx2 -> pixel.
+//! Modules: `pixel` (border modes, sample types, their arithmetic, the uint8 fixed-point
+//! format) and `avx2` (the uint8 three-channel interior and border kernels, eight pixels per
+//! step, and the nearest taps); this file drives them row by row. Imports run one way:
+//! mod -> avx2 -> pixel.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 mod pixel;
 
-pub use pixel::{Accumulator, BoxSum, Divisor, Sample};
+pub(crate) use pixel::border_index;
+pub use pixel::{Accumulator, Border, BoxSum, Divisor, Sample};
 
 use pixel::{clamp_coordinate, float_weights, DISPLACED_EXTENT};
 
@@ -28,36 +32,13 @@ use crate::parallel::Executor;
 
 /// Output pixels per chunk of a row (an affine map's source coordinates live on the stack).
 pub(crate) const CHUNK: usize = 256;
+/// Runs of at most this many pixels (the box searches' runs) take a short stack buffer in
+/// [`with_run_buffer`].
+pub(crate) const SHORT_RUN: usize = 64;
 /// Estimated single-thread time (ns) per output value (pixel x channel) of the AVX2 kernel
 /// and of the portable one (for [`Executor::for_each_row`]'s choice of serial or parallel).
 const VECTOR_NS_PER_VALUE: f64 = 1.0;
 const PORTABLE_NS_PER_VALUE: f64 = 4.0;
-
-/// How taps outside the image are read.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Border {
-    /// The fill value.
-    Constant,
-    /// The nearest edge pixel.
-    Replicate,
-    /// Mirrored about the edge pixel (edge not repeated).
-    Reflect,
-}
-
-impl Border {
-    /// Parses "constant", "replicate" or "reflect".
-    pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "constant" => Ok(Border::Constant),
-            "replicate" => Ok(Border::Replicate),
-            "reflect" => Ok(Border::Reflect),
-            other => Err(Error::invalid(
-                "border",
-                format!("must be one of 'constant', 'replicate', 'reflect', got {other:?}"),
-            )),
-        }
-    }
-}
 
 /// The source coordinates of a run of output pixels of one row, as a vector kernel reads them.
 #[derive(Debug, Clone, Copy)]
@@ -108,6 +89,7 @@ fn vector_groups<T: Sample, const C: usize>(
     coordinates: Coordinates<'_>,
     out: &mut [T],
     border: &mut [u16],
+    replicate: bool,
 ) -> (usize, usize) {
     #[cfg(target_arch = "x86_64")]
     if C == 3 && image.vector {
@@ -119,23 +101,23 @@ fn vector_groups<T: Sample, const C: usize>(
             return unsafe {
                 match coordinates {
                     Coordinates::Sources(sources) => {
-                        avx2::source_groups(data, height, width, sources, out, border)
+                        avx2::source_groups(data, height, width, sources, out, border, replicate)
                     }
-                    Coordinates::Displaced { row, x_start, y } => {
-                        avx2::displaced_groups(data, height, width, row, x_start, y, out, border)
-                    }
+                    Coordinates::Displaced { row, x_start, y } => avx2::displaced_groups(
+                        data, height, width, row, x_start, y, out, border, replicate,
+                    ),
                 }
             };
         }
     }
-    let _ = (image, coordinates, out, border);
+    let _ = (image, coordinates, out, border, replicate);
     (0, 0)
 }
 
-/// The border path of the AVX2 kernel's image (uint8, three channels) on the leading whole
-/// groups of eight of the `listed` pixels of a run: the taps and fractions per pixel as
-/// `Sampler::sample_border` finds them, the arithmetic by `avx2::border_blend`; returns how
-/// many of `listed` it wrote (0 elsewhere).
+/// The border path of the AVX2 kernel's image (uint8, three channels; constant and reflect
+/// borders: replicate ones take the integer blend) on the `listed` pixels of a run, eight at a time (`avx2::border_pixels`: the taps, fractions and
+/// arithmetic of `Sampler::sample_border`; a last partial group is padded with its last
+/// pixel); returns how many of `listed` it wrote (all of them, 0 elsewhere).
 #[inline(always)]
 fn vector_border<T: Sample, const C: usize>(
     sampler: &Sampler<'_, T>,
@@ -144,47 +126,38 @@ fn vector_border<T: Sample, const C: usize>(
     out: &mut [T],
 ) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if C == 3 && sampler.image.vector {
+    if C == 3 && sampler.image.vector && sampler.border != Border::Replicate {
         if let (Some(data), Some(out)) = (T::bytes(sampler.image.data), T::bytes_mut(out)) {
             use avx2::LANES;
-            let (width, height, border) =
-                (sampler.image.width, sampler.image.height, sampler.border);
+            let (width, height) = (sampler.image.width, sampler.image.height);
             let fill = [0, 1, 2].map(|c| sampler.fill[c].to_f64() as f32);
-            let groups = listed.chunks_exact(LANES);
-            let blended = listed.len() - groups.remainder().len();
-            for group in groups {
-                let (mut fx, mut fy) = ([0i32; LANES], [0i32; LANES]);
-                let mut taps = [[-1i32; LANES]; 4];
-                for (lane, &i) in group.iter().enumerate() {
-                    let [sx, sy] = coordinates.at(usize::from(i));
-                    let (x0, wx) = <u8 as Sample>::split(clamp_coordinate(sx));
-                    let (y0, wy) = <u8 as Sample>::split(clamp_coordinate(sy));
-                    (fx[lane], fy[lane]) = (wx as i32, wy as i32);
-                    let xs = [
-                        border_index(x0, width, border),
-                        border_index(x0 + 1, width, border),
-                    ];
-                    let ys = [
-                        border_index(y0, height, border),
-                        border_index(y0 + 1, height, border),
-                    ];
-                    for (k, tap) in taps.iter_mut().enumerate() {
-                        if let (Some(ty), Some(tx)) = (ys[k / 2], xs[k % 2]) {
-                            tap[lane] = ((ty * width + tx) * 3) as i32;
-                        }
-                    }
+            for group in listed.chunks(LANES) {
+                let (mut xs, mut ys) = ([0.0; LANES], [0.0; LANES]);
+                for lane in 0..LANES {
+                    let i = usize::from(group[lane.min(group.len() - 1)]);
+                    [xs[lane], ys[lane]] = coordinates.at(i);
                 }
                 let mut pixels = [[0u8; 3]; LANES];
                 // SAFETY: `vector` was set only where the CPU has AVX2 and the image has
-                // fewer than i32::MAX bytes and at least 2 x 2 pixels (Image::new); the
-                // offsets are -1 or the first bytes of pixels of the image.
-                unsafe { avx2::border_blend(data, &fx, &fy, &taps, fill, &mut pixels) };
+                // fewer than i32::MAX bytes and at least 2 x 2 pixels (Image::new).
+                unsafe {
+                    avx2::border_pixels(
+                        data,
+                        height,
+                        width,
+                        &xs,
+                        &ys,
+                        sampler.border,
+                        fill,
+                        &mut pixels,
+                    )
+                };
                 for (&i, pixel) in group.iter().zip(pixels) {
                     let i = usize::from(i);
                     out[3 * i..3 * i + 3].copy_from_slice(&pixel);
                 }
             }
-            return blended;
+            return listed.len();
         }
     }
     let _ = (sampler, coordinates, listed, out);
@@ -299,6 +272,17 @@ pub trait SourceMap: Sync {
     }
 }
 
+/// `f` on `n <= CHUNK` zeroed values on the stack: a [`SHORT_RUN`] buffer for short runs
+/// (zeroing a whole chunk's buffer, 4 KiB of sources, costs more than a short run's work).
+#[inline(always)]
+pub(crate) fn with_run_buffer<T: Copy + Default, R>(n: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    if n <= SHORT_RUN {
+        f(&mut [T::default(); SHORT_RUN][..n])
+    } else {
+        f(&mut [T::default(); CHUNK][..n])
+    }
+}
+
 /// [`SourceMap::with_coordinates`] through explicit sources (computed on the stack).
 fn with_sources<M: SourceMap + ?Sized, R>(
     map: &M,
@@ -307,12 +291,12 @@ fn with_sources<M: SourceMap + ?Sized, R>(
     n: usize,
     kernel: impl FnOnce(Coordinates<'_>) -> R,
 ) -> R {
-    let mut sources = [[0.0f64; 2]; CHUNK];
-    let sources = &mut sources[..n];
-    for (i, s) in sources.iter_mut().enumerate() {
-        *s = map.source(x_start + i, y);
-    }
-    kernel(Coordinates::Sources(sources))
+    with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+        for (i, s) in sources.iter_mut().enumerate() {
+            *s = map.source(x_start + i, y);
+        }
+        kernel(Coordinates::Sources(sources))
+    })
 }
 
 /// `p + d(p)` for a displacement field.
@@ -361,19 +345,19 @@ impl SourceMap for ImpulseMap<'_> {
         kernel: impl FnOnce(Coordinates<'_>) -> R,
     ) -> R {
         let field = self.0;
-        let mut row = [[0.0f32; 2]; CHUNK];
-        let row = &mut row[..n];
-        field.evaluate_span(&field.row_weights(y), x_start, row);
-        let displaced = Coordinates::Displaced { row, x_start, y };
-        if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
-            let mut sources = [[0.0f64; 2]; CHUNK];
-            let sources = &mut sources[..n];
-            for (i, s) in sources.iter_mut().enumerate() {
-                *s = displaced.at(i);
+        with_run_buffer(n, |row: &mut [[f32; 2]]| {
+            field.evaluate_span(&field.row_weights(y), x_start, row);
+            let displaced = Coordinates::Displaced { row, x_start, y };
+            if field.height() > DISPLACED_EXTENT || field.width() > DISPLACED_EXTENT {
+                return with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+                    for (i, s) in sources.iter_mut().enumerate() {
+                        *s = displaced.at(i);
+                    }
+                    kernel(Coordinates::Sources(sources))
+                });
             }
-            return kernel(Coordinates::Sources(sources));
-        }
-        kernel(displaced)
+            kernel(displaced)
+        })
     }
 }
 
@@ -416,27 +400,6 @@ impl SourceMap for AffineMap {
     }
 }
 
-/// Index of tap `i` (any integer) inside `0..n`, or `None` for a constant border.
-#[inline]
-pub(crate) fn border_index(i: i64, n: usize, border: Border) -> Option<usize> {
-    let last = n as i64 - 1;
-    if (0..=last).contains(&i) {
-        return Some(i as usize);
-    }
-    match border {
-        Border::Constant => None,
-        Border::Replicate => Some(i.clamp(0, last) as usize),
-        Border::Reflect => {
-            if last == 0 {
-                return Some(0);
-            }
-            let period = 2 * last;
-            let r = i.rem_euclid(period);
-            Some(if r > last { period - r } else { r } as usize)
-        }
-    }
-}
-
 #[derive(Clone, Copy)]
 struct Sampler<'a, T: Sample> {
     image: Image<'a, T>,
@@ -465,13 +428,23 @@ impl<T: Sample> Sampler<'_, T> {
             }
             return;
         }
-        let weights = float_weights(T::frac(fx), T::frac(fy));
-        self.sample_border::<C>(x0, y0, weights, out);
+        self.sample_border::<C>(x0, y0, fx, fy, out);
     }
 
     /// The border path of [`Self::sample`]: taps outside the image follow the border mode.
+    /// Under the replicate border every tap exists, and a sample type with an integer blend
+    /// (uint8) takes that blend of the replicated taps (the same as the blend at the
+    /// coordinate clamped to the image: equal taps blend exactly); all others blend in
+    /// `Acc` arithmetic with the fill where a tap reads it.
     #[inline(never)]
-    fn sample_border<const C: usize>(&self, x0: i64, y0: i64, weights: [T::Acc; 4], out: &mut [T]) {
+    fn sample_border<const C: usize>(
+        &self,
+        x0: i64,
+        y0: i64,
+        fx: T::Frac,
+        fy: T::Frac,
+        out: &mut [T],
+    ) {
         let channels = if C == 0 { self.image.channels } else { C };
         let (width, height) = (self.image.width, self.image.height);
         let data = self.image.data;
@@ -492,6 +465,21 @@ impl<T: Sample> Sampler<'_, T> {
             tap(ys[1], xs[0]),
             tap(ys[1], xs[1]),
         ];
+        if T::INTEGER_BLEND && self.border == Border::Replicate {
+            let [t00, t10, t01, t11] = taps.map(|t| t.expect("replicated taps exist"));
+            for (c, out) in out[..channels].iter_mut().enumerate() {
+                *out = T::blend(
+                    fx,
+                    fy,
+                    data[t00 + c],
+                    data[t10 + c],
+                    data[t01 + c],
+                    data[t11 + c],
+                );
+            }
+            return;
+        }
+        let weights = float_weights(T::frac(fx), T::frac(fy));
         if C > 0 {
             // Tap by tap across the channels (the same sums as below, in the same order per
             // channel), which the compiler vectorises.
@@ -574,6 +562,7 @@ pub fn remap<T: Sample, M: SourceMap>(
         executor.for_each_row(out, out_width * channels, work_ns, |y, row| {
             // A local copy keeps the image's pointer and sizes in registers.
             let sampler = *sampler;
+            let replicate = sampler.border == Border::Replicate;
             let mut border = [0u16; CHUNK];
             for (k, pixels) in row.chunks_mut(CHUNK * channels).enumerate() {
                 let (x_start, n) = (k * CHUNK, pixels.len() / channels);
@@ -581,7 +570,13 @@ pub fn remap<T: Sample, M: SourceMap>(
                 // leaves (border taps, the tail, or all of them without it).
                 map.with_coordinates(x_start, y, n, |coordinates| {
                     let (done, listed) = if sampler.image.vector {
-                        vector_groups::<T, C>(&sampler.image, coordinates, pixels, &mut border)
+                        vector_groups::<T, C>(
+                            &sampler.image,
+                            coordinates,
+                            pixels,
+                            &mut border,
+                            replicate,
+                        )
                     } else {
                         (0, 0)
                     };
@@ -1008,6 +1003,127 @@ mod tests {
             image.vector = false;
             let portable = run(image);
             assert_eq!(fast, portable, "{border:?}");
+        }
+    }
+
+    #[test]
+    fn vector_border_path_is_bit_identical_far_outside() {
+        // Sources only outside the image: near and far (up to the coordinate limit and
+        // beyond), next to whole periods of the mirror, at half steps of the fixed point,
+        // infinite and NaN; every run length, so partial groups too.
+        let mut rng = crate::rng::PortableRng::new(31);
+        for (h, w) in [(2, 3), (5, 4), (19, 33)] {
+            let data: Vec<u8> = (0..h * w * 3)
+                .map(|_| (rng.next_f64() * 256.0) as u8)
+                .collect();
+            let far = |rng: &mut crate::rng::PortableRng, n: usize| -> f64 {
+                let period = 2.0 * (n - 1) as f64;
+                let k =
+                    (rng.below(1 << 20) as f64 - (1 << 19) as f64) * 1e5_f64.powf(rng.next_f64());
+                let half_step = (rng.below(9) as f64 - 4.0) / WEIGHT_ONE as f64;
+                match rng.below(8) {
+                    0 => (k * period).round() + half_step,
+                    1 => [f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300][rng.below(4) as usize],
+                    2 => {
+                        COORDINATE_LIMIT * [1.0, -1.0, 0.5, -0.25][rng.below(4) as usize]
+                            + half_step
+                    }
+                    3 => -1.0 + rng.next_f64() * 0.999,
+                    4 => (n - 1) as f64 + rng.next_f64() * 2.0,
+                    _ => (rng.next_f64() - 0.5) * 6.0 * n as f64,
+                }
+            };
+            let (out_h, out_w) = (23, 61);
+            let table: Vec<[f64; 2]> = (0..out_h * out_w)
+                .map(|i| {
+                    let (x, y) = (far(&mut rng, w), far(&mut rng, h));
+                    // Some pixels with one axis inside.
+                    match i % 5 {
+                        0 => [rng.next_f64() * (w - 1) as f64, y],
+                        1 => [x, rng.next_f64() * (h - 1) as f64],
+                        _ => [x, y],
+                    }
+                })
+                .collect();
+            let mut image = Image::new(&data, h, w, 3).unwrap();
+            for border in [Border::Constant, Border::Replicate, Border::Reflect] {
+                for out_w in [61, 24] {
+                    let map = TableMap {
+                        width: out_w,
+                        sources: &table[..out_h * out_w],
+                    };
+                    let run = |image: Image<'_, u8>| {
+                        remap(
+                            image,
+                            out_h,
+                            out_w,
+                            &map,
+                            border,
+                            &[200.0],
+                            &Executor::Serial,
+                        )
+                        .unwrap()
+                    };
+                    image.vector = vector_kernel_fits(h, w, data.len());
+                    let fast = run(image);
+                    image.vector = false;
+                    assert_eq!(fast, run(image), "{border:?} {h} x {w}, {out_w} columns");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn uint8_replicate_border_is_the_integer_blend_of_the_edge_padded_image() {
+        // Any channel count, vector kernel or not: a source beyond the edge reads the image
+        // padded by its edge pixels, blended as an interior pixel is (far sources as the
+        // nearest one a pixel beyond the edge).
+        const PAD: usize = 4;
+        let mut rng = crate::rng::PortableRng::new(41);
+        for (h, w, c) in [(2, 3, 3), (19, 33, 3), (17, 13, 1), (9, 11, 4)] {
+            let data: Vec<u8> = (0..h * w * c)
+                .map(|_| (rng.next_f64() * 256.0) as u8)
+                .collect();
+            let (ph, pw) = (h + 2 * PAD, w + 2 * PAD);
+            let padded: Vec<u8> = (0..ph * pw * c)
+                .map(|i| {
+                    let (x, y, k) = ((i / c) % pw, i / c / pw, i % c);
+                    let clamp = |v: usize, n: usize| v.saturating_sub(PAD).min(n - 1);
+                    data[(clamp(y, h) * w + clamp(x, w)) * c + k]
+                })
+                .collect();
+            let (out_h, out_w) = (13, 45);
+            let coordinate = |rng: &mut crate::rng::PortableRng, n: usize| match rng.below(6) {
+                0 => [-1e12, 3e9, -7.5, n as f64 + 9.25][rng.below(4) as usize],
+                1 => (rng.below(2 * n as u64 + 2) as f64 - 1.0) / 2.0,
+                _ => rng.next_f64() * (n as f64 + 5.0) - 2.5,
+            };
+            let table: Vec<[f64; 2]> = (0..out_h * out_w)
+                .map(|_| [coordinate(&mut rng, w), coordinate(&mut rng, h)])
+                .collect();
+            let shifted: Vec<[f64; 2]> = table
+                .iter()
+                .map(|s| [s[0].clamp(-1.0, w as f64), s[1].clamp(-1.0, h as f64)])
+                .map(|s| [s[0] + PAD as f64, s[1] + PAD as f64])
+                .collect();
+            let run = |image: Image<'_, u8>, sources: &[[f64; 2]], border: Border| {
+                let map = TableMap {
+                    width: out_w,
+                    sources,
+                };
+                remap(image, out_h, out_w, &map, border, &[0.0], &Executor::Serial).unwrap()
+            };
+            let mut image = Image::new(&data, h, w, c).unwrap();
+            let mut wide = Image::new(&padded, ph, pw, c).unwrap();
+            let fits = (image.vector, wide.vector);
+            for vector in [false, true] {
+                (image.vector, wide.vector) = (fits.0 && vector, fits.1 && vector);
+                assert_eq!(
+                    run(image, &table, Border::Replicate),
+                    run(wide, &shifted, Border::Constant),
+                    "{h} x {w} x {c}, vector {vector}"
+                );
+            }
         }
     }
 
