@@ -788,6 +788,33 @@ mod tests {
     }
 
     #[test]
+    fn a_root_in_a_stretched_cell_beats_closer_decoys() {
+        // dx depends on x only, dy = 0: column 20 maps to x = 15 and column 21 to x = 26, so
+        // cell 20 (stretched 11x) holds the only preimage (20.5, 10.5) of L, and its grid
+        // points map >= 0.5 px from L; columns 30..=37 all map to x = 20.6, so the vertical
+        // segments between rows 10 and 11 pass 0.1 px from L without any cell covering it.
+        // Only the tile and cell filters lead to the root: a local search from the closest
+        // grid points (the fallback) stops at a residual of 0.1.
+        let (h, w) = (20, 50);
+        let column_dx = |x: usize| match x {
+            20 => -5.0,
+            21 => 5.0,
+            30..=37 => 20.6 - x as f32,
+            _ => 0.0,
+        };
+        let dx: Vec<f32> = (0..h * w).map(|i| column_dx(i % w)).collect();
+        let field = DisplacementField::from_arrays(h, w, &dx, &vec![0.0; h * w]).unwrap();
+        let target = [20.5, 10.5];
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
+        assert!(sol.residual < 1e-9, "residual {} at {:?}", sol.residual, sol.point);
+        assert!(
+            (sol.point[0] - 20.5).abs() < 1e-9 && (sol.point[1] - 10.5).abs() < 1e-9,
+            "{:?}",
+            sol.point
+        );
+    }
+
+    #[test]
     fn minimum_on_a_frame_edge_segment_is_found() {
         // No preimage; the closest source lies between pixels of the edge x = 2 with residual
         // ~0.941 (the reference oracle's value; found by hypothesis).
