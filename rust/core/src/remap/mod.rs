@@ -901,6 +901,34 @@ mod tests {
     }
 
     #[test]
+    fn far_and_nan_coordinates_clamp_to_their_own_side() {
+        // A 2 x 3 image; with the replicate border a source far beyond an edge reads that
+        // edge, on each side and axis (|v| > COORDINATE_LIMIT clamps to the limit of its
+        // sign), and NaN reads like -infinity (the first row or column).
+        let data = [10.0f64, 20.0, 30.0, 40.0, 50.0, 60.0];
+        let img = Image::new(&data, 2, 3, 1).unwrap();
+        let sampler = Sampler::<f64> {
+            image: img,
+            border: Border::Replicate,
+            fill: &[0.0],
+        };
+        let far = 4.0 * COORDINATE_LIMIT;
+        for (x, y, expected) in [
+            (-1e300, 0.0, 10.0),
+            (-far, 1.0, 40.0),
+            (far, 0.0, 30.0),
+            (1.0, -1e300, 20.0),
+            (1.0, far, 50.0),
+            (f64::NAN, 1.0, 40.0),
+            (2.0, f64::NAN, 30.0),
+        ] {
+            let mut out = [0.0f64];
+            sampler.sample::<1>(x, y, &mut out);
+            assert_eq!(out[0], expected, "replicate at ({x:e}, {y:e})");
+        }
+    }
+
+    #[test]
     fn floor_matches_std() {
         for v in [
             -2.5,
