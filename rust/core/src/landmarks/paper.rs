@@ -70,6 +70,15 @@ fn axis_candidates(
     Ok(smallest(ranked, n))
 }
 
+/// The smallest squared distance from `p` to `points` (infinity for none), by a direct scan:
+/// the kd-tree's answer, for when the tree cannot be built.
+fn nearest_by_scan(points: &[[f64; 2]], p: [f64; 2]) -> f64 {
+    points
+        .iter()
+        .map(|q| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// The integer pixel chosen by the paper's algorithm for landmark `target` with
 /// `n_candidates` candidates per axis (clipped to the pixel count; must be >= 1).
 pub fn recover(
@@ -106,7 +115,6 @@ pub fn recover(
         return Ok(pixel(i));
     }
     let y_points = try_collect(y_set.iter().map(|&i| pixel(i)), "paper candidates")?;
-    let squared = |p: [f64; 2], q: &[f64; 2]| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
     let nearest: Box<dyn Fn([f64; 2]) -> f64> =
         match ImmutableKdTree::<f64, 2>::new_from_slice(&y_points) {
             Ok(tree) => Box::new(move |p| {
@@ -116,12 +124,7 @@ pub fn recover(
                     .distance
             }),
             // Not expected for distinct finite points; a direct scan gives the same answer.
-            Err(_) => Box::new(|p| {
-                y_points
-                    .iter()
-                    .map(|q| squared(p, q))
-                    .fold(f64::INFINITY, f64::min)
-            }),
+            Err(_) => Box::new(|p| nearest_by_scan(&y_points, p)),
         };
     x_set
         .iter()
@@ -133,6 +136,28 @@ pub fn recover(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_scan_fallback_gives_the_kd_tree_distance() {
+        // Distinct pixels, as the Y candidates are; queries inside, beside and far from them.
+        let mut rng = crate::rng::PortableRng::new(11);
+        let mut pixel = |n: f64| [(rng.next_f64() * n).floor(), (rng.next_f64() * n).floor()];
+        let mut points: Vec<[f64; 2]> = (0..300).map(|_| pixel(40.0)).collect();
+        points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        points.dedup();
+        let tree = ImmutableKdTree::<f64, 2>::new_from_slice(&points).unwrap();
+        for _ in 0..200 {
+            let [x, y] = pixel(60.0);
+            let p = [x - 10.0, y - 10.0];
+            let expected = tree
+                .query(&p)
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute()
+                .distance;
+            assert_eq!(nearest_by_scan(&points, p), expected, "query {p:?}");
+        }
+        assert_eq!(nearest_by_scan(&[], [1.0, 2.0]), f64::INFINITY);
+    }
 
     #[test]
     fn selection_breaks_ties_by_index() {
