@@ -806,7 +806,12 @@ mod tests {
         let field = DisplacementField::from_arrays(h, w, &dx, &vec![0.0; h * w]).unwrap();
         let target = [20.5, 10.5];
         let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
-        assert!(sol.residual < 1e-9, "residual {} at {:?}", sol.residual, sol.point);
+        assert!(
+            sol.residual < 1e-9,
+            "residual {} at {:?}",
+            sol.residual,
+            sol.point
+        );
         assert!(
             (sol.point[0] - 20.5).abs() < 1e-9 && (sol.point[1] - 10.5).abs() < 1e-9,
             "{:?}",
