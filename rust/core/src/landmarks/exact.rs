@@ -820,6 +820,54 @@ mod tests {
     }
 
     #[test]
+    fn solve_finds_the_nearest_root_of_a_search_over_every_cell() {
+        // Rough random fields (folds everywhere): wherever some cell holds an exact root, solve
+        // returns an exact root as near to L as the nearest root of an unfiltered search (the
+        // closed-form roots of every cell, polished). The tile and cell filters only prune.
+        let mut with_roots = 0;
+        for seed in 0..150u64 {
+            let mut rng = PortableRng::new(seed);
+            let (h, w) = (6 + (seed % 5) as usize, 7 + (seed % 7) as usize);
+            let scale = [0.5f64, 1.5, 3.0][(seed % 3) as usize];
+            let mut shift = || ((rng.next_f64() - 0.5) * 2.0 * scale) as f32;
+            let dx: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let dy: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let tiles = TileBounds::new(&field).unwrap();
+            for _ in 0..10 {
+                let target = [
+                    rng.next_f64() * (w - 1) as f64,
+                    rng.next_f64() * (h - 1) as f64,
+                ];
+                let mut nearest = f64::INFINITY;
+                for y0 in 0..h - 1 {
+                    for x0 in 0..w - 1 {
+                        let cell = Cell::new(&field, x0, y0);
+                        for root in cell.closed_form_roots(target) {
+                            let (st, residual) = cell.refine(root, target);
+                            if residual <= EXACT_RESIDUAL {
+                                nearest =
+                                    nearest.min(squared_distance(cell.point(st[0], st[1]), target));
+                            }
+                        }
+                    }
+                }
+                if nearest.is_infinite() {
+                    continue;
+                }
+                with_roots += 1;
+                let sol = solve(&field, &tiles, target, 1.0);
+                let d2 = squared_distance(sol.point, target);
+                assert!(
+                    sol.residual <= EXACT_RESIDUAL && d2 <= nearest + 1e-9,
+                    "seed {seed}, L {target:?}: {sol:?} at d2 {d2}, nearest root at d2 {nearest}"
+                );
+            }
+        }
+        assert!(with_roots > 500, "{with_roots} targets with roots");
+    }
+
+    #[test]
     fn minimum_on_a_frame_edge_segment_is_found() {
         // No preimage; the closest source lies between pixels of the edge x = 2 with residual
         // ~0.941 (the reference oracle's value; found by hypothesis).
