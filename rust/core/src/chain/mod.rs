@@ -345,6 +345,15 @@ mod tests {
     }
 
     #[test]
+    fn input_shape_stays_the_constructed_one_through_every_stage() {
+        let chain = Chain::new(37, 51).unwrap();
+        assert_eq!((chain.input_shape(), chain.shape()), ((37, 51), (37, 51)));
+        let chain = chain.resize(20, 30).unwrap().crop(2.0, 3.0, 11, 7).unwrap();
+        assert_eq!(chain.input_shape(), (37, 51));
+        assert_eq!(chain.shape(), (7, 11));
+    }
+
+    #[test]
     fn inverse_inverts_and_singular_matrices_are_refused() {
         let m = [1.5, 0.3, -4.0, -0.2, 0.8, 7.0];
         let inv = invert_affine(&m).unwrap();
