@@ -688,6 +688,28 @@ mod tests {
     }
 
     #[test]
+    fn an_overflow_blames_alpha_sigma_only_when_unit_values_overflow() {
+        // Two impulses on one pixel; sigma so small that g is alpha / (2 pi sigma^2) there and
+        // 0 elsewhere. unit = 0.75 f32::MAX: values (1, 0) overflow (1.5 f32::MAX), and so
+        // would any unit values, so alpha/sigma is to blame. unit = 0.25 f32::MAX: unit values
+        // stay finite, and values (3, 0) are to blame.
+        let argument = |unit: f64, value: f64| {
+            let sigma = (1.0 / (2.0 * PI * unit)).sqrt();
+            let imp = Impulses {
+                points: vec![[1.0, 1.0]; 2],
+                values: vec![[value, 0.0]; 2],
+            };
+            match DisplacementField::from_impulses(3, 3, &imp, 1.0, sigma, &Executor::Serial) {
+                Err(Error::InvalidArgument { argument, .. }) => argument,
+                other => panic!("unit {unit}, value {value}: {other:?}"),
+            }
+        };
+        let max = f32::MAX as f64;
+        assert_eq!(argument(0.75 * max, 1.0), "alpha/sigma");
+        assert_eq!(argument(0.25 * max, 3.0), "values");
+    }
+
+    #[test]
     fn rejects_bad_arguments() {
         let imp = Impulses::default();
         let e = &Executor::Serial;
