@@ -788,6 +788,86 @@ mod tests {
     }
 
     #[test]
+    fn a_root_in_a_stretched_cell_beats_closer_decoys() {
+        // dx depends on x only, dy = 0: column 20 maps to x = 15 and column 21 to x = 26, so
+        // cell 20 (stretched 11x) holds the only preimage (20.5, 10.5) of L, and its grid
+        // points map >= 0.5 px from L; columns 30..=37 all map to x = 20.6, so the vertical
+        // segments between rows 10 and 11 pass 0.1 px from L without any cell covering it.
+        // Only the tile and cell filters lead to the root: a local search from the closest
+        // grid points (the fallback) stops at a residual of 0.1.
+        let (h, w) = (20, 50);
+        let column_dx = |x: usize| match x {
+            20 => -5.0,
+            21 => 5.0,
+            30..=37 => 20.6 - x as f32,
+            _ => 0.0,
+        };
+        let dx: Vec<f32> = (0..h * w).map(|i| column_dx(i % w)).collect();
+        let field = DisplacementField::from_arrays(h, w, &dx, &vec![0.0; h * w]).unwrap();
+        let target = [20.5, 10.5];
+        let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
+        assert!(
+            sol.residual < 1e-9,
+            "residual {} at {:?}",
+            sol.residual,
+            sol.point
+        );
+        assert!(
+            (sol.point[0] - 20.5).abs() < 1e-9 && (sol.point[1] - 10.5).abs() < 1e-9,
+            "{:?}",
+            sol.point
+        );
+    }
+
+    #[test]
+    fn solve_finds_the_nearest_root_of_a_search_over_every_cell() {
+        // Rough random fields (folds everywhere): wherever some cell holds an exact root, solve
+        // returns an exact root as near to L as the nearest root of an unfiltered search (the
+        // closed-form roots of every cell, polished). The tile and cell filters only prune.
+        let mut with_roots = 0;
+        for seed in 0..150u64 {
+            let mut rng = PortableRng::new(seed);
+            let (h, w) = (6 + (seed % 5) as usize, 7 + (seed % 7) as usize);
+            let scale = [0.5f64, 1.5, 3.0][(seed % 3) as usize];
+            let mut shift = || ((rng.next_f64() - 0.5) * 2.0 * scale) as f32;
+            let dx: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let dy: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let tiles = TileBounds::new(&field).unwrap();
+            for _ in 0..10 {
+                let target = [
+                    rng.next_f64() * (w - 1) as f64,
+                    rng.next_f64() * (h - 1) as f64,
+                ];
+                let mut nearest = f64::INFINITY;
+                for y0 in 0..h - 1 {
+                    for x0 in 0..w - 1 {
+                        let cell = Cell::new(&field, x0, y0);
+                        for root in cell.closed_form_roots(target) {
+                            let (st, residual) = cell.refine(root, target);
+                            if residual <= EXACT_RESIDUAL {
+                                nearest =
+                                    nearest.min(squared_distance(cell.point(st[0], st[1]), target));
+                            }
+                        }
+                    }
+                }
+                if nearest.is_infinite() {
+                    continue;
+                }
+                with_roots += 1;
+                let sol = solve(&field, &tiles, target, 1.0);
+                let d2 = squared_distance(sol.point, target);
+                assert!(
+                    sol.residual <= EXACT_RESIDUAL && d2 <= nearest + 1e-9,
+                    "seed {seed}, L {target:?}: {sol:?} at d2 {d2}, nearest root at d2 {nearest}"
+                );
+            }
+        }
+        assert!(with_roots > 500, "{with_roots} targets with roots");
+    }
+
+    #[test]
     fn minimum_on_a_frame_edge_segment_is_found() {
         // No preimage; the closest source lies between pixels of the edge x = 2 with residual
         // ~0.941 (the reference oracle's value; found by hypothesis).
