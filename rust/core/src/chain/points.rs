@@ -269,6 +269,23 @@ mod tests {
     }
 
     #[test]
+    fn the_frame_ends_at_the_last_pixel_centre() {
+        // A 100 x 80 crop: x' = x - 50, y' = y - 10; the frame is [0, 99] x [0, 79].
+        let e = &Executor::Serial;
+        let chain = Chain::new(100, 200)
+            .unwrap()
+            .crop(50.0, 10.0, 100, 80)
+            .unwrap();
+        let points = [[149.0, 89.0], [149.5, 50.0], [100.0, 89.5], [50.0, 10.0]];
+        let out = chain
+            .apply_points(&points, &[true; 4], Method::Exact, 1.0, e)
+            .unwrap();
+        let flags: Vec<bool> = out.iter().map(|o| o.1).collect();
+        assert_eq!(flags, [true, false, false, true]);
+        assert_eq!(out[1].0, [99.5, 40.0]);
+    }
+
+    #[test]
     fn points_invert_elastic_stages() {
         let e = &Executor::Serial;
         let field = Arc::new(DisplacementField::uniform(30, 40, 2.5, -1.0));
