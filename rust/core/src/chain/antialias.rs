@@ -561,6 +561,23 @@ mod tests {
     }
 
     #[test]
+    fn spans_stay_inside_the_reduced_image_for_sources_far_outside() {
+        // One output row whose sources run from far left to far right of a 20 x 20 image:
+        // the region is clipped to the image plus two blocks, the boxes are not.
+        let sources: Vec<[f64; 2]> = (0..8).map(|i| [-60.0 + 30.0 * i as f64, 10.0]).collect();
+        for border in [Border::Constant, Border::Replicate] {
+            let plan = Plan::new([4.0, 4.0], &sources, 8, (20, 20), border).unwrap();
+            let (_, columns) = plan.shape();
+            assert!(
+                plan.spans.iter().all(|&(s, e)| s <= e && e <= columns),
+                "{border:?}: spans {:?} beyond {columns} columns",
+                plan.spans
+            );
+            assert!(plan.spans.iter().any(|&(s, e)| s == 0 && e == columns));
+        }
+    }
+
+    #[test]
     fn blocks_are_means_and_the_map_points_at_their_centres() {
         let (h, w) = (12, 16);
         let data: Vec<f64> = (0..h * w).map(|i| i as f64).collect();
