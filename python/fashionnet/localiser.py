@@ -28,9 +28,9 @@ Design (docs/design.md, "Garment localiser"):
   same shape on the same frozen backbone looks again at the frame cropped to the first box
   grown by ``refine_margin`` of its width / height on each side (:func:`refine_window`,
   cropped as ``fashionnet.transforms.BBoxCrop`` crops, stretched to S x S) and returns the
-  box as fractions of that window. It trains on windows around the true box perturbed as a first
-  pass errs (``Augmentation.refine_jitter``, ``refine_margins``); its epoch is picked by the
-  IoU of the two-pass boxes on the synthetic validation split.
+  box as fractions of that window. It trains on windows around the true box perturbed as a
+  first pass errs (``Augmentation.refine_jitter``, ``refine_margins``); its epoch is picked by
+  the IoU of the two-pass boxes on the synthetic validation split.
 """
 
 from __future__ import annotations
@@ -179,6 +179,19 @@ def window_to_frame(fractions: np.ndarray, window: tuple[float, float, int, int]
     return np.asarray(fractions, np.float64) * extent + [x0, y0, x0, y0]
 
 
+def refine_crops(frames, boxes: np.ndarray, margin: float, size: int):
+    """The second pass's input: per frame its :func:`refine_window` around ``boxes[i]`` (frame
+    px) and that window as a size x size uint8 crop (:func:`crop_view`); (windows, crops)."""
+    windows = [refine_window(box, margin) for box in boxes]
+    crops = [crop_view(f, w, size) for f, w in zip(frames, windows, strict=True)]
+    return windows, crops
+
+
+def windows_to_frame(fractions: np.ndarray, windows) -> np.ndarray:
+    """(N, 4) box fractions of ``windows`` -> (N, 4) frame px (:func:`window_to_frame`)."""
+    return np.stack([window_to_frame(f, w) for f, w in zip(fractions, windows, strict=True)])
+
+
 class BoxHead(nn.Module):
     """(N, 320, s, s) backbone features -> (N, 4) boxes (x1, y1, x2, y2) as frame fractions
     (see the module docstring for the parametrisation)."""
@@ -324,12 +337,10 @@ class Localiser(nn.Module):
         boxes = boxes * scale
         if not refine or self.refine_head is None:
             return boxes
-        windows = [refine_window(box, self.refine_margin) for box in boxes]
-        crops = [crop_view(f, w, self.input_size) for f, w in zip(frames, windows, strict=True)]
+        windows, crops = refine_crops(frames, boxes, self.refine_margin, self.input_size)
         with torch.no_grad():
             fractions = self.forward_refine(normalise(np.stack(crops)).to(self.device))
-        fractions = fractions.double().cpu().numpy()
-        return np.stack([window_to_frame(f, w) for f, w in zip(fractions, windows, strict=True)])
+        return windows_to_frame(fractions.double().cpu().numpy(), windows)
 
     def save(self, path: str | Path) -> Path:
         """Write the localiser (architecture + weights) to ``path`` atomically."""
@@ -681,8 +692,7 @@ def train_localiser(
     val_scale = np.array([[im.shape[1] - 1, im.shape[0] - 1] * 2 for im, _ in val_scenes])
     val_boxes = val_truth / val_scale  # the full frames' target fractions
 
-    result = TrainResult(model, HeadFit())
-    result.first = _fit_head(
+    first = _fit_head(
         model.head,
         features,
         target,
@@ -691,14 +701,14 @@ def train_localiser(
         "localiser head",
         progress,
     )
+    refined = None
     if settings.refine:
-        result.refined = _fit_refinement(
+        refined = _fit_refinement(
             model, train_scenes, val_scenes, _predict(model.head, val_features) * val_scale,
             settings, progress,
         )  # fmt: skip
     model.train(False)
-    result.seconds = time.perf_counter() - start
-    return result
+    return TrainResult(model, first, refined, time.perf_counter() - start)
 
 
 def _fit_refinement(model, train_scenes, val_scenes, first_boxes, settings, progress) -> HeadFit:
@@ -715,14 +725,12 @@ def _fit_refinement(model, train_scenes, val_scenes, first_boxes, settings, prog
             targets.append(target)
     features = _features(model, views, settings.feature_batch, "features (refine)", progress)
     target = torch.tensor(np.stack(targets), dtype=torch.float32)
-    windows = [refine_window(box, settings.refine_margin) for box in first_boxes]
-    val_views = [crop_view(im, w, size) for (im, _), w in zip(val_scenes, windows, strict=True)]
+    frames = [image for image, _ in val_scenes]
+    windows, val_views = refine_crops(frames, first_boxes, settings.refine_margin, size)
     val_features = _features(model, val_views, settings.feature_batch, "features (val)", progress)
     truth = np.stack([box for _, box in val_scenes])
 
     def score(head) -> float:
-        fractions = _predict(head, val_features)
-        found = np.stack([window_to_frame(f, w) for f, w in zip(fractions, windows, strict=True)])
-        return box_iou(found, truth).mean()
+        return box_iou(windows_to_frame(_predict(head, val_features), windows), truth).mean()
 
     return _fit_head(model.refine_head, features, target, score, settings, "refine head", progress)
