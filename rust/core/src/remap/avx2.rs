@@ -387,10 +387,10 @@ pub(crate) unsafe fn nearest_taps_displaced(
 }
 
 /// The border path (`Sampler::sample_border` for uint8, three channels, constant and reflect
-/// borders) of eight pixels at once, bit-identical to it: per pixel its source `(xs[lane], ys[lane])`, rounded and split
-/// as `<u8 as Sample>::split` of the clamped coordinate ([`border_axis`]), the four taps of
-/// `border_index` under `border` (top-left, top-right, bottom-left, bottom-right), and the
-/// result in `out`. The weights and sums are float32 in the portable order, without fused
+/// borders) of eight pixels at once, bit-identical to it: per pixel its source
+/// `(xs[lane], ys[lane])`, rounded and split as `<u8 as Sample>::split` of the clamped
+/// coordinate ([`border_axis`]), the four taps of `border_index` under `border` (top-left,
+/// top-right, bottom-left, bottom-right), and the result in `out`. The weights and sums are float32 in the portable order, without fused
 /// operations.
 ///
 /// # Safety
@@ -456,7 +456,8 @@ unsafe fn border_axis(v: &[f64; LANES], n: usize, border: Border) -> (__m256i, [
         );
         match border {
             Border::Constant => _mm256_blendv_pd(minus_one, i, inside),
-            Border::Replicate => _mm256_min_pd(_mm256_max_pd(i, zero), last),
+            // The replicate border's pixels take the integer blend (remap::vector_border).
+            Border::Replicate => unreachable!("border_pixels is not called for replicate"),
             Border::Reflect => {
                 // i mod period (rem_euclid), then mirrored about `last`. The quotient's floor
                 // is exact: |i| <= 2^40 + 1 keeps i / period at least 1 / period from the

@@ -115,9 +115,10 @@ fn vector_groups<T: Sample, const C: usize>(
 }
 
 /// The border path of the AVX2 kernel's image (uint8, three channels; constant and reflect
-/// borders: replicate ones take the integer blend) on the `listed` pixels of a run, eight at a time (`avx2::border_pixels`: the taps, fractions and
-/// arithmetic of `Sampler::sample_border`; a last partial group is padded with its last
-/// pixel); returns how many of `listed` it wrote (all of them, 0 elsewhere).
+/// borders: replicate ones take the integer blend) on the `listed` pixels of a run, eight at
+/// a time (`avx2::border_pixels`: the taps, fractions and arithmetic of
+/// `Sampler::sample_border`; a last partial group is padded with its last pixel); returns how
+/// many of `listed` it wrote (all of them, 0 elsewhere).
 #[inline(always)]
 fn vector_border<T: Sample, const C: usize>(
     sampler: &Sampler<'_, T>,
