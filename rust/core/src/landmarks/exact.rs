@@ -9,7 +9,7 @@
 
 use multiversion::multiversion;
 
-use crate::error::{try_with_capacity, Result};
+use crate::error::{try_filled, Result};
 use crate::field::DisplacementField;
 
 /// Residuals at or below this count as exact; exact preimages are ranked by distance to L.
@@ -42,34 +42,96 @@ const TILE: usize = 16;
 /// Bounding boxes of the corner images `p + d(p)` of the cells of each `TILE x TILE` tile of
 /// cells (cell `(x0, y0)` has corners `x0..=min(x0 + 1, W - 1)`, likewise in y), so that a
 /// whole tile is skipped when the target is outside its box. Built once per recovery call and
-/// shared by the landmarks of one call.
+/// shared by the landmarks of one call: for every tile ([`Self::new`]) or only for the tiles
+/// that the searches of given targets read ([`Self::around`]); a tile without a computed box
+/// is never skipped.
 pub struct TileBounds {
     columns: usize,
     /// `[x_min, x_max, y_min, y_max]` per tile, row-major.
     boxes: Vec<[f64; 4]>,
 }
 
+/// The box of a tile that was not computed: the whole plane (the tile is searched).
+const EVERYWHERE: [f64; 4] = [
+    f64::NEG_INFINITY,
+    f64::INFINITY,
+    f64::NEG_INFINITY,
+    f64::INFINITY,
+];
+
+/// Tile columns and rows of a field of `width` x `height` pixels.
+fn tile_grid(width: usize, height: usize) -> (usize, usize) {
+    let tiles = |pixels: usize| (pixels - 1).max(1).div_ceil(TILE);
+    (tiles(width), tiles(height))
+}
+
+/// The tile holding cell `cell` of `count` tiles (the last tile also holds the degenerate
+/// cell of the last pixel).
+fn tile_of(cell: usize, count: usize) -> usize {
+    (cell / TILE).min(count - 1)
+}
+
 impl TileBounds {
+    /// The boxes of every tile.
     pub fn new(field: &DisplacementField) -> Result<Self> {
-        let (width, height) = (field.width(), field.height());
-        let tiles = |pixels: usize| (pixels - 1).max(1).div_ceil(TILE);
-        let (columns, rows) = (tiles(width), tiles(height));
-        let mut boxes = try_with_capacity(columns * rows, "tile bounds")?;
-        // Per pixel column, the bounds over the corner rows of the current tile row.
-        let mut bounds = ColumnBounds::new(width, height);
-        let d = field.displacements();
-        for y in 0..height {
-            let row = &d[y * width..(y + 1) * width];
-            accumulate_row(row, y, &mut bounds);
-            let tile_row = boxes.len() / columns;
-            if y == (tile_row * TILE + TILE).min(height - 1) {
-                boxes.extend((0..columns).map(|t| bounds.reduce(t * TILE, t * TILE + TILE)));
-                // Row y is also the first corner row of the next tile row.
-                bounds = ColumnBounds::new(width, height);
-                accumulate_row(row, y, &mut bounds);
+        let (columns, rows) = tile_grid(field.width(), field.height());
+        Self::build(field, &vec![true; columns * rows])
+    }
+
+    /// The boxes of the tiles that [`solve`] reads for `targets` with `margin` (those meeting
+    /// the search window of a finite target); the others are not computed. The solutions are
+    /// those of [`Self::new`]'s boxes (a skipped tile holds no cell that could contain the
+    /// target), at the cost of reading only the windows of the field.
+    pub fn around(field: &DisplacementField, targets: &[[f64; 2]], margin: f64) -> Result<Self> {
+        let (columns, rows) = tile_grid(field.width(), field.height());
+        let mut needed = try_filled(columns * rows, false, "tile bounds")?;
+        for &target in targets {
+            if !(target[0].is_finite() && target[1].is_finite()) {
+                continue;
+            }
+            let w = SearchWindow::new(field, target, margin);
+            let tile_columns = tile_of(w.x_lo, columns)..=tile_of(w.cell_x_hi, columns);
+            for ty in tile_of(w.y_lo, rows)..=tile_of(w.cell_y_hi, rows) {
+                needed[ty * columns..][tile_columns.clone()].fill(true);
             }
         }
-        debug_assert_eq!(boxes.len(), columns * rows);
+        Self::build(field, &needed)
+    }
+
+    /// The boxes of the tiles whose `needed` flag (row-major) is set, [`EVERYWHERE`] for the
+    /// others; each run of needed tiles of a tile row reads its pixels once per row.
+    fn build(field: &DisplacementField, needed: &[bool]) -> Result<Self> {
+        let (width, height) = (field.width(), field.height());
+        let (columns, rows) = tile_grid(width, height);
+        debug_assert_eq!(needed.len(), columns * rows);
+        let mut boxes = try_filled(columns * rows, EVERYWHERE, "tile bounds")?;
+        let extent = width.max(height) as f64;
+        let d = field.displacements();
+        // A tile's corner pixels run from its first cell to one past its last, clipped to the
+        // field (the last tile per axis reaches the last pixel).
+        let last_corner = |tile: usize, n: usize| (tile * TILE + TILE).min(n - 1);
+        for ty in 0..rows {
+            let flags = &needed[ty * columns..(ty + 1) * columns];
+            let mut first = 0;
+            while let Some(start) = flags[first..].iter().position(|&f| f) {
+                let first_tile = first + start;
+                let end = flags[first_tile..]
+                    .iter()
+                    .position(|&f| !f)
+                    .map_or(columns, |n| first_tile + n);
+                let (x0, x1) = (first_tile * TILE, last_corner(end - 1, width));
+                // Per pixel column x0..=x1, the bounds over the corner rows of this tile row.
+                let mut bounds = ColumnBounds::new(x1 + 1 - x0, extent);
+                for y in ty * TILE..=last_corner(ty, height) {
+                    accumulate_row(&d[y * width + x0..=y * width + x1], x0, y, &mut bounds);
+                }
+                for tx in first_tile..end {
+                    let start = tx * TILE - x0;
+                    boxes[ty * columns + tx] = bounds.reduce(start, start + TILE);
+                }
+                first = end;
+            }
+        }
         Ok(TileBounds { columns, boxes })
     }
 
@@ -101,19 +163,23 @@ struct ColumnBounds {
 }
 
 impl ColumnBounds {
-    fn new(width: usize, height: usize) -> Self {
-        let (lo, hi) = (vec![f32::INFINITY; width], vec![f32::NEG_INFINITY; width]);
+    /// Bounds of `columns` columns of a field whose larger side is `extent` pixels.
+    fn new(columns: usize, extent: f64) -> Self {
+        let (lo, hi) = (
+            vec![f32::INFINITY; columns],
+            vec![f32::NEG_INFINITY; columns],
+        );
         ColumnBounds {
             x_min: lo.clone(),
             x_max: hi.clone(),
             y_min: lo,
             y_max: hi,
-            extent: width.max(height) as f64,
+            extent,
         }
     }
 
-    /// `[x_min, x_max, y_min, y_max]` over columns `start..=min(end, W - 1)`, each moved
-    /// outwards by its rounding error bound.
+    /// `[x_min, x_max, y_min, y_max]` over its columns `start..=end` (clipped to the last),
+    /// each moved outwards by its rounding error bound.
     fn reduce(&self, start: usize, end: usize) -> [f64; 4] {
         let range = start..(end + 1).min(self.x_min.len());
         let fold = |v: &[f32], init: f32, pick: fn(f32, f32) -> f32| {
@@ -132,10 +198,10 @@ impl ColumnBounds {
     }
 }
 
-/// Folds the images of pixel row `y` into `bounds` (also built for AVX2; every version
-/// computes the same float32 sums and exact minima and maxima).
+/// Folds the images of the pixels `(x0 + i, y)` of `row` into `bounds` (also built for AVX2;
+/// every version computes the same float32 sums and exact minima and maxima).
 #[multiversion(targets("x86_64+avx2"))]
-fn accumulate_row(row: &[[f32; 2]], y: usize, bounds: &mut ColumnBounds) {
+fn accumulate_row(row: &[[f32; 2]], x0: usize, y: usize, bounds: &mut ColumnBounds) {
     let yf = y as f32;
     let columns = bounds
         .x_min
@@ -144,7 +210,7 @@ fn accumulate_row(row: &[[f32; 2]], y: usize, bounds: &mut ColumnBounds) {
         .zip(bounds.y_min.iter_mut().zip(&mut bounds.y_max));
     for (x, (((x_min, x_max), (y_min, y_max)), v)) in columns.zip(row).enumerate() {
         // Through i32 (columns < MAX_PIXELS < 2^31): the conversion that vectorises.
-        let (px, py) = ((x as i32) as f32 + v[0], yf + v[1]);
+        let (px, py) = (((x0 + x) as i32) as f32 + v[0], yf + v[1]);
         // Finite values (fields are checked), so min/max are exact selections; as plain
         // min/max (not conditional stores) they vectorise without masked stores.
         *x_min = x_min.min(px);
@@ -435,19 +501,52 @@ fn window(centre: f64, reach: f64, n: usize) -> (usize, usize) {
     (lo, hi)
 }
 
+/// The pixels `x_lo..=x_hi`, `y_lo..=y_hi` within `L +- (bound + margin)` (clipped to the
+/// field) that a search reads, and its last cells (a one-pixel window has the degenerate cell
+/// of its pixel).
+struct SearchWindow {
+    x_lo: usize,
+    x_hi: usize,
+    y_lo: usize,
+    y_hi: usize,
+    cell_x_hi: usize,
+    cell_y_hi: usize,
+}
+
+impl SearchWindow {
+    fn new(field: &DisplacementField, target: [f64; 2], margin: f64) -> Self {
+        let bound = field.bound();
+        let (x_lo, x_hi) = window(target[0], bound[0] + margin, field.width());
+        let (y_lo, y_hi) = window(target[1], bound[1] + margin, field.height());
+        let last_cell = |lo: usize, hi: usize| if hi > lo { hi - 1 } else { lo };
+        SearchWindow {
+            x_lo,
+            x_hi,
+            y_lo,
+            y_hi,
+            cell_x_hi: last_cell(x_lo, x_hi),
+            cell_y_hi: last_cell(y_lo, y_hi),
+        }
+    }
+}
+
 /// Point of the domain minimising |p + d(p) - L|, searched within `L +- (bound + margin)`;
-/// `tiles` are the field's [`TileBounds`]. `target` must be finite.
+/// `tiles` are the field's [`TileBounds`] ([`TileBounds::around`] this target and margin, or
+/// [`TileBounds::new`]). `target` must be finite.
 pub fn solve(
     field: &DisplacementField,
     tiles: &TileBounds,
     target: [f64; 2],
     margin: f64,
 ) -> Solution {
-    let bound = field.bound();
-    let (x_lo, x_hi) = window(target[0], bound[0] + margin, field.width());
-    let (y_lo, y_hi) = window(target[1], bound[1] + margin, field.height());
-    let cell_x_hi = if x_hi > x_lo { x_hi - 1 } else { x_lo };
-    let cell_y_hi = if y_hi > y_lo { y_hi - 1 } else { y_lo };
+    let SearchWindow {
+        x_lo,
+        x_hi,
+        y_lo,
+        y_hi,
+        cell_x_hi,
+        cell_y_hi,
+    } = SearchWindow::new(field, target, margin);
     let mut best: Option<Solution> = None;
     let consider = |cell: &Cell, st: [f64; 2], best: &mut Option<Solution>| {
         let (st, residual) = cell.refine(st, target);
@@ -468,7 +567,6 @@ pub fn solve(
         };
         (lo.max(tile * TILE), end)
     };
-    let tile_of = |cell: usize, count: usize| (cell / TILE).min(count - 1);
     let (columns, rows) = (tiles.columns, tiles.boxes.len() / tiles.columns);
     for ty in tile_of(y_lo, rows)..=tile_of(cell_y_hi, rows) {
         let (first_row, last_row) = clip(ty, rows, y_lo, cell_y_hi);
@@ -636,21 +734,76 @@ mod tests {
             let tiles = TileBounds::new(&field).unwrap();
             let everything = TileBounds {
                 columns: tiles.columns,
-                boxes: vec![
-                    [
-                        f64::NEG_INFINITY,
-                        f64::INFINITY,
-                        f64::NEG_INFINITY,
-                        f64::INFINITY
-                    ];
-                    tiles.boxes.len()
-                ],
+                boxes: vec![EVERYWHERE; tiles.boxes.len()],
             };
             for _ in 0..20 {
                 let target = [rng.next_f64() * w as f64, rng.next_f64() * h as f64];
                 let pruned = solve(&field, &tiles, target, 2.0);
                 let full = solve(&field, &everything, target, 2.0);
                 assert_eq!(pruned, full, "seed {seed} target {target:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn tiles_around_targets_are_those_of_every_tile_and_solve_alike() {
+        // Fields smaller and larger than the windows, targets inside, near the edges, outside
+        // and NaN: the computed boxes are bit-identical to `new`'s, the tiles a window meets
+        // are all computed, and the solutions are identical.
+        let mut rng = PortableRng::new(8);
+        for (seed, (h, w, alpha, sigma)) in [
+            (5usize, 160usize, 60.0, 8.0),
+            (90, 7, 40.0, 6.0),
+            (130, 150, 500.0, 40.0),
+            (1, 40, 20.0, 5.0),
+            (35, 1, 20.0, 5.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let imp = sample_impulses(h, w, 3, alpha, seed as u64).unwrap();
+            let field =
+                DisplacementField::from_impulses(h, w, &imp, alpha, sigma, &Executor::Serial)
+                    .unwrap();
+            let every = TileBounds::new(&field).unwrap();
+            for count in [0, 1, 3, 8] {
+                let mut targets: Vec<[f64; 2]> = (0..count)
+                    .map(|_| {
+                        [
+                            rng.next_f64() * (w as f64 + 20.0) - 10.0,
+                            rng.next_f64() * (h as f64 + 20.0) - 10.0,
+                        ]
+                    })
+                    .collect();
+                targets.push([f64::NAN, 3.0]);
+                let margin = 2.0;
+                let around = TileBounds::around(&field, &targets, margin).unwrap();
+                assert_eq!(around.columns, every.columns);
+                let computed = |i: usize| around.boxes[i] != EVERYWHERE;
+                for (i, (a, e)) in around.boxes.iter().zip(&every.boxes).enumerate() {
+                    if computed(i) {
+                        assert_eq!(a, e, "{h} x {w}: tile {i}");
+                    }
+                }
+                let rows = every.boxes.len() / every.columns;
+                for &target in targets.iter().filter(|t| t[0].is_finite()) {
+                    let win = SearchWindow::new(&field, target, margin);
+                    for ty in tile_of(win.y_lo, rows)..=tile_of(win.cell_y_hi, rows) {
+                        for tx in
+                            tile_of(win.x_lo, every.columns)..=tile_of(win.cell_x_hi, every.columns)
+                        {
+                            assert!(computed(ty * every.columns + tx), "{h} x {w}: {target:?}");
+                        }
+                    }
+                    assert_eq!(
+                        solve(&field, &around, target, margin),
+                        solve(&field, &every, target, margin),
+                        "{h} x {w}: {target:?}"
+                    );
+                }
+                if count == 0 {
+                    assert!((0..around.boxes.len()).all(|i| !computed(i)));
+                }
             }
         }
     }

@@ -96,7 +96,8 @@ pub fn recover_landmarks(
         "landmarks",
     )?;
     let (w, h) = ((field.width() - 1) as f64, (field.height() - 1) as f64);
-    let tiles = exact::TileBounds::new(field)?;
+    let margin = max_residual + SEARCH_MARGIN;
+    let tiles = exact::TileBounds::around(field, landmarks, margin)?;
     let work_ns = items.len() as f64 * NS_PER_LANDMARK;
     let recovered = executor.map(&items, work_ns, |&(target, was_visible)| {
         if !(target[0].is_finite() && target[1].is_finite()) {
@@ -106,7 +107,7 @@ pub fn recover_landmarks(
                 residual: f64::NAN,
             });
         }
-        let solution = exact::solve(field, &tiles, target, max_residual + SEARCH_MARGIN);
+        let solution = exact::solve(field, &tiles, target, margin);
         let point = match method {
             Method::Exact => solution.point,
             Method::Paper { n_candidates } => paper::recover(field, target, n_candidates)?,
