@@ -6,13 +6,14 @@ elasticwarp.Warp per sample, resampled once (fashionnet.transforms). Two pipelin
 training one (then heatmap targets, ToTensor, Normalize, collate into batches of 32) and the
 bare one the issue names (no heatmap targets: ToTensor, Normalize, collate only). Every
 library runs single-threaded. With 0 workers the rate is from CPU time (robust on a shared
-machine) and wall time; with 2 workers from wall time. Settings are measured interleaved, one
-epoch each per round; medians over rounds. Ratio = time per sample / that of "none" (issue 13
-target: R & EW <= 1.15 in the bare pipeline); the last column is the CPU time each setting
-adds per sample. A last table splits the bare pipeline's CPU time per sample into its steps
-(decode, building the Warp, resampling the image, landmarks, bbox, ToTensor, Normalize,
-collate; 0 workers, timers wrapped around the real functions) and what each step adds over
-"none".
+machine) and wall time; with 2 workers from wall time. Settings are measured interleaved: with
+0 workers the four settings' epochs advance a batch at a time in turn, with 2 workers one epoch
+each per round (the order reversed every other round); medians over rounds. Ratio = time
+per sample / that of "none" (issue 13 target: R & EW <= 1.15 in the bare pipeline); the last
+column is the CPU time each setting adds per sample. A last table splits the bare pipeline's
+CPU time per sample into its steps (decode, building the Warp, resampling the image,
+landmarks, bbox, ToTensor, Normalize, collate; 0 workers, timers wrapped around the real
+functions) and what each step adds over "none".
 
     python benches/bench_loader.py [--quick] [--n 256] [--repeats 5] [--size 224]
 """
@@ -53,6 +54,31 @@ def _epoch(loader, epoch: int) -> tuple[int, float, float]:
     wall, cpu = time.perf_counter(), time.process_time()
     count = sum(len(batch["path"]) for batch in loader)
     return count, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def _lockstep(loaders, epoch: int) -> list[tuple[int, float, float]]:
+    """:func:`_epoch` of each 0-worker loader, the passes taken a batch at a time in turn
+    (the order rotating every batch), so that the machine's drifts hit every setting alike."""
+    for loader in loaders:
+        loader.set_epoch(epoch)
+    iterators = [iter(loader) for loader in loaders]
+    totals = [[0, 0.0, 0.0] for _ in loaders]
+    live = set(range(len(loaders)))
+    step = 0
+    while live:
+        for i in (i % len(loaders) for i in range(step, step + len(loaders))):
+            if i not in live:
+                continue
+            wall, cpu = time.perf_counter(), time.process_time()
+            batch = next(iterators[i], None)
+            if batch is None:
+                live.discard(i)
+                continue
+            totals[i][0] += len(batch["path"])
+            totals[i][1] += time.perf_counter() - wall
+            totals[i][2] += time.process_time() - cpu
+        step += 1
+    return [tuple(t) for t in totals]
 
 
 #: Steps of the bare pipeline: label -> (owner, attribute) of the function timed.
@@ -129,7 +155,8 @@ def main() -> None:
           f"{os.getloadavg()[0]:.1f}, python {platform.python_version()}, "
           f"torch {torch.__version__}, opencv {cv2.__version__}")  # fmt: skip
     print(f"data: {n} synthetic robotic images 256x256 JPEG q90 -> {args.size} px, batch "
-          f"{BATCH}, median of {repeats} interleaved rounds")  # fmt: skip
+          f"{BATCH}, median of {repeats} rounds (0 workers: the settings' passes interleaved "
+          "a batch at a time)")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         base = open_dataset(generate(tmp, n, "robotic", seed=0, size=256), "deepfashion")
         loaders = {}
@@ -145,12 +172,17 @@ def main() -> None:
         for _, parallel in loaders.values():
             _epoch(parallel, 0)  # start the persistent workers
         for round_ in tqdm(range(1, repeats + 1), desc="rounds", leave=False):
-            for key, (serial, parallel) in loaders.items():
-                count, wall, cpu = _epoch(serial, round_)
-                results[key][0].append(count / cpu)
-                results[key][1].append(count / wall)
-                count, wall, _ = _epoch(parallel, round_)
-                results[key][2].append(count / wall)
+            for pipeline, _ in PIPELINES:
+                keys = [(pipeline, name) for name in ROWS]
+                passes = _lockstep([loaders[key][0] for key in keys], round_)
+                for key, (count, wall, cpu) in zip(keys, passes, strict=True):
+                    results[key][0].append(count / cpu)
+                    results[key][1].append(count / wall)
+                # Worker passes one after the other (their prefetching would overlap), in
+                # reverse order every other round.
+                for key in keys if round_ % 2 else keys[::-1]:
+                    count, wall, _ = _epoch(loaders[key][1], round_)
+                    results[key][2].append(count / wall)
         steps = step_times(base, args.size, repeats)
     medians = {key: [statistics.median(r) for r in rs] for key, rs in results.items()}
     header = ("0 workers CPU/s", "0 workers wall/s", f"{args.workers} workers wall/s")
