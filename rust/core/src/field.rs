@@ -182,68 +182,59 @@ fn accumulate_block<const N: usize>(
     }
 }
 
-/// Lane-wise "all finite" flags and per-axis maxima of |d| (max is exact, so the order does
-/// not matter; lanes let the compiler vectorise the scan, also for AVX2).
+/// Lane-wise per-axis maxima of the bit patterns of |d| (sign cleared): for finite values
+/// the pattern orders as the value, and infinities and NaN lie above every finite one, so one
+/// integer maximum gives both the bound and whether every value is finite (exact, so the
+/// order does not matter; lanes let the compiler vectorise the scan, also for AVX2).
 #[multiversion(targets("x86_64+avx2"))]
-fn scan_lanes(d: &[[f32; 2]]) -> ([bool; SCAN_LANES], [[f32; 2]; SCAN_LANES]) {
-    let mut finite = [true; SCAN_LANES];
-    let mut max = [[0.0f32; 2]; SCAN_LANES];
+fn scan_lanes(d: &[[f32; 2]]) -> [[u32; 2]; SCAN_LANES] {
+    let mut max = [[0u32; 2]; SCAN_LANES];
     let chunks = d.chunks_exact(SCAN_LANES);
     let rest = chunks.remainder();
     for chunk in chunks.chain([rest]) {
-        for ((v, ok), m) in chunk.iter().zip(&mut finite).zip(&mut max) {
+        for (v, m) in chunk.iter().zip(&mut max) {
             for k in 0..2 {
-                let a = v[k].abs();
-                *ok &= a <= f32::MAX;
-                m[k] = if a > m[k] { a } else { m[k] };
+                m[k] = m[k].max(v[k].to_bits() & ABS_BITS);
             }
         }
     }
-    (finite, max)
+    max
 }
 
-/// Whether displacements are finite and their per-axis maxima of |d|, lane-wise
-/// ([`scan_lanes`]); scans of parts merge into the scan of the whole (max is exact).
-#[derive(Debug, Clone, Copy)]
+/// The bits of an f32 but its sign.
+const ABS_BITS: u32 = 0x7fff_ffff;
+
+/// Whether displacements are finite and their per-axis maxima of |d|, from lane-wise maxima
+/// of the bits of |d| ([`scan_lanes`]); scans of parts merge into the scan of the whole.
+#[derive(Debug, Clone, Copy, Default)]
 struct Scan {
-    finite: [bool; SCAN_LANES],
-    max: [[f32; 2]; SCAN_LANES],
-}
-
-impl Default for Scan {
-    fn default() -> Self {
-        Scan {
-            finite: [true; SCAN_LANES],
-            max: [[0.0; 2]; SCAN_LANES],
-        }
-    }
+    /// Per axis, the largest bit pattern of |d| (0 for no value).
+    max: [u32; 2],
 }
 
 impl Scan {
     fn of(d: &[[f32; 2]]) -> Self {
-        let (finite, max) = scan_lanes(d);
-        Scan { finite, max }
+        let lanes = scan_lanes(d);
+        let lane_max = |k: usize| lanes.iter().map(|m| m[k]).max().unwrap_or(0);
+        Scan {
+            max: [lane_max(0), lane_max(1)],
+        }
     }
 
     fn merge(&mut self, other: Scan) {
-        for (ok, other) in self.finite.iter_mut().zip(other.finite) {
-            *ok &= other;
+        for k in 0..2 {
+            self.max[k] = self.max[k].max(other.max[k]);
         }
-        for (m, other) in self.max.iter_mut().zip(other.max) {
-            for k in 0..2 {
-                m[k] = if other[k] > m[k] { other[k] } else { m[k] };
-            }
-        }
+    }
+
+    /// Whether every value is finite (|d| below infinity's bits).
+    fn finite(&self) -> bool {
+        self.max.iter().all(|&m| m < f32::INFINITY.to_bits())
     }
 
     /// `[max |dx|, max |dy|]` (meaningful when every value is finite).
     fn bound(&self) -> [f32; 2] {
-        let lane_max = |k: usize| {
-            self.max
-                .iter()
-                .fold(0.0f32, |b, m| if m[k] > b { m[k] } else { b })
-        };
-        [lane_max(0), lane_max(1)]
+        [f32::from_bits(self.max[0]), f32::from_bits(self.max[1])]
     }
 }
 
@@ -479,7 +470,7 @@ impl DisplacementField {
     /// Checks that every displacement is finite (by its [`Scan`]) and records the per-axis
     /// bound.
     fn from_scanned(height: usize, width: usize, d: Vec<[f32; 2]>, scan: Scan) -> Result<Self> {
-        if !scan.finite.iter().all(|&ok| ok) {
+        if !scan.finite() {
             let name = if d.iter().all(|v| v[0].is_finite()) {
                 "dy"
             } else {
@@ -711,6 +702,33 @@ mod tests {
         let max = f32::MAX as f64;
         assert_eq!(argument(0.75 * max, 1.0), "alpha/sigma");
         assert_eq!(argument(0.25 * max, 3.0), "values");
+    }
+
+    #[test]
+    fn the_scan_gives_the_largest_magnitude_per_axis_and_rejects_any_non_finite_value() {
+        // 1..=37 pixels (whole lanes and remainders), the extreme value at every position.
+        for n in 1..=37usize {
+            for at in 0..n {
+                let mut dx = vec![-0.0f32; n];
+                let mut dy: Vec<f32> = (0..n).map(|i| 0.25 * i as f32 - 3.0).collect();
+                dx[at] = -7.5;
+                let field = DisplacementField::from_arrays(1, n, &dx, &dy).unwrap();
+                let largest_y = dy.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                assert_eq!(field.bound(), [7.5, largest_y as f64], "{n} px, at {at}");
+                for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -f32::NAN] {
+                    dy[at] = bad;
+                    let error = DisplacementField::from_arrays(1, n, &dx, &dy).unwrap_err();
+                    assert!(error.to_string().contains("dy"), "{error}");
+                    let error = DisplacementField::from_arrays(1, n, &dy, &dx).unwrap_err();
+                    assert!(error.to_string().contains("dx"), "{error}");
+                }
+                dy[at] = f32::MAX;
+                let field = DisplacementField::from_arrays(1, n, &dx, &dy).unwrap();
+                assert_eq!(field.bound()[1], f32::MAX as f64);
+            }
+        }
+        let zero = DisplacementField::from_arrays(2, 2, &[0.0; 4], &[-0.0; 4]).unwrap();
+        assert_eq!(zero.bound(), [0.0, 0.0]);
     }
 
     #[test]
