@@ -17,10 +17,11 @@ use multiversion::multiversion;
 
 use crate::error::{try_filled, Result};
 use crate::parallel::Executor;
-use crate::remap::{border_index, expand_fill, Border, BoxSum, Divisor, Image, Sample};
+use crate::remap::{
+    border_index, expand_fill, with_run_buffer, Border, BoxSum, Divisor, Image, Sample, CHUNK,
+};
 
 use super::apply_affine;
-#[cfg(doc)]
 use super::map::ComposedMap;
 
 /// Shrink (input pixels per output pixel along an input axis) above which a chain is
@@ -73,7 +74,7 @@ pub fn needs_prefilter(scale: [f64; 2]) -> bool {
 /// (`out_width` per row) that has a non-NaN source, in order (also built for AVX2, picked at
 /// run time: minima and maxima are exact, so every version finds the same boxes).
 #[multiversion(targets("x86_64+avx2"))]
-fn run_boxes(sources: &[[f64; 2]], out_width: usize) -> Vec<[f64; 4]> {
+pub fn run_boxes(sources: &[[f64; 2]], out_width: usize) -> Vec<[f64; 4]> {
     let mut boxes: Vec<[f64; 4]> = Vec::with_capacity(sources.len() / BOX_RUN + 1);
     for row in sources.chunks(out_width) {
         for run in row.chunks(BOX_RUN) {
@@ -84,6 +85,31 @@ fn run_boxes(sources: &[[f64; 2]], out_width: usize) -> Vec<[f64; 4]> {
         }
     }
     boxes
+}
+
+/// [`run_boxes`] of the sources of `map` over a `(height, width)` output, evaluated chunk by
+/// chunk (no table of every output pixel; the resample evaluates them again per run).
+pub fn source_boxes(
+    map: &ComposedMap<'_>,
+    shape: (usize, usize),
+    executor: &Executor,
+) -> Vec<[f64; 4]> {
+    // Chunks of whole runs: the boxes of a row are those of its chunks.
+    const _: () = assert!(CHUNK.is_multiple_of(BOX_RUN));
+    let (height, width) = shape;
+    let rows: Vec<usize> = (0..height).collect();
+    let per_row = executor.map(&rows, map.work_ns(height * width), |&y| {
+        let mut boxes = Vec::with_capacity(width.div_ceil(BOX_RUN));
+        for x in (0..width).step_by(CHUNK) {
+            let n = CHUNK.min(width - x);
+            with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+                map.evaluate_run(x, y, sources);
+                boxes.extend(run_boxes(sources, n));
+            });
+        }
+        boxes
+    });
+    per_row.concat()
 }
 
 /// Per reduced row (of `rows`, `columns` per row), the reduced columns `[start, end)` that the
@@ -171,16 +197,15 @@ fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
 
 impl Plan {
     /// The reduction for a chain of shrink `scale` ([`ComposedMap::scale`], see
-    /// [`needs_prefilter`]) whose output pixels read `sources` (row-major, `out_width` per
-    /// row) from an input of `in_shape` with `border`; None when no source is finite.
+    /// [`needs_prefilter`]) whose output pixels read the sources of `boxes` ([`run_boxes`],
+    /// [`source_boxes`]) from an input of `in_shape` with `border`; None when there is no box
+    /// (no source is finite).
     pub fn new(
         scale: [f64; 2],
-        sources: &[[f64; 2]],
-        out_width: usize,
+        boxes: &[[f64; 4]],
         in_shape: (usize, usize),
         border: Border,
     ) -> Option<Self> {
-        let boxes = run_boxes(sources, out_width);
         let bounds = boxes.iter().fold(
             [
                 f64::INFINITY,
@@ -232,7 +257,7 @@ impl Plan {
             plan.spans = vec![(0, columns); rows];
             return Some(plan);
         }
-        plan.spans = mark_spans(&boxes, &plan.to_reduced(), columns, rows);
+        plan.spans = mark_spans(boxes, &plan.to_reduced(), columns, rows);
         Some(plan)
     }
 
@@ -342,8 +367,13 @@ trait Sums: Sync {
     fn of(value: Self::Value) -> Self::Sum;
     /// A fill value (checked against the dtype) as a sum term.
     fn fill(value: f64) -> Self::Sum;
-    /// `total / n` as a sample.
-    fn mean(total: Self::Sum, n: &Divisor) -> Self::Value;
+    /// [`pair_sums`] (blocks two pixels wide).
+    #[inline(always)]
+    fn pair_sums(sums: &[Self::Sum], c: usize, out: &mut [Self::Sum]) {
+        pair_sums(sums, c, out);
+    }
+    /// `out[i] = totals[i] / n` as samples, for boxes of `n` samples (`divisor` its inverse).
+    fn means(totals: &[Self::Sum], n: usize, divisor: &Divisor, out: &mut [Self::Value]);
 }
 
 /// The sums of [`Sample::Sum`].
@@ -360,8 +390,10 @@ impl<T: Sample> Sums for Native<T> {
         T::sum_of_fill(value)
     }
     #[inline(always)]
-    fn mean(total: T::Sum, n: &Divisor) -> T {
-        T::from_sum(total, n)
+    fn means(totals: &[T::Sum], _n: usize, divisor: &Divisor, out: &mut [T]) {
+        for (value, &total) in out.iter_mut().zip(totals) {
+            *value = T::from_sum(total, divisor);
+        }
     }
 }
 
@@ -371,6 +403,36 @@ struct Narrow;
 impl Sums for Narrow {
     type Value = u8;
     type Sum = u16;
+    /// Three channels (the common case, which the compiler does not vectorise): the sums of a
+    /// block as one u64 addition of four u16 lanes, `sums[6 j..6 j + 4] + sums[6 j + 3..6 j +
+    /// 7]`, stored to `out[3 j..3 j + 4]` (the fourth lane, a stray sum, is overwritten by the
+    /// next block; the last block goes the plain way). No lane carries into the next: a lane
+    /// adds two column sums of at most `ky * 255`, and `2 ky * 255 <= u16::MAX` (the boxes of
+    /// [`Narrow`]).
+    #[inline(always)]
+    fn pair_sums(sums: &[u16], c: usize, out: &mut [u16]) {
+        let blocks = out.len() / 3;
+        if c != 3 || blocks < 2 {
+            return pair_sums(sums, c, out);
+        }
+        assert!(sums.len() >= 6 * blocks, "sums of {blocks} blocks");
+        let (src, dst) = (sums.as_ptr(), out.as_mut_ptr());
+        for j in 0..blocks - 1 {
+            // SAFETY: j <= blocks - 2, so the reads end at sums[6 j + 7] <= sums[6 blocks - 5]
+            // and the write at out[3 j + 3] <= out[3 blocks - 3], inside both slices.
+            unsafe {
+                let low = src.add(6 * j).cast::<u64>().read_unaligned();
+                let high = src.add(6 * j + 3).cast::<u64>().read_unaligned();
+                dst.add(3 * j).cast::<u64>().write_unaligned(low + high);
+            }
+        }
+        let last = blocks - 1;
+        pair_sums(
+            &sums[6 * last..6 * blocks],
+            3,
+            &mut out[3 * last..3 * blocks],
+        );
+    }
     #[inline(always)]
     fn of(value: u8) -> u16 {
         value as u16
@@ -378,9 +440,22 @@ impl Sums for Narrow {
     fn fill(value: f64) -> u16 {
         u8::sum_of_fill(value) as u16
     }
+    /// For a power of two `n = 2^s`, `(total + n / 2) >> s` in u16 lanes (twice those of the
+    /// f32 lanes of `u8::from_sum`, and no conversions): the same value, as `from_sum`'s f32
+    /// arithmetic is exact there (`total / n` has at most `s <= 8` fractional bits) and
+    /// rounds half up (`total + n / 2 <= 255.5 n` fits u16 for `n <= 256`).
     #[inline(always)]
-    fn mean(total: u16, n: &Divisor) -> u8 {
-        u8::from_sum(total as u32, n)
+    fn means(totals: &[u16], n: usize, divisor: &Divisor, out: &mut [u8]) {
+        if n.is_power_of_two() {
+            let (half, shift) = ((n / 2) as u16, n.trailing_zeros());
+            for (value, &total) in out.iter_mut().zip(totals) {
+                *value = ((total + half) >> shift) as u8;
+            }
+        } else {
+            for (value, &total) in out.iter_mut().zip(totals) {
+                *value = u8::from_sum(total as u32, divisor);
+            }
+        }
     }
 }
 
@@ -482,10 +557,41 @@ fn reduce_row<A: Sums>(
             }
         }
     }
+    let values = &mut reduced[start * c..end * c];
+    if kx == 1 {
+        // The column sums are the block sums.
+        A::means(sums, ky, &job.divisor, values);
+        return;
+    }
     let blocks = &mut scratch.blocks[..(end - start) * c];
-    sum_blocks(sums, kx, c, &mut scratch.windows, blocks);
-    for (value, &total) in reduced[start * c..end * c].iter_mut().zip(blocks.iter()) {
-        *value = A::mean(total, &job.divisor);
+    if kx == 2 {
+        A::pair_sums(sums, c, blocks);
+    } else {
+        sum_blocks(sums, kx, c, &mut scratch.windows, blocks);
+    }
+    A::means(blocks, kx * ky, &job.divisor, values);
+}
+
+/// [`sum_blocks`] for `k = 2`: pixel pairs directly, `out[j c + ch] = sums[2 j c + ch] +
+/// sums[(2 j + 1) c + ch]` (the same additions, without the window buffer and the pick),
+/// inlined with a constant channel count for the common ones.
+#[inline(always)]
+fn pair_sums<S: BoxSum>(sums: &[S], c: usize, out: &mut [S]) {
+    #[inline(always)]
+    fn pairs<S: BoxSum>(sums: &[S], c: usize, out: &mut [S]) {
+        for (o, pair) in out.chunks_exact_mut(c).zip(sums.chunks_exact(2 * c)) {
+            for ch in 0..c {
+                let mut total = pair[ch];
+                total += pair[c + ch];
+                o[ch] = total;
+            }
+        }
+    }
+    match c {
+        1 => pairs(sums, 1, out),
+        3 => pairs(sums, 3, out),
+        4 => pairs(sums, 4, out),
+        _ => pairs(sums, c, out),
     }
 }
 
@@ -555,7 +661,12 @@ mod tests {
         assert!(needs_prefilter(chain.composed().scale()));
         let nowhere = [[f64::NAN; 2]; 2];
         assert_eq!(
-            Plan::new([3.0, 3.0], &nowhere, 2, (10, 10), Border::Constant),
+            Plan::new(
+                [3.0, 3.0],
+                &run_boxes(&nowhere, 2),
+                (10, 10),
+                Border::Constant
+            ),
             None
         );
     }
@@ -566,7 +677,7 @@ mod tests {
         // the region is clipped to the image plus two blocks, the boxes are not.
         let sources: Vec<[f64; 2]> = (0..8).map(|i| [-60.0 + 30.0 * i as f64, 10.0]).collect();
         for border in [Border::Constant, Border::Replicate] {
-            let plan = Plan::new([4.0, 4.0], &sources, 8, (20, 20), border).unwrap();
+            let plan = Plan::new([4.0, 4.0], &run_boxes(&sources, 8), (20, 20), border).unwrap();
             let (_, columns) = plan.shape();
             assert!(
                 plan.spans.iter().all(|&(s, e)| s <= e && e <= columns),
@@ -584,7 +695,13 @@ mod tests {
         let chain = Chain::new(h, w).unwrap().resize(3, 4).unwrap();
         let map = chain.composed();
         let sources = map.sources((3, 4), &Executor::Serial).unwrap();
-        let plan = Plan::new(map.scale(), &sources, 4, (h, w), Border::Replicate).unwrap();
+        let plan = Plan::new(
+            map.scale(),
+            &run_boxes(&sources, 4),
+            (h, w),
+            Border::Replicate,
+        )
+        .unwrap();
         assert_eq!(plan.factors, [2, 2]);
         let k = 2;
         let image = Image::new(&data, h, w, 1).unwrap();
@@ -635,6 +752,120 @@ mod tests {
         }
     }
 
+    #[test]
+    fn uint8_blocks_are_rounded_means_for_every_factor_and_channel_count() {
+        // The u16 sums (Narrow) of every block width path: k = 1 (no pairs), 2 (the pairs, the
+        // three-channel u64 lanes), 3 and 4 (windows), power-of-two boxes (shifts) and others.
+        let (h, w) = (48, 60);
+        let e = &Executor::Serial;
+        for ((kx, out_w), (ky, out_h)) in [
+            ((1, 30), (2, 16)),
+            ((2, 20), (2, 16)),
+            ((2, 20), (1, 24)),
+            ((2, 20), (4, 6)),
+            ((3, 12), (2, 16)),
+            ((4, 8), (4, 6)),
+        ] {
+            let chain = Chain::new(h, w).unwrap().resize(out_h, out_w).unwrap();
+            let map = chain.composed();
+            let boxes = source_boxes(&map, (out_h, out_w), e);
+            let plan = Plan::new(map.scale(), &boxes, (h, w), Border::Replicate).unwrap();
+            assert_eq!(plan.factors, [kx, ky]);
+            for c in 1..=5 {
+                let data: Vec<u8> = (0..h * w * c).map(|i| (i * 97 % 256) as u8).collect();
+                let image = Image::new(&data, h, w, c).unwrap();
+                let reduced = plan.reduce(image, Border::Replicate, &[0.0], e).unwrap();
+                let (_, rw) = plan.shape();
+                let divisor = Divisor::new(kx * ky);
+                let mut checked = 0;
+                for (j, &(start, end)) in plan.spans.iter().enumerate() {
+                    checked += end - start;
+                    for i in start..end {
+                        let x0 = plan.origin[0] + (i * kx) as i64;
+                        let y0 = plan.origin[1] + (j * ky) as i64;
+                        for ch in 0..c {
+                            let mut sum = 0u32;
+                            for y in y0..y0 + ky as i64 {
+                                for x in x0..x0 + kx as i64 {
+                                    let cx = x.clamp(0, w as i64 - 1) as usize;
+                                    let cy = y.clamp(0, h as i64 - 1) as usize;
+                                    sum += data[(cy * w + cx) * c + ch] as u32;
+                                }
+                            }
+                            assert_eq!(
+                                reduced[(j * rw + i) * c + ch],
+                                u8::from_sum(sum, &divisor),
+                                "k {kx} x {ky}, {c} channels, block ({i}, {j}) channel {ch}"
+                            );
+                        }
+                    }
+                }
+                assert!(
+                    checked >= out_w * out_h / 2,
+                    "k {kx} x {ky}: {checked} blocks"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn power_of_two_means_equal_the_float_mean_for_every_total() {
+        for n in [1usize, 2, 4, 8, 16, 32, 64, 128, 256] {
+            let totals: Vec<u16> = (0..=(255 * n) as u16).collect();
+            let mut shifted = vec![0u8; totals.len()];
+            Narrow::means(&totals, n, &Divisor::new(n), &mut shifted);
+            for (&total, &mean) in totals.iter().zip(&shifted) {
+                assert_eq!(
+                    mean,
+                    u8::from_sum(total as u32, &Divisor::new(n)),
+                    "{total} / {n}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn three_channel_lanes_equal_the_plain_pair_sums() {
+        // Column sums up to the largest of two-pixel-wide boxes (ky = 128), every block count
+        // from the plain path's (one) up.
+        let mut rng = crate::rng::PortableRng::new(5);
+        for blocks in 1..=9 {
+            let sums: Vec<u16> = (0..6 * blocks)
+                .map(|_| (rng.next_f64() * (128.0 * 255.0 + 1.0)) as u16)
+                .collect();
+            let mut lanes = vec![0u16; 3 * blocks];
+            Narrow::pair_sums(&sums, 3, &mut lanes);
+            let mut plain = vec![0u16; 3 * blocks];
+            pair_sums(&sums, 3, &mut plain);
+            assert_eq!(lanes, plain, "{blocks} blocks");
+        }
+    }
+
+    #[test]
+    fn chunked_boxes_equal_the_boxes_of_the_whole_source_table() {
+        // Rows longer than a chunk, not a multiple of a run, with an elastic step first.
+        let e = &Executor::Serial;
+        let imp = crate::rng::sample_impulses(40, 530, 3, 200.0, 8).unwrap();
+        let field =
+            crate::field::DisplacementField::from_impulses(40, 530, &imp, 200.0, 9.0, e).unwrap();
+        let chain = Chain::new(100, 1600)
+            .unwrap()
+            .rotate(17.0, None, false)
+            .unwrap()
+            .resize(40, 530)
+            .unwrap()
+            .elastic(std::sync::Arc::new(field))
+            .unwrap();
+        let map = chain.composed();
+        let sources = map.sources((40, 530), e).unwrap();
+        assert_eq!(source_boxes(&map, (40, 530), e), run_boxes(&sources, 530));
+        let pool = Executor::with_threads(3).unwrap().with_min_work(0.0);
+        assert_eq!(
+            source_boxes(&map, (40, 530), &pool),
+            run_boxes(&sources, 530)
+        );
+    }
+
     /// Blocks reaching past the image read the fill (constant border): an image of the fill
     /// value reduces to that value in every reduced pixel, for every sample type.
     fn constant_image_reduces_to_its_fill<T: Sample + PartialEq + std::fmt::Debug>(value: T) {
@@ -649,7 +880,13 @@ mod tests {
             .unwrap();
         let map = chain.composed();
         let sources = map.sources((6, 8), &Executor::Serial).unwrap();
-        let plan = Plan::new(map.scale(), &sources, 8, (h, w), Border::Constant).unwrap();
+        let plan = Plan::new(
+            map.scale(),
+            &run_boxes(&sources, 8),
+            (h, w),
+            Border::Constant,
+        )
+        .unwrap();
         let image = Image::new(&data, h, w, 1).unwrap();
         let fill = [value.widen().to_f64()];
         let reduced = plan

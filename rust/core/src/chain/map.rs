@@ -9,8 +9,6 @@
 //! (the uint8 AVX2 kernel included); a chain of a single elastic stage takes the kernel's
 //! direct displacement reads instead, exactly as `warp_image`.
 
-use multiversion::multiversion;
-
 use crate::error::Result;
 use crate::field::DisplacementField;
 use crate::parallel::Executor;
@@ -64,21 +62,98 @@ fn displace(field: &DisplacementField, q: [f64; 2]) -> [f64; 2] {
     [q[0] + lerp(0), q[1] + lerp(1)]
 }
 
-/// `p = m (p, 1)` over a run (also built for AVX2, picked at run time; no fused operations, so
-/// the same bits in every version).
-#[multiversion(targets("x86_64+avx2"))]
-pub(crate) fn affine_run(m: &[f64; 6], points: &mut [[f64; 2]]) {
+/// `p = m (p, 1)` over a run, with the AVX2 build of the same arithmetic where the CPU has it
+/// (no fused operations, so the same bits in every version).
+fn affine_run(m: &[f64; 6], points: &mut [[f64; 2]]) {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { avx2::affine_run(m, points) };
+    }
+    affine_points(m, points);
+}
+
+/// [`affine_run`] one point at a time ([`apply_affine`]).
+fn affine_points(m: &[f64; 6], points: &mut [[f64; 2]]) {
     for p in points {
         *p = apply_affine(m, *p);
     }
 }
 
-/// `out[i] = (x_start + i, y) + row[i]` in f64 (as [`DisplacementField::source`]).
-#[multiversion(targets("x86_64+avx2"))]
+/// `out[i] = (x_start + i, y) + row[i]` in f64 (as [`DisplacementField::source`]), with the
+/// AVX2 build of the same sums where the CPU has it.
 fn displaced_run(row: &[[f32; 2]], x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { avx2::displaced_run(row, x_start, y, out) };
+    }
+    displaced_points(row, x_start, y, out);
+}
+
+/// [`displaced_run`] one pixel at a time.
+fn displaced_points(row: &[[f32; 2]], x_start: usize, y: usize, out: &mut [[f64; 2]]) {
     let yf = y as f64;
     for (i, (p, d)) in out.iter_mut().zip(row).enumerate() {
         *p = [(x_start + i) as f64 + d[0] as f64, yf + d[1] as f64];
+    }
+}
+
+/// The runs of points in the lanes of their interleaved coordinates `(x0, y0, x1, y1)`: two
+/// points per vector, each lane the same IEEE operations in the same order as the portable
+/// versions (so the same bits), without de-interleaving the run.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// [`super::affine_run`]: `(a x + b y) + c` per lane, x and y broadcast within each point.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn affine_run(m: &[f64; 6], points: &mut [[f64; 2]]) {
+        let a = _mm256_setr_pd(m[0], m[3], m[0], m[3]);
+        let b = _mm256_setr_pd(m[1], m[4], m[1], m[4]);
+        let c = _mm256_setr_pd(m[2], m[5], m[2], m[5]);
+        let pairs = points.len() / 2;
+        let flat = points.as_mut_ptr().cast::<f64>();
+        for k in 0..pairs {
+            // SAFETY: points 2k and 2k + 1 lie inside `points`.
+            let at = flat.add(4 * k);
+            let p = _mm256_loadu_pd(at);
+            let (x, y) = (_mm256_movedup_pd(p), _mm256_permute_pd::<0b1111>(p));
+            let q = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(a, x), _mm256_mul_pd(b, y)), c);
+            _mm256_storeu_pd(at, q);
+        }
+        super::affine_points(m, &mut points[2 * pairs..]);
+    }
+
+    /// [`super::displaced_run`]: the f32 shifts of two pixels widened in place and added to
+    /// their (exact) integer coordinates.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn displaced_run(
+        row: &[[f32; 2]],
+        x_start: usize,
+        y: usize,
+        out: &mut [[f64; 2]],
+    ) {
+        let n = out.len().min(row.len());
+        let pairs = n / 2;
+        let yf = y as f64;
+        let mut base = _mm256_setr_pd(x_start as f64, yf, (x_start + 1) as f64, yf);
+        let step = _mm256_setr_pd(2.0, 0.0, 2.0, 0.0);
+        let (src, dst) = (row.as_ptr().cast::<f32>(), out.as_mut_ptr().cast::<f64>());
+        for k in 0..pairs {
+            // SAFETY: pixels 2k and 2k + 1 lie inside `row` and `out`.
+            let d = _mm256_cvtps_pd(_mm_loadu_ps(src.add(4 * k)));
+            _mm256_storeu_pd(dst.add(4 * k), _mm256_add_pd(base, d));
+            base = _mm256_add_pd(base, step);
+        }
+        let rest = 2 * pairs;
+        super::displaced_points(&row[rest..n], x_start + rest, y, &mut out[rest..n]);
     }
 }
 
@@ -125,7 +200,7 @@ impl<'a> ComposedMap<'a> {
     }
 
     /// Writes `S(x_start + i, y)` into `out[i]` for every `i`, step by step over the run.
-    fn evaluate_run(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
+    pub(crate) fn evaluate_run(&self, x_start: usize, y: usize, out: &mut [[f64; 2]]) {
         let yf = y as f64;
         match self.steps.first() {
             None => {
@@ -163,11 +238,15 @@ impl<'a> ComposedMap<'a> {
         let (height, width) = shape;
         let pixels = crate::field::check_size(height, width)?;
         let mut out = crate::error::try_filled(pixels, [0.0f64; 2], "source map")?;
-        let work_ns = pixels as f64 * self.steps.len().max(1) as f64 * NS_PER_STEP;
-        executor.for_each_row(&mut out, width, work_ns, |y, row| {
+        executor.for_each_row(&mut out, width, self.work_ns(pixels), |y, row| {
             self.evaluate_run(0, y, row)
         });
         Ok(out)
+    }
+
+    /// Estimated single-thread time (ns) of evaluating the map at `pixels` pixels.
+    pub(crate) fn work_ns(&self, pixels: usize) -> f64 {
+        pixels as f64 * self.steps.len().max(1) as f64 * NS_PER_STEP
     }
 
     /// Input pixels per output pixel along the input's x and y axes: the norms of the rows of
@@ -204,6 +283,40 @@ impl SourceMap for ComposedMap<'_> {
         }
         with_run_buffer(n, |sources: &mut [[f64; 2]]| {
             self.evaluate_run(x_start, y, sources);
+            kernel(Coordinates::Sources(sources))
+        })
+    }
+}
+
+/// `then o S`, with `then` applied to `S`'s evaluated sources (never folded into its affine
+/// steps, which would round differently): the chain's map into the prefilter's reduced image,
+/// evaluated per run of the resample instead of through a table of every output pixel.
+pub struct Followed<'a> {
+    /// `S`.
+    pub map: &'a ComposedMap<'a>,
+    /// The affine map after it.
+    pub then: [f64; 6],
+}
+
+impl SourceMap for Followed<'_> {
+    #[inline]
+    fn source(&self, x: usize, y: usize) -> [f64; 2] {
+        let mut p = [self.map.source(x, y)];
+        affine_run(&self.then, &mut p);
+        p[0]
+    }
+
+    #[inline]
+    fn with_coordinates<R>(
+        &self,
+        x_start: usize,
+        y: usize,
+        n: usize,
+        kernel: impl FnOnce(Coordinates<'_>) -> R,
+    ) -> R {
+        with_run_buffer(n, |sources: &mut [[f64; 2]]| {
+            self.map.evaluate_run(x_start, y, sources);
+            affine_run(&self.then, sources);
             kernel(Coordinates::Sources(sources))
         })
     }
@@ -260,6 +373,70 @@ mod tests {
         }
         let pool = Executor::with_threads(3).unwrap().with_min_work(0.0);
         assert_eq!(all, map.sources((70, 40), &pool).unwrap());
+    }
+
+    #[test]
+    fn vector_runs_are_bit_identical_to_the_portable_ones() {
+        let mut rng = crate::rng::PortableRng::new(11);
+        let mut draw = || (rng.next_f64() - 0.5) * 1e4;
+        let m = [
+            draw() / 1e3,
+            draw() / 1e3,
+            draw(),
+            draw() / 1e3,
+            draw() / 1e3,
+            draw(),
+        ];
+        for n in [0, 1, 2, 7, 64, 255] {
+            let mut points: Vec<[f64; 2]> = (0..n).map(|_| [draw(), draw()]).collect();
+            points.extend(
+                [[f64::NAN, 1.0], [f64::INFINITY, -0.0]]
+                    .iter()
+                    .take(n.min(2)),
+            );
+            let mut portable = points.clone();
+            affine_points(&m, &mut portable);
+            affine_run(&m, &mut points);
+            assert_eq!(
+                format!("{points:?}"),
+                format!("{portable:?}"),
+                "affine, {n} points"
+            );
+            let row: Vec<[f32; 2]> = (0..n).map(|_| [draw() as f32, draw() as f32]).collect();
+            let (mut fast, mut plain) = (vec![[0.0; 2]; n], vec![[0.0; 2]; n]);
+            displaced_run(&row, 37, 5, &mut fast);
+            displaced_points(&row, 37, 5, &mut plain);
+            assert_eq!(fast, plain, "displaced, {n} pixels");
+        }
+    }
+
+    #[test]
+    fn followed_applies_its_affine_after_the_map_as_a_table_would() {
+        // Not folded into the last affine step: the bits of mapping the sources afterwards.
+        let e = &Executor::Serial;
+        let chain = Chain::new(90, 120)
+            .unwrap()
+            .rotate(31.0, None, false)
+            .unwrap()
+            .resize(23, 37)
+            .unwrap();
+        let map = chain.composed();
+        let then = [1.0 / 3.0, 0.0, -0.7, 0.0, 1.0 / 3.0, 0.2];
+        let mut table = map.sources((23, 37), e).unwrap();
+        affine_run(&then, &mut table);
+        let followed = Followed { map: &map, then };
+        let folded = map.then_affine(&then);
+        let mut differs = false;
+        for (i, t) in table.iter().enumerate() {
+            let (x, y) = (i % 37, i / 37);
+            assert_eq!(followed.source(x, y), *t);
+            followed.with_coordinates(x, y, 1, |c| assert_eq!(c.at(0), *t));
+            differs |= folded.source(x, y) != *t;
+        }
+        assert!(
+            differs,
+            "folding rounds the same here: the test tells nothing"
+        );
     }
 
     #[test]

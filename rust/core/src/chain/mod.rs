@@ -23,7 +23,7 @@ use std::sync::Arc;
 use crate::error::{compact, Error, Result};
 use crate::field::{check_size, DisplacementField};
 use crate::parallel::Executor;
-use crate::remap::{remap, remap_nearest, Border, Image, Interpolation, Sample, TableMap};
+use crate::remap::{remap, remap_nearest, Border, Image, Interpolation, Sample};
 use crate::rotate::Rotation;
 
 pub use map::ComposedMap;
@@ -303,22 +303,19 @@ impl Chain {
                 if !(antialias && antialias::needs_prefilter(scale)) {
                     return remap(image, out_h, out_w, &map, border, fill, executor);
                 }
-                let mut sources = map.sources((out_h, out_w), executor)?;
+                let boxes = antialias::source_boxes(&map, (out_h, out_w), executor);
                 let in_shape = (self.height, self.width);
-                let Some(plan) = antialias::Plan::new(scale, &sources, out_w, in_shape, border)
-                else {
+                let Some(plan) = antialias::Plan::new(scale, &boxes, in_shape, border) else {
                     return remap(image, out_h, out_w, &map, border, fill, executor);
                 };
                 let reduced = plan.reduce(image, border, fill, executor)?;
                 let (rh, rw) = plan.shape();
                 let small = Image::new(&reduced, rh, rw, image.channels())?;
-                let to = plan.to_reduced();
-                map::affine_run(&to, &mut sources);
-                let table = TableMap {
-                    width: out_w,
-                    sources: &sources,
+                let into_reduced = map::Followed {
+                    map: &map,
+                    then: plan.to_reduced(),
                 };
-                remap(small, out_h, out_w, &table, border, fill, executor)
+                remap(small, out_h, out_w, &into_reduced, border, fill, executor)
             }
         }
     }
