@@ -128,7 +128,7 @@ mod avx2 {
         super::affine_points(m, &mut points[2 * pairs..]);
     }
 
-    /// [`super::displaced_run`]: the f32 shifts of two pixels widened in place and added to
+    /// [`super::displaced_run`]: the f32 shifts of four pixels widened in place and added to
     /// their (exact) integer coordinates.
     ///
     /// # Safety
@@ -141,18 +141,26 @@ mod avx2 {
         out: &mut [[f64; 2]],
     ) {
         let n = out.len().min(row.len());
-        let pairs = n / 2;
+        let quads = n / 4;
         let yf = y as f64;
-        let mut base = _mm256_setr_pd(x_start as f64, yf, (x_start + 1) as f64, yf);
-        let step = _mm256_setr_pd(2.0, 0.0, 2.0, 0.0);
+        // Two coordinate vectors (pixels 4k, 4k + 1 and 4k + 2, 4k + 3), so that their
+        // increments do not chain every store behind one addition.
+        let x = x_start as f64;
+        let mut low = _mm256_setr_pd(x, yf, x + 1.0, yf);
+        let mut high = _mm256_setr_pd(x + 2.0, yf, x + 3.0, yf);
+        let step = _mm256_setr_pd(4.0, 0.0, 4.0, 0.0);
         let (src, dst) = (row.as_ptr().cast::<f32>(), out.as_mut_ptr().cast::<f64>());
-        for k in 0..pairs {
-            // SAFETY: pixels 2k and 2k + 1 lie inside `row` and `out`.
-            let d = _mm256_cvtps_pd(_mm_loadu_ps(src.add(4 * k)));
-            _mm256_storeu_pd(dst.add(4 * k), _mm256_add_pd(base, d));
-            base = _mm256_add_pd(base, step);
+        for k in 0..quads {
+            // SAFETY: pixels 4k..4k + 4 lie inside `row` and `out`.
+            let (s, d) = (src.add(8 * k), dst.add(8 * k));
+            let near = _mm256_cvtps_pd(_mm_loadu_ps(s));
+            let far = _mm256_cvtps_pd(_mm_loadu_ps(s.add(4)));
+            _mm256_storeu_pd(d, _mm256_add_pd(low, near));
+            _mm256_storeu_pd(d.add(4), _mm256_add_pd(high, far));
+            low = _mm256_add_pd(low, step);
+            high = _mm256_add_pd(high, step);
         }
-        let rest = 2 * pairs;
+        let rest = 4 * quads;
         super::displaced_points(&row[rest..n], x_start + rest, y, &mut out[rest..n]);
     }
 }
