@@ -17,9 +17,7 @@ use multiversion::multiversion;
 
 use crate::error::{try_filled, Result};
 use crate::parallel::Executor;
-use crate::remap::{
-    border_index, expand_fill, with_run_buffer, Border, BoxSum, Divisor, Image, Sample, CHUNK,
-};
+use crate::remap::{border_index, expand_fill, Border, BoxSum, Divisor, Image, Sample, CHUNK};
 
 use super::apply_affine;
 use super::map::ComposedMap;
@@ -70,46 +68,59 @@ pub fn needs_prefilter(scale: [f64; 2]) -> bool {
     scale[0] > ANTIALIAS_SHRINK || scale[1] > ANTIALIAS_SHRINK
 }
 
-/// The [`bounding_box`] of every run of [`BOX_RUN`] pixels of every row of `sources`
-/// (`out_width` per row) that has a non-NaN source, in order (also built for AVX2, picked at
-/// run time: minima and maxima are exact, so every version finds the same boxes).
+/// The [`bounding_box`] of each run of [`BOX_RUN`] pixels of `sources` into `boxes`, one per
+/// run (also built for AVX2, picked at run time: minima and maxima are exact, so every version
+/// finds the same boxes).
 #[multiversion(targets("x86_64+avx2"))]
-pub fn run_boxes(sources: &[[f64; 2]], out_width: usize) -> Vec<[f64; 4]> {
-    let mut boxes: Vec<[f64; 4]> = Vec::with_capacity(sources.len() / BOX_RUN + 1);
-    for row in sources.chunks(out_width) {
-        for run in row.chunks(BOX_RUN) {
-            let b = bounding_box(run);
-            if b[0] <= b[1] && b[2] <= b[3] {
-                boxes.push(b);
-            }
-        }
+fn boxes_of_runs(sources: &[[f64; 2]], boxes: &mut [[f64; 4]]) {
+    for (b, run) in boxes.iter_mut().zip(sources.chunks(BOX_RUN)) {
+        *b = bounding_box(run);
     }
-    boxes
 }
 
-/// [`run_boxes`] of the sources of `map` over a `(height, width)` output, evaluated chunk by
-/// chunk (no table of every output pixel; the resample evaluates them again per run).
+/// Whether a [`bounding_box`] holds a source (some coordinate of its run is not NaN).
+fn holds_a_source(b: &[f64; 4]) -> bool {
+    b[0] <= b[1] && b[2] <= b[3]
+}
+
+/// The bounding boxes of the runs of [`BOX_RUN`] pixels of every row of the sources of `map`
+/// over a `(height, width)` output that hold a source, in order; the map is evaluated chunk
+/// by chunk into one buffer per worker (no table of every output pixel: the resample
+/// evaluates it again per run).
 pub fn source_boxes(
     map: &ComposedMap<'_>,
     shape: (usize, usize),
     executor: &Executor,
-) -> Vec<[f64; 4]> {
+) -> Result<Vec<[f64; 4]>> {
     // Chunks of whole runs: the boxes of a row are those of its chunks.
     const _: () = assert!(CHUNK.is_multiple_of(BOX_RUN));
     let (height, width) = shape;
-    let rows: Vec<usize> = (0..height).collect();
-    let per_row = executor.map(&rows, map.work_ns(height * width), |&y| {
-        let mut boxes = Vec::with_capacity(width.div_ceil(BOX_RUN));
-        for x in (0..width).step_by(CHUNK) {
-            let n = CHUNK.min(width - x);
-            with_run_buffer(n, |sources: &mut [[f64; 2]]| {
-                map.evaluate_run(x, y, sources);
-                boxes.extend(run_boxes(sources, n));
-            });
+    let runs = width.div_ceil(BOX_RUN);
+    let mut boxes = try_filled(height * runs, [0.0f64; 4], "run boxes")?;
+    let buffer = || vec![[0.0f64; 2]; width.min(CHUNK)];
+    let work_ns = map.work_ns(height * width);
+    executor.for_each_row_with(&mut boxes, runs, work_ns, buffer, |sources, y, row| {
+        for (k, chunk) in row.chunks_mut(CHUNK / BOX_RUN).enumerate() {
+            let x = k * CHUNK;
+            let sources = &mut sources[..CHUNK.min(width - x)];
+            map.evaluate_run(x, y, sources);
+            boxes_of_runs(sources, chunk);
         }
-        boxes
     });
-    per_row.concat()
+    boxes.retain(holds_a_source);
+    Ok(boxes)
+}
+
+/// The boxes of [`source_boxes`] from a table of sources (`out_width` per row).
+#[cfg(test)]
+fn run_boxes(sources: &[[f64; 2]], out_width: usize) -> Vec<[f64; 4]> {
+    let mut boxes = Vec::new();
+    for row in sources.chunks(out_width) {
+        let mut per_run = vec![[0.0f64; 4]; row.len().div_ceil(BOX_RUN)];
+        boxes_of_runs(row, &mut per_run);
+        boxes.extend(per_run.into_iter().filter(holds_a_source));
+    }
+    boxes
 }
 
 /// Per reduced row (of `rows`, `columns` per row), the reduced columns `[start, end)` that the
@@ -197,9 +208,9 @@ fn bounding_box(points: &[[f64; 2]]) -> [f64; 4] {
 
 impl Plan {
     /// The reduction for a chain of shrink `scale` ([`ComposedMap::scale`], see
-    /// [`needs_prefilter`]) whose output pixels read the sources of `boxes` ([`run_boxes`],
-    /// [`source_boxes`]) from an input of `in_shape` with `border`; None when there is no box
-    /// (no source is finite).
+    /// [`needs_prefilter`]) whose output pixels read the sources of `boxes` ([`source_boxes`])
+    /// from an input of `in_shape` with `border`; None when there is no box (no source is
+    /// finite).
     pub fn new(
         scale: [f64; 2],
         boxes: &[[f64; 4]],
@@ -768,7 +779,7 @@ mod tests {
         ] {
             let chain = Chain::new(h, w).unwrap().resize(out_h, out_w).unwrap();
             let map = chain.composed();
-            let boxes = source_boxes(&map, (out_h, out_w), e);
+            let boxes = source_boxes(&map, (out_h, out_w), e).unwrap();
             let plan = Plan::new(map.scale(), &boxes, (h, w), Border::Replicate).unwrap();
             assert_eq!(plan.factors, [kx, ky]);
             for c in 1..=5 {
@@ -858,10 +869,13 @@ mod tests {
             .unwrap();
         let map = chain.composed();
         let sources = map.sources((40, 530), e).unwrap();
-        assert_eq!(source_boxes(&map, (40, 530), e), run_boxes(&sources, 530));
+        assert_eq!(
+            source_boxes(&map, (40, 530), e).unwrap(),
+            run_boxes(&sources, 530)
+        );
         let pool = Executor::with_threads(3).unwrap().with_min_work(0.0);
         assert_eq!(
-            source_boxes(&map, (40, 530), &pool),
+            source_boxes(&map, (40, 530), &pool).unwrap(),
             run_boxes(&sources, 530)
         );
     }

@@ -303,7 +303,7 @@ impl Chain {
                 if !(antialias && antialias::needs_prefilter(scale)) {
                     return remap(image, out_h, out_w, &map, border, fill, executor);
                 }
-                let boxes = antialias::source_boxes(&map, (out_h, out_w), executor);
+                let boxes = antialias::source_boxes(&map, (out_h, out_w), executor)?;
                 let in_shape = (self.height, self.width);
                 let Some(plan) = antialias::Plan::new(scale, &boxes, in_shape, border) else {
                     return remap(image, out_h, out_w, &map, border, fill, executor);
