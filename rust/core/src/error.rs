@@ -88,6 +88,10 @@ mod tests {
         assert_eq!(compact(40.0), "40");
         assert_eq!(compact(0.5), "0.5");
         assert_eq!(compact(f64::INFINITY), "inf");
+        // Zero is written plainly, not as 0e0 (it is outside the plain range by magnitude).
+        assert_eq!(compact(0.0), "0");
+        assert_eq!(compact(-0.0), "-0");
+        assert_eq!(compact(1e-5), "1e-5");
     }
 
     #[test]

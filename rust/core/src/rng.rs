@@ -159,4 +159,36 @@ mod tests {
             assert!(v[0].abs() <= 10.0 && v[1].abs() <= 10.0);
         }
     }
+
+    fn refused(result: Result<Impulses>) -> &'static str {
+        match result {
+            Err(Error::InvalidArgument { argument, .. }) => argument,
+            other => panic!("expected an invalid argument, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn impulse_arguments_are_checked_at_their_limits() {
+        // An empty image on either axis, and more than MAX_IMPULSES impulses, are refused.
+        assert_eq!(refused(sample_impulses(0, 7, 1, 1.0, 0)), "height/width");
+        assert_eq!(refused(sample_impulses(7, 0, 1, 1.0, 0)), "height/width");
+        let most = sample_impulses(1, 1, MAX_IMPULSES, 1.0, 0).unwrap();
+        assert_eq!(most.points.len(), MAX_IMPULSES);
+        assert_eq!(
+            refused(sample_impulses(1, 1, MAX_IMPULSES + 1, 1.0, 0)),
+            "n_points"
+        );
+        // alpha = 0 (and -0) is a valid, flat field; negative or non-finite alpha is not.
+        for zero in [0.0, -0.0] {
+            let flat = sample_impulses(4, 5, 3, zero, 9).unwrap();
+            assert!(flat.values.iter().flatten().all(|&v| v == 0.0));
+        }
+        for alpha in [-1e-300, -2.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(
+                refused(sample_impulses(4, 5, 3, alpha, 9)),
+                "alpha",
+                "{alpha}"
+            );
+        }
+    }
 }
