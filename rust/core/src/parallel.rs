@@ -278,4 +278,105 @@ mod tests {
         assert!(set_num_threads(0).is_err());
         assert!(set_num_threads(MAX_THREADS + 1).is_err());
     }
+
+    fn on_a_pool_worker() -> bool {
+        std::thread::current()
+            .name()
+            .is_some_and(|name| name.starts_with("elasticwarp-"))
+    }
+
+    #[test]
+    fn jobs_from_the_threshold_up_run_on_the_pool_workers_smaller_ones_here() {
+        // Kills the dispatch mutants (a guard forced to true or false, `len() > 1` loosened, the
+        // workers' names lost): the results are the same either way, the threads are not.
+        let pool = Executor::with_threads(2).unwrap();
+        let eager = Executor::with_threads(2).unwrap().with_min_work(0.0);
+        for (executor, work_ns, on_pool) in [
+            (&pool, MIN_PARALLEL_NS, true),
+            (&pool, MIN_PARALLEL_NS / 2.0, false),
+            (&eager, 0.0, true),
+            (&Executor::Serial, 1e12, false),
+        ] {
+            let mut rows = vec![None; 8];
+            executor.for_each_row(&mut rows, 1, work_ns, |_, row| {
+                row[0] = Some(on_a_pool_worker())
+            });
+            assert_eq!(rows, vec![Some(on_pool); 8], "for_each_row at {work_ns} ns");
+            let mut rows = vec![None; 8];
+            executor.for_each_row_with(
+                &mut rows,
+                1,
+                work_ns,
+                || 7,
+                |seven, _, row| row[0] = Some(*seven == 7 && on_a_pool_worker()),
+            );
+            assert_eq!(
+                rows,
+                vec![Some(on_pool); 8],
+                "for_each_row_with at {work_ns} ns"
+            );
+            let mapped = executor.map(&[0; 8], work_ns, |_| on_a_pool_worker());
+            assert_eq!(mapped, vec![on_pool; 8], "map at {work_ns} ns");
+            // A single item never goes to the pool.
+            assert_eq!(executor.map(&[0], work_ns, |_| on_a_pool_worker()), [false]);
+        }
+        assert!(matches!(Executor::with_threads(1), Ok(Executor::Serial)));
+        assert!(matches!(
+            Executor::Serial.with_min_work(0.0),
+            Executor::Serial
+        ));
+    }
+
+    fn shared_pool(executor: &Executor) -> Arc<rayon::ThreadPool> {
+        match executor {
+            Executor::Pool { pool, min_work_ns } => {
+                assert_eq!(*min_work_ns, MIN_PARALLEL_NS);
+                Arc::clone(pool)
+            }
+            Executor::Serial => panic!("expected a pool"),
+        }
+    }
+
+    #[test]
+    fn the_thread_setting_reads_back_and_its_pool_is_shared_until_reset() {
+        // The only Rust test of the process-wide slot (no other one touches it).
+        let available = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(num_threads(), available);
+        set_num_threads(3).unwrap();
+        assert_eq!(num_threads(), 3);
+        let first = shared_pool(&Executor::configured().unwrap());
+        assert_eq!(first.current_num_threads(), 3);
+        assert!(Arc::ptr_eq(
+            &first,
+            &shared_pool(&Executor::configured().unwrap())
+        ));
+        // Setting the same count keeps the pool.
+        set_num_threads(3).unwrap();
+        assert!(Arc::ptr_eq(
+            &first,
+            &shared_pool(&Executor::configured().unwrap())
+        ));
+        // A fork reset abandons the pool (never dropped: in a child its threads do not exist,
+        // so dropping could wait for them) and the next use builds a fresh one.
+        reset_after_fork();
+        assert_eq!(Arc::strong_count(&first), 2);
+        let second = shared_pool(&Executor::configured().unwrap());
+        assert!(!Arc::ptr_eq(&first, &second));
+        // A new count drops this process's own pool (no leak) and builds one of that size.
+        set_num_threads(2).unwrap();
+        assert_eq!(num_threads(), 2);
+        assert_eq!(Arc::strong_count(&second), 1);
+        assert_eq!(
+            shared_pool(&Executor::configured().unwrap()).current_num_threads(),
+            2
+        );
+        set_num_threads(MAX_THREADS).unwrap();
+        assert_eq!(num_threads(), MAX_THREADS);
+        set_num_threads(1).unwrap();
+        assert_eq!(num_threads(), 1);
+        assert!(matches!(Executor::configured(), Ok(Executor::Serial)));
+        let error = set_num_threads(MAX_THREADS + 1).unwrap_err();
+        assert!(error.to_string().starts_with("n: "), "{error}");
+        assert_eq!(num_threads(), 1);
+    }
 }
