@@ -279,4 +279,14 @@ mod tests {
         assert!(Rotation::new(3, 3, 10.0, [0.0, -edge - 1.0], false).is_err());
         assert!(Rotation::new(3, 3, 10.0, [1e308, 1e308], true).is_err());
     }
+
+    #[test]
+    fn centres_outside_the_image_are_accepted_up_to_two_to_the_twenty_px() {
+        // Kills MAX_CENTER_DISTANCE = 1 << 20 -> 1 >> 20 (0: every centre off the image
+        // refused), which rejects_bad_arguments cannot see (it reads the constant).
+        assert!(Rotation::new(3, 3, 10.0, [-1000.0, 1002.0], true).is_ok());
+        assert!(Rotation::new(3, 3, 10.0, [-1048576.0, 1048578.0], false).is_ok());
+        assert!(Rotation::new(3, 3, 10.0, [-1048577.0, 0.0], false).is_err());
+        assert!(Rotation::new(3, 3, 10.0, [0.0, 1048579.0], false).is_err());
+    }
 }
