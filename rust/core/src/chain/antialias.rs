@@ -730,4 +730,59 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn regions_starting_inside_the_image_average_their_blocks() {
+        // Crops that start at or right of the image's first column and run past its right
+        // edge: the region's origin is then >= 0 (every other test has it < 0). Kills
+        // `width - ox` -> `width / ox` in reduce_with (a division by zero at origin 0).
+        let (h, w) = (20, 30);
+        let data: Vec<f64> = (0..h * w).map(|i| (i * 37 % 101) as f64).collect();
+        let image = Image::new(&data, h, w, 1).unwrap();
+        let mut origins = Vec::new();
+        for x in 0..12 {
+            let chain = Chain::new(h, w)
+                .unwrap()
+                .crop(x as f64, 0.0, w, h)
+                .unwrap()
+                .resize(5, 7)
+                .unwrap();
+            let map = chain.composed();
+            let sources = map.sources((5, 7), &Executor::Serial).unwrap();
+            for border in [Border::Constant, Border::Replicate] {
+                let plan = Plan::new(map.scale(), &sources, 7, (h, w), border).unwrap();
+                let reduced = plan
+                    .reduce(image, border, &[-3.0], &Executor::Serial)
+                    .unwrap();
+                let (_, rw) = plan.shape();
+                let [kx, ky] = plan.factors;
+                origins.push(plan.origin[0]);
+                for (j, &(start, end)) in plan.spans.iter().enumerate() {
+                    for i in start..end {
+                        let mut sum = 0.0;
+                        for dy in 0..ky {
+                            for dx in 0..kx {
+                                let xi = plan.origin[0] + (i * kx + dx) as i64;
+                                let yi = plan.origin[1] + (j * ky + dy) as i64;
+                                sum += match (
+                                    border_index(xi, w, border),
+                                    border_index(yi, h, border),
+                                ) {
+                                    (Some(c), Some(r)) => data[r * w + c],
+                                    _ => -3.0,
+                                };
+                            }
+                        }
+                        let mean = sum / (kx * ky) as f64;
+                        let got = reduced[j * rw + i];
+                        assert!(
+                            (got - mean).abs() < 1e-9,
+                            "x {x}, block ({i}, {j}): {got} {mean}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(origins.contains(&0) && origins.contains(&9), "{origins:?}");
+    }
 }
