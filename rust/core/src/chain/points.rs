@@ -376,4 +376,39 @@ mod tests {
         assert!(chain.apply_boxes(&[[5.0, 0.0, 4.0, 1.0]], e).is_err());
         assert!(chain.apply_boxes(&[[0.0, 0.0, f64::NAN, 1.0]], e).is_err());
     }
+
+    #[test]
+    fn a_box_around_a_pixels_own_source_holds_that_pixel() {
+        // Degenerate boxes at S(q) for every output pixel q of resizes by awkward ratios and
+        // a rotation: the forward image of such a box can round to just below q, which the
+        // window's margin must absorb. Kills `hi + WINDOW_MARGIN` -> `hi * WINDOW_MARGIN` in
+        // Chain::window (pixels whose forward image rounds down were dropped from their box).
+        let e = &Executor::Serial;
+        let mut dropped = 0;
+        for (h, w, oh, ow, angle) in [
+            (7, 10, 3, 3, 0.0),
+            (10, 7, 21, 17, 0.0),
+            (9, 11, 13, 5, 0.0),
+            (15, 13, 15, 13, 30.0),
+            (31, 29, 11, 23, 0.0),
+        ] {
+            let chain = Chain::new(h, w)
+                .unwrap()
+                .resize(oh, ow)
+                .unwrap()
+                .rotate(angle, None, false)
+                .unwrap();
+            let sources = chain.source_map(e).unwrap();
+            let boxes: Vec<[f64; 4]> = sources.iter().map(|s| [s[0], s[1], s[0], s[1]]).collect();
+            let hulls = chain.apply_boxes(&boxes, e).unwrap();
+            for (i, hull) in hulls.iter().enumerate() {
+                let q = [(i % ow) as f64, (i / ow) as f64];
+                let holds = hull.is_some_and(|b| {
+                    (b[0]..=b[2]).contains(&q[0]) && (b[1]..=b[3]).contains(&q[1])
+                });
+                dropped += usize::from(!holds);
+            }
+        }
+        assert_eq!(dropped, 0);
+    }
 }
