@@ -907,4 +907,20 @@ mod tests {
         assert_eq!(sol.point, [0.0, 0.0]);
         assert!((sol.residual - 0.5).abs() < 1e-12);
     }
+
+    #[test]
+    fn off_grid_targets_report_their_true_distance_from_the_edge_segments() {
+        // Zero field, targets 3 px beyond the right and bottom edges, half-way between two
+        // pixels: no root, and the nearest image point is the middle of an edge segment. Kills
+        // segment_closest's `p[0] + u * dir[0]` -> `+` (a vertical segment's closest point moved
+        // by u, claiming residual 2.5 instead of 3: a landmark wrongly within max_residual).
+        let field = DisplacementField::uniform(20, 20, 0.0, 0.0);
+        let tiles = TileBounds::new(&field).unwrap();
+        for (target, point) in [([22.0, 10.5], [19.0, 10.5]), ([10.5, 22.0], [10.5, 19.0])] {
+            let sol = solve(&field, &tiles, target, 2.0);
+            assert!((sol.residual - 3.0).abs() < 1e-12, "{target:?}: {sol:?}");
+            let error = (sol.point[0] - point[0]).abs() + (sol.point[1] - point[1]).abs();
+            assert!(error < 1e-9, "{target:?}: {sol:?}");
+        }
+    }
 }
