@@ -1440,4 +1440,17 @@ mod tests {
         .is_err());
         assert!(Border::parse("wrap").is_err());
     }
+
+    #[test]
+    fn a_table_map_reads_its_own_entries() {
+        // Kills TableMap::source -> [0.0; 2] (no kernel test reads single pixels of a table).
+        let sources: Vec<[f64; 2]> = (0..12).map(|i| [i as f64 * 0.5, -(i as f64)]).collect();
+        let map = TableMap {
+            width: 4,
+            sources: &sources,
+        };
+        for (i, s) in sources.iter().enumerate() {
+            assert_eq!(map.source(i % 4, i / 4), *s);
+        }
+    }
 }
