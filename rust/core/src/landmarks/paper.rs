@@ -258,4 +258,32 @@ mod tests {
         // n = 2: X = {A, B}, Y = {C, (0, 0)}; |B - C|^2 = 305 < |A - C|^2 = 314.
         assert_eq!(recover(&field, [10.0, 10.0], 2).unwrap(), [5.0, 20.0]);
     }
+
+    #[test]
+    fn pruning_keeps_far_lines_that_displacements_bring_close() {
+        // 100 x 50 (columns x rows), zero except column 64 pulled 5 px towards x = 50: its 50
+        // pixels have key 9, and with the 950 pixels of keys 0-9 in columns 41-59 they are the
+        // 1000 nearest, so column 64 (14 lines away; the pruning keeps 10 + 2 * 5 + 1) must be
+        // scanned. Kills `(c - target).abs()` -> `(c / target).abs()` in axis_candidates (the
+        // range then shrinks to columns 39-61). A one-column field (a range of one line) kills
+        // the candidate capacity's `hi + 1 - lo` -> `hi - 1 - lo` (an underflow).
+        let (h, w) = (50, 100);
+        let mut dx = vec![0.0f32; h * w];
+        for y in 0..h {
+            dx[y * w + 64] = -5.0;
+        }
+        let field = DisplacementField::from_arrays(h, w, &dx, &vec![0.0; h * w]).unwrap();
+        let line = DisplacementField::from_arrays(30, 1, &[0.5; 30], &[0.0; 30]).unwrap();
+        for (field, target, axis, n) in [
+            (&field, 50.0, 0, 1000),
+            (&line, 0.2, 0, 10),
+            (&line, 7.0, 1, 4),
+        ] {
+            let mut got = axis_candidates(field, target, axis, n).unwrap();
+            let mut want = brute_force(field, target, axis, n);
+            got.sort();
+            want.sort();
+            assert_eq!(got, want, "target {target}, axis {axis}, n {n}");
+        }
+    }
 }
