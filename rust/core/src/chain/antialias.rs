@@ -1001,7 +1001,7 @@ mod tests {
             let map = chain.composed();
             let sources = map.sources((5, 7), &Executor::Serial).unwrap();
             for border in [Border::Constant, Border::Replicate] {
-                let plan = Plan::new(map.scale(), &sources, 7, (h, w), border).unwrap();
+                let plan = Plan::new(map.scale(), &run_boxes(&sources, 7), (h, w), border).unwrap();
                 let reduced = plan
                     .reduce(image, border, &[-3.0], &Executor::Serial)
                     .unwrap();
