@@ -26,8 +26,11 @@ rust)
     if [[ $# -gt 0 ]]; then
         shard=(--shard "$1" --sharding round-robin)
     fi
-    exec nice -n 19 cargo mutants --package elasticwarp-core --jobs 1 "${shard[@]}" \
-        --output target/mutation
+    # --gitignore true: the copy cargo mutants builds in leaves out the ignored .venv and
+    # target/ (4.5 MB instead of 1.3 GB with torch in the venv).
+    mkdir -p target/mutation
+    exec nice -n 19 cargo mutants --package elasticwarp-core --jobs 1 --gitignore true \
+        "${shard[@]}" --output target/mutation
     ;;
 python | python-sample)
     if [[ "$what" == python-sample && $# -ne 2 ]]; then
