@@ -2,6 +2,8 @@
 //! analytically (no blur), accumulated in f64 and stored as f32.
 
 use std::f64::consts::PI;
+use std::ops::RangeInclusive;
+use std::sync::Arc;
 
 use multiversion::multiversion;
 
@@ -39,13 +41,23 @@ pub fn peak_displacement(alpha: f64, sigma: f64) -> f64 {
 }
 
 /// A dense backward displacement field: source of output pixel `p` is `p + (dx, dy)(p)`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct DisplacementField {
     height: usize,
     width: usize,
     /// Row-major (dx, dy) per pixel, interleaved so one load serves both.
     d: Vec<[f32; 2]>,
     bound: [f64; 2],
+    /// The separable form the grid was evaluated from (None for a field from arrays).
+    separable: Option<Arc<ImpulseField>>,
+}
+
+/// Fields are equal when their grids are (however they were made).
+impl PartialEq for DisplacementField {
+    fn eq(&self, other: &Self) -> bool {
+        (self.height, self.width, self.bound) == (other.height, other.width, other.bound)
+            && self.d == other.d
+    }
 }
 
 pub(crate) fn check_size(height: usize, width: usize) -> Result<usize> {
@@ -284,15 +296,32 @@ pub struct ImpulseField {
     sigma: f64,
     /// alpha / (2 pi sigma^2).
     norm: f64,
-    /// 1 / (2 sigma^2).
-    inv_two_var: f64,
     /// `c_i(x)` per impulse: n x width.
     columns: Vec<f64>,
+    /// `r_i(y)` per impulse: n x height.
+    rows: Vec<f64>,
 }
 
 /// Per-impulse row factors `(i, u_i r_i(y), v_i r_i(y))` of one row, without the impulses whose
 /// factor is 0 ([`ImpulseField::row_weights`]).
 pub type RowWeights = Vec<(usize, f64, f64)>;
+
+/// `(min, max)` over `range` of each impulse's row of `table` (n x `len`), into `out`.
+fn factor_ranges(
+    table: &[f64],
+    len: usize,
+    range: RangeInclusive<usize>,
+    out: &mut Vec<(f64, f64)>,
+) {
+    out.clear();
+    out.extend(table.chunks_exact(len).map(|factors| {
+        factors[range.clone()]
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &f| {
+                (lo.min(f), hi.max(f))
+            })
+    }));
+}
 
 impl ImpulseField {
     /// Checks the arguments of [`DisplacementField::from_impulses`] and computes the column
@@ -349,12 +378,18 @@ impl ImpulseField {
         }
         let norm = alpha / (2.0 * PI * sigma * sigma);
         let inv_two_var = 1.0 / (2.0 * sigma * sigma);
-        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) per impulse: n x width.
+        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) per impulse: n x width, and row
+        // factors alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2)): n x height.
         let mut columns = try_filled(n.saturating_mul(width), 0.0f64, "field columns")?;
+        let mut rows = try_filled(n.saturating_mul(height), 0.0f64, "field rows")?;
         for (i, p) in impulses.points.iter().enumerate() {
             for (x, c) in columns[i * width..(i + 1) * width].iter_mut().enumerate() {
                 let d = x as f64 - p[0];
                 *c = (-d * d * inv_two_var).exp();
+            }
+            for (y, r) in rows[i * height..(i + 1) * height].iter_mut().enumerate() {
+                let d = y as f64 - p[1];
+                *r = norm * (-d * d * inv_two_var).exp();
             }
         }
         Ok(ImpulseField {
@@ -364,8 +399,8 @@ impl ImpulseField {
             alpha,
             sigma,
             norm,
-            inv_two_var,
             columns,
+            rows,
         })
     }
 
@@ -402,12 +437,61 @@ impl ImpulseField {
     /// [`Self::row_weights`] into `weights` (cleared first; a buffer reused across rows).
     fn fill_row_weights(&self, y: usize, weights: &mut RowWeights) {
         weights.clear();
-        let rows = self.impulses.points.iter().zip(&self.impulses.values);
-        weights.extend(rows.enumerate().filter_map(|(i, (p, v))| {
-            let dist = y as f64 - p[1];
-            let factor = self.norm * (-dist * dist * self.inv_two_var).exp();
-            (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
-        }));
+        let height = self.height;
+        weights.extend(
+            self.impulses
+                .values
+                .iter()
+                .enumerate()
+                .filter_map(|(i, v)| {
+                    let factor = self.rows[i * height + y];
+                    (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
+                }),
+        );
+    }
+
+    /// Bounds `[[dx_lo, dx_hi], [dy_lo, dy_hi]]` that contain every displacement of the
+    /// dense grid ([`Self::evaluate`]'s float32 values) on a rectangle of pixels, given the
+    /// `(min, max)` of each impulse's column factor `c_i` over its columns
+    /// ([`Self::column_ranges`]) and of its row factor `r_i` over its rows
+    /// ([`Self::row_ranges`]). Interval arithmetic with the grid's own roundings: every term
+    /// `(r_i u_i) c_i` lies between those of the factors' range ends, and rounded products,
+    /// sums (in impulse order from 0) and the conversion to float32 are monotone, so the
+    /// bounds hold exactly, without slack. They are looser than the grid's extremes where the
+    /// terms' extremes lie at different pixels.
+    pub fn displacement_bounds(
+        &self,
+        column_ranges: &[(f64, f64)],
+        row_ranges: &[(f64, f64)],
+    ) -> [[f32; 2]; 2] {
+        let mut lo = [0.0f64; 2];
+        let mut hi = [0.0f64; 2];
+        for ((v, &(c_lo, c_hi)), &(r_lo, r_hi)) in self
+            .impulses
+            .values
+            .iter()
+            .zip(column_ranges)
+            .zip(row_ranges)
+        {
+            for k in 0..2 {
+                // r, c >= 0: the term (r u) c is monotone in r and in c with u's sign, so its
+                // extremes are the terms of (r_lo, c_lo) and (r_hi, c_hi), in either order.
+                let (a, b) = ((r_lo * v[k]) * c_lo, (r_hi * v[k]) * c_hi);
+                lo[k] += a.min(b);
+                hi[k] += a.max(b);
+            }
+        }
+        [[lo[0] as f32, hi[0] as f32], [lo[1] as f32, hi[1] as f32]]
+    }
+
+    /// `(min, max)` of the column factor `c_i(x)` over `xs`, per impulse, into `out`.
+    pub fn column_ranges(&self, xs: RangeInclusive<usize>, out: &mut Vec<(f64, f64)>) {
+        factor_ranges(&self.columns, self.width, xs, out);
+    }
+
+    /// `(min, max)` of the row factor `r_i(y)` over `ys`, per impulse, into `out`.
+    pub fn row_ranges(&self, ys: RangeInclusive<usize>, out: &mut Vec<(f64, f64)>) {
+        factor_ranges(&self.rows, self.height, ys, out);
     }
 
     /// Displacements of pixels `(x_start + k, y)` into `out[k]`, `weights` those of row `y`
@@ -447,7 +531,8 @@ impl ImpulseField {
             }
             (d, scan)
         };
-        DisplacementField::from_scanned(height, width, d, scan)
+        let separable = Some(Arc::new(self.clone()));
+        DisplacementField::from_scanned(height, width, d, scan, separable)
             .map_err(|_| overflow(&self.impulses, self.alpha, self.sigma))
     }
 }
@@ -469,7 +554,13 @@ impl DisplacementField {
 
     /// Checks that every displacement is finite (by its [`Scan`]) and records the per-axis
     /// bound.
-    fn from_scanned(height: usize, width: usize, d: Vec<[f32; 2]>, scan: Scan) -> Result<Self> {
+    fn from_scanned(
+        height: usize,
+        width: usize,
+        d: Vec<[f32; 2]>,
+        scan: Scan,
+        separable: Option<Arc<ImpulseField>>,
+    ) -> Result<Self> {
         if !scan.finite() {
             let name = if d.iter().all(|v| v[0].is_finite()) {
                 "dy"
@@ -484,6 +575,7 @@ impl DisplacementField {
             width,
             d,
             bound: [bound[0] as f64, bound[1] as f64],
+            separable,
         })
     }
 
@@ -500,7 +592,7 @@ impl DisplacementField {
         }
         let d = try_collect(dx.iter().zip(dy).map(|(&x, &y)| [x, y]), "field")?;
         let scan = Scan::of(&d);
-        Self::from_scanned(height, width, d, scan)
+        Self::from_scanned(height, width, d, scan, None)
     }
 
     /// Rows.
@@ -518,6 +610,10 @@ impl DisplacementField {
     /// A row-major copy of one component (0: dx, 1: dy).
     pub fn plane(&self, axis: usize) -> Result<Vec<f32>> {
         try_collect(self.d.iter().map(|v| v[axis]), "field plane")
+    }
+    /// The separable form this grid was evaluated from, if any.
+    pub fn separable(&self) -> Option<&ImpulseField> {
+        self.separable.as_deref()
     }
     /// Per-axis maximum |displacement| `[max |dx|, max |dy|]` in pixels.
     pub fn bound(&self) -> [f64; 2] {

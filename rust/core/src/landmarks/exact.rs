@@ -10,7 +10,7 @@
 use multiversion::multiversion;
 
 use crate::error::{try_filled, Result};
-use crate::field::DisplacementField;
+use crate::field::{DisplacementField, ImpulseField};
 
 /// Residuals at or below this count as exact; exact preimages are ranked by distance to L.
 pub const EXACT_RESIDUAL: f64 = 1e-6;
@@ -95,7 +95,50 @@ impl TileBounds {
                 needed[ty * columns..][tile_columns.clone()].fill(true);
             }
         }
-        Self::build(field, &needed)
+        match field.separable() {
+            Some(separable) => Self::build_separable(separable, &needed),
+            None => Self::build(field, &needed),
+        }
+    }
+
+    /// [`Self::build`] from the field's separable form: the boxes of
+    /// [`ImpulseField::displacement_bounds`] over each needed tile's corner pixels, from the
+    /// factors' ranges per tile row and column (n x (tiles of a row + tiles of a column)
+    /// ranges instead of a pass over the pixels). They contain the grid's boxes, so they skip
+    /// a subset of the tiles that those skip; the solutions are the same.
+    fn build_separable(field: &ImpulseField, needed: &[bool]) -> Result<Self> {
+        let (width, height) = (field.width(), field.height());
+        let (columns, rows) = tile_grid(width, height);
+        debug_assert_eq!(needed.len(), columns * rows);
+        let mut boxes = try_filled(columns * rows, EVERYWHERE, "tile bounds")?;
+        let corners = |tile: usize, n: usize| tile * TILE..=(tile * TILE + TILE).min(n - 1);
+        let (mut column_ranges, mut row_ranges) = (Vec::new(), Vec::new());
+        let mut tile_columns: Vec<Option<Vec<(f64, f64)>>> = vec![None; columns];
+        for ty in 0..rows {
+            let flags = &needed[ty * columns..(ty + 1) * columns];
+            if !flags.contains(&true) {
+                continue;
+            }
+            let ys = corners(ty, height);
+            field.row_ranges(ys.clone(), &mut row_ranges);
+            for tx in (0..columns).filter(|&tx| flags[tx]) {
+                let xs = corners(tx, width);
+                let ranges = tile_columns[tx].get_or_insert_with(|| {
+                    field.column_ranges(xs.clone(), &mut column_ranges);
+                    column_ranges.clone()
+                });
+                let [[dx_lo, dx_hi], [dy_lo, dy_hi]] =
+                    field.displacement_bounds(ranges, &row_ranges);
+                // The images p + d(p) as the solver forms them (f64 sums, monotone).
+                boxes[ty * columns + tx] = [
+                    *xs.start() as f64 + f64::from(dx_lo),
+                    *xs.end() as f64 + f64::from(dx_hi),
+                    *ys.start() as f64 + f64::from(dy_lo),
+                    *ys.end() as f64 + f64::from(dy_hi),
+                ];
+            }
+        }
+        Ok(TileBounds { columns, boxes })
     }
 
     /// The boxes of the tiles whose `needed` flag (row-major) is set, [`EVERYWHERE`] for the
@@ -745,11 +788,103 @@ mod tests {
         }
     }
 
+    /// The same grid without its separable form (as a field from arrays).
+    fn grid_only(field: &DisplacementField) -> DisplacementField {
+        let (h, w) = (field.height(), field.width());
+        DisplacementField::from_arrays(h, w, &field.plane(0).unwrap(), &field.plane(1).unwrap())
+            .unwrap()
+    }
+
+    /// The corner pixels of tile `(tx, ty)`'s cells, as `TileBounds` covers them.
+    fn tile_pixels(tiles: &TileBounds, i: usize, h: usize, w: usize) -> Vec<(usize, usize)> {
+        let (tx, ty) = (i % tiles.columns, i / tiles.columns);
+        let rows = tiles.boxes.len() / tiles.columns;
+        let end = |t: usize, count: usize, n: usize| {
+            if t + 1 == count {
+                n - 1
+            } else {
+                (t * TILE + TILE).min(n - 1)
+            }
+        };
+        let xs = tx * TILE..=end(tx, tiles.columns, w);
+        (ty * TILE..=end(ty, rows, h))
+            .flat_map(|y| xs.clone().map(move |x| (x, y)))
+            .collect()
+    }
+
+    #[test]
+    fn separable_tile_boxes_hold_every_corner_image_and_stay_near_the_grid_boxes() {
+        // The separable boxes (interval arithmetic on the factors) of fields of impulses:
+        // the paper's, a rough one, impulses far outside, huge values (large sums, where
+        // float32 rounds by whole units), one-pixel rows and columns. Every tile's corner
+        // images must lie in its box (a box that misses one skips a tile holding a root);
+        // and the boxes must stay close to the grid's own (no test above fails on boxes that
+        // are merely the whole plane). Kills: a dropped term, the products of the wrong
+        // range ends, rows and columns swapped, a sign lost.
+        for (seed, (h, w, n, alpha, sigma, scale)) in [
+            (224usize, 224usize, 3usize, 500.0, 40.0, 1.0f64),
+            (130, 150, 8, 300.0, 10.0, 1.0),
+            (40, 37, 5, 50.0, 3.0, -1.0),
+            (20, 300, 2, 2.0e6, 30.0, 1.0),
+            (1, 70, 3, 20.0, 4.0, 1.0),
+            (50, 1, 3, 20.0, 4.0, 1.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut imp = sample_impulses(h, w, n, alpha, seed as u64).unwrap();
+            for (p, v) in imp.points.iter_mut().zip(&mut imp.values) {
+                if scale < 0.0 {
+                    // Impulses far outside the frame.
+                    *p = [p[0] * 3.0 - w as f64, p[1] * 3.0 - h as f64];
+                }
+                *v = [v[0] * scale.abs(), -v[1] * scale.abs()];
+            }
+            let field =
+                DisplacementField::from_impulses(h, w, &imp, alpha, sigma, &Executor::Serial)
+                    .unwrap();
+            let separable = field
+                .separable()
+                .expect("a field of impulses keeps its form");
+            let grid = TileBounds::new(&grid_only(&field)).unwrap();
+            let all = vec![true; grid.boxes.len()];
+            let tiles = TileBounds::build_separable(separable, &all).unwrap();
+            assert_eq!(tiles.columns, grid.columns);
+            let mut excess = 0.0f64;
+            for (i, (b, g)) in tiles.boxes.iter().zip(&grid.boxes).enumerate() {
+                for (x, y) in tile_pixels(&tiles, i, h, w) {
+                    let [px, py] = field.source(x, y);
+                    assert!(
+                        b[0] <= px && px <= b[1] && b[2] <= py && py <= b[3],
+                        "{h} x {w}: pixel ({x}, {y}) maps to ({px}, {py}) outside {b:?}"
+                    );
+                }
+                let side =
+                    |k: usize, v: f64| (v - g[k]) * if k.is_multiple_of(2) { -1.0 } else { 1.0 };
+                excess += (0..4).map(|k| side(k, b[k])).fold(0.0, f64::max);
+            }
+            let mean = excess / tiles.boxes.len() as f64;
+            let reach = separable.displacement_bounds(
+                &vec![(0.0, 1.0); n],
+                &vec![(0.0, alpha / (2.0 * std::f64::consts::PI * sigma * sigma)); n],
+            );
+            let spread =
+                f64::from(reach[0][1] - reach[0][0]).max(f64::from(reach[1][1] - reach[1][0]));
+            // Each side of a box is past the grid's by at most the terms' variation over the
+            // tile: a small fraction of the field's whole range.
+            assert!(
+                mean <= 0.25 * spread + 1e-3,
+                "{h} x {w}: mean excess {mean} of {spread}"
+            );
+        }
+    }
+
     #[test]
     fn tiles_around_targets_are_those_of_every_tile_and_solve_alike() {
         // Fields smaller and larger than the windows, targets inside, near the edges, outside
-        // and NaN: the computed boxes are bit-identical to `new`'s, the tiles a window meets
-        // are all computed, and the solutions are identical.
+        // and NaN: for a grid without a separable form the computed boxes are bit-identical
+        // to `new`'s; for a field of impulses they are the separable ones; the tiles a window
+        // meets are all computed, and the solutions are identical to those of `new`'s boxes.
         let mut rng = PortableRng::new(8);
         for (seed, (h, w, alpha, sigma)) in [
             (5usize, 160usize, 60.0, 8.0),
@@ -762,47 +897,55 @@ mod tests {
         .enumerate()
         {
             let imp = sample_impulses(h, w, 3, alpha, seed as u64).unwrap();
-            let field =
+            let impulses =
                 DisplacementField::from_impulses(h, w, &imp, alpha, sigma, &Executor::Serial)
                     .unwrap();
-            let every = TileBounds::new(&field).unwrap();
-            for count in [0, 1, 3, 8] {
-                let mut targets: Vec<[f64; 2]> = (0..count)
-                    .map(|_| {
-                        [
-                            rng.next_f64() * (w as f64 + 20.0) - 10.0,
-                            rng.next_f64() * (h as f64 + 20.0) - 10.0,
-                        ]
-                    })
-                    .collect();
-                targets.push([f64::NAN, 3.0]);
-                let margin = 2.0;
-                let around = TileBounds::around(&field, &targets, margin).unwrap();
-                assert_eq!(around.columns, every.columns);
-                let computed = |i: usize| around.boxes[i] != EVERYWHERE;
-                for (i, (a, e)) in around.boxes.iter().zip(&every.boxes).enumerate() {
-                    if computed(i) {
-                        assert_eq!(a, e, "{h} x {w}: tile {i}");
-                    }
-                }
-                let rows = every.boxes.len() / every.columns;
-                for &target in targets.iter().filter(|t| t[0].is_finite()) {
-                    let win = SearchWindow::new(&field, target, margin);
-                    for ty in tile_of(win.y_lo, rows)..=tile_of(win.cell_y_hi, rows) {
-                        for tx in
-                            tile_of(win.x_lo, every.columns)..=tile_of(win.cell_x_hi, every.columns)
-                        {
-                            assert!(computed(ty * every.columns + tx), "{h} x {w}: {target:?}");
+            let grid = grid_only(&impulses);
+            let every = TileBounds::new(&grid).unwrap();
+            let separable = TileBounds::build_separable(
+                impulses.separable().unwrap(),
+                &vec![true; every.boxes.len()],
+            )
+            .unwrap();
+            for (field, reference) in [(&grid, &every), (&impulses, &separable)] {
+                for count in [0, 1, 3, 8] {
+                    let mut targets: Vec<[f64; 2]> = (0..count)
+                        .map(|_| {
+                            [
+                                rng.next_f64() * (w as f64 + 20.0) - 10.0,
+                                rng.next_f64() * (h as f64 + 20.0) - 10.0,
+                            ]
+                        })
+                        .collect();
+                    targets.push([f64::NAN, 3.0]);
+                    let margin = 2.0;
+                    let around = TileBounds::around(field, &targets, margin).unwrap();
+                    assert_eq!(around.columns, every.columns);
+                    let computed = |i: usize| around.boxes[i] != EVERYWHERE;
+                    for (i, (a, e)) in around.boxes.iter().zip(&reference.boxes).enumerate() {
+                        if computed(i) {
+                            assert_eq!(a, e, "{h} x {w}: tile {i}");
                         }
                     }
-                    assert_eq!(
-                        solve(&field, &around, target, margin),
-                        solve(&field, &every, target, margin),
-                        "{h} x {w}: {target:?}"
-                    );
-                }
-                if count == 0 {
-                    assert!((0..around.boxes.len()).all(|i| !computed(i)));
+                    let rows = every.boxes.len() / every.columns;
+                    for &target in targets.iter().filter(|t| t[0].is_finite()) {
+                        let win = SearchWindow::new(field, target, margin);
+                        for ty in tile_of(win.y_lo, rows)..=tile_of(win.cell_y_hi, rows) {
+                            for tx in tile_of(win.x_lo, every.columns)
+                                ..=tile_of(win.cell_x_hi, every.columns)
+                            {
+                                assert!(computed(ty * every.columns + tx), "{h} x {w}: {target:?}");
+                            }
+                        }
+                        assert_eq!(
+                            solve(field, &around, target, margin),
+                            solve(field, &every, target, margin),
+                            "{h} x {w}: {target:?}"
+                        );
+                    }
+                    if count == 0 {
+                        assert!((0..around.boxes.len()).all(|i| !computed(i)));
+                    }
                 }
             }
         }
