@@ -64,29 +64,129 @@ fn first_hit<M: SourceMap>(
     None
 }
 
+/// The convex region of output points that can hold a pixel whose source lies in a box (its
+/// vertices in order, either orientation): the box's corners through the affine stages,
+/// grown at each elastic stage by its field's bound (the Minkowski sum with the bound's
+/// rectangle: the hull of the vertices moved to its four corners).
+struct Reach {
+    vertices: Vec<[f64; 2]>,
+    /// Every vertex is a corner of the vertices' bounding box: the region is that box, so
+    /// each row's range is the window's (no edges to clip).
+    rectangle: bool,
+    /// The bounding box of the vertices, `[x, y]` minima and maxima.
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+impl Reach {
+    /// The x-range `(lo, hi)` of the pixels of row `y` that lie within [`WINDOW_MARGIN`] of
+    /// the region in both axes (the region grown by that square), clipped to `x_lo..=x_hi`
+    /// (the columns of [`Chain::window`], whose rows a rectangle spans whole); None when there
+    /// are none.
+    fn row(&self, y: usize, (x_lo, x_hi): (usize, usize)) -> Option<(usize, usize)> {
+        if self.rectangle {
+            return Some((x_lo, x_hi));
+        }
+        let (band_lo, band_hi) = (y as f64 - WINDOW_MARGIN, y as f64 + WINDOW_MARGIN);
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let n = self.vertices.len();
+        for (k, p) in self.vertices.iter().enumerate() {
+            let q = self.vertices[(k + 1) % n];
+            // The part of edge pq within the band, as parameters t0..=t1 along it.
+            let (t0, t1) = if p[1] == q[1] {
+                if !(band_lo..=band_hi).contains(&p[1]) {
+                    continue;
+                }
+                (0.0, 1.0)
+            } else {
+                let inv = 1.0 / (q[1] - p[1]);
+                let (a, b) = ((band_lo - p[1]) * inv, (band_hi - p[1]) * inv);
+                (a.min(b).max(0.0), a.max(b).min(1.0))
+            };
+            if t0 > t1 {
+                continue;
+            }
+            for t in [t0, t1] {
+                let x = p[0] + t * (q[0] - p[0]);
+                lo = lo.min(x);
+                hi = hi.max(x);
+            }
+        }
+        let first = (lo - WINDOW_MARGIN).ceil().max(x_lo as f64);
+        let last = (hi + WINDOW_MARGIN).floor().min(x_hi as f64);
+        (first <= last).then_some((first as usize, last as usize))
+    }
+}
+
+/// The convex hull of `points` (Andrew's monotone chain; collinear points dropped), in
+/// counter-clockwise order (y up).
+fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    points.dedup();
+    if points.len() < 3 {
+        return points;
+    }
+    let turn = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * points.len());
+    for pass in [
+        &points[..],
+        &points.iter().rev().copied().collect::<Vec<_>>()[..],
+    ] {
+        let start = hull.len();
+        for &p in pass {
+            while hull.len() >= start + 2
+                && turn(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
 /// The hull `[x1, y1, x2, y2]` of the pixels of `window` (`[x_lo, x_hi, y_lo, y_hi]`,
 /// inclusive) whose source lies in box `b`, or None. Exactly the hull of a scan of every
 /// pixel, but the scan stops early: the top and bottom rows with a hit are searched from
-/// each end to their extreme hits, and the rows between only beyond the columns found so far.
-fn box_hull<M: SourceMap>(map: &M, b: &[f64; 4], window: [usize; 4]) -> Option<[f64; 4]> {
+/// each end to their extreme hits, and the rows between only beyond the columns found so far;
+/// every row only where `reach` allows (no pixel outside it has its source in `b`).
+fn box_hull<M: SourceMap>(
+    map: &M,
+    b: &[f64; 4],
+    window: [usize; 4],
+    reach: &Reach,
+) -> Option<[f64; 4]> {
     let [x_lo, x_hi, y_lo, y_hi] = window;
     let hit = |y: usize, xs: (usize, usize), from_left: bool| first_hit(map, b, y, xs, from_left);
-    let (top, mut left) = (y_lo..=y_hi).find_map(|y| Some((y, hit(y, (x_lo, x_hi), true)?)))?;
-    let mut right = hit(top, (left, x_hi), false).expect("the row has a hit at `left`");
-    let (bottom, last) = (top..=y_hi)
+    let row = |y: usize| reach.row(y, (x_lo, x_hi));
+    let first_row_hit = |y: usize, from_left: bool| {
+        let xs = row(y)?;
+        Some((y, xs, hit(y, xs, from_left)?))
+    };
+    let (top, (_, top_hi), mut left) = (y_lo..=y_hi).find_map(|y| first_row_hit(y, true))?;
+    let mut right = hit(top, (left, top_hi), false).expect("the row has a hit at `left`");
+    let (bottom, (bottom_lo, _), last) = (top..=y_hi)
         .rev()
-        .find_map(|y| Some((y, hit(y, (x_lo, x_hi), false)?)))
+        .find_map(|y| first_row_hit(y, false))
         .expect("row `top` has a hit");
     right = right.max(last);
-    left = left.min(hit(bottom, (x_lo, last), true).expect("the row has a hit at `last`"));
+    left = left.min(hit(bottom, (bottom_lo, last), true).expect("the row has a hit at `last`"));
     for y in top + 1..bottom {
-        if left > x_lo {
-            if let Some(x) = hit(y, (x_lo, left - 1), true) {
+        // Only pixels beyond the columns found so far can widen the hull.
+        if left == x_lo && right == x_hi {
+            break;
+        }
+        let Some((lo, hi)) = row(y) else { continue };
+        if left > lo {
+            if let Some(x) = hit(y, (lo, left - 1), true) {
                 left = x;
             }
         }
-        if right < x_hi {
-            if let Some(x) = hit(y, (right + 1, x_hi), false) {
+        if right < hi {
+            if let Some(x) = hit(y, (right + 1, hi), false) {
                 right = x;
             }
         }
@@ -177,53 +277,73 @@ impl Chain {
             ));
         }
         let map = self.composed();
-        let windows: Vec<Option<[usize; 4]>> = boxes.iter().map(|b| self.window(b)).collect();
-        let tested: usize = windows
+        let searches: Vec<Option<([usize; 4], Reach)>> = boxes
+            .iter()
+            .map(|b| {
+                let reach = self.reach(b);
+                Some((self.window(&reach)?, reach))
+            })
+            .collect();
+        let tested: usize = searches
             .iter()
             .flatten()
-            .map(|w| (w[1] - w[0] + 1) * (w[3] - w[2] + 1))
+            .map(|(w, _)| (w[1] - w[0] + 1) * (w[3] - w[2] + 1))
             .sum();
-        let items: Vec<([f64; 4], Option<[usize; 4]>)> =
-            boxes.iter().copied().zip(windows).collect();
+        let items: Vec<_> = boxes.iter().zip(&searches).collect();
         Ok(executor.map(
             &items,
             tested as f64 * NS_PER_TESTED_PIXEL,
-            |(b, window)| box_hull(&map, b, (*window)?),
+            |(b, search)| {
+                let (window, reach) = search.as_ref()?;
+                box_hull(&map, b, *window, reach)
+            },
         ))
     }
 
-    /// Output pixel window `[x_lo, x_hi, y_lo, y_hi]` (inclusive) that can hold pixels whose
-    /// source lies in box `b`, or None when it misses the frame.
-    fn window(&self, b: &[f64; 4]) -> Option<[usize; 4]> {
-        let mut lo = [b[0], b[1]];
-        let mut hi = [b[2], b[3]];
+    /// The [`Reach`] of box `b`.
+    fn reach(&self, b: &[f64; 4]) -> Reach {
+        let mut vertices = vec![[b[0], b[1]], [b[2], b[1]], [b[2], b[3]], [b[0], b[3]]];
         for stage in self.stages() {
             match stage {
                 Stage::Affine(a) => {
-                    let corners = [
-                        [lo[0], lo[1]],
-                        [hi[0], lo[1]],
-                        [lo[0], hi[1]],
-                        [hi[0], hi[1]],
-                    ];
-                    let images = corners.map(|c| apply_affine(&a.forward, c));
-                    for k in 0..2 {
-                        lo[k] = images.iter().map(|q| q[k]).fold(f64::INFINITY, f64::min);
-                        hi[k] = images
-                            .iter()
-                            .map(|q| q[k])
-                            .fold(f64::NEG_INFINITY, f64::max);
+                    for v in &mut vertices {
+                        *v = apply_affine(&a.forward, *v);
                     }
                 }
                 Stage::Elastic(field) => {
-                    let bound = field.bound();
-                    for k in 0..2 {
-                        lo[k] -= bound[k];
-                        hi[k] += bound[k];
-                    }
+                    let [bx, by] = field.bound();
+                    let moved = vertices
+                        .iter()
+                        .flat_map(|v| {
+                            [[-bx, -by], [bx, -by], [bx, by], [-bx, by]]
+                                .map(|s| [v[0] + s[0], v[1] + s[1]])
+                        })
+                        .collect();
+                    vertices = convex_hull(moved);
                 }
             }
         }
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for v in &vertices {
+            for k in 0..2 {
+                lo[k] = lo[k].min(v[k]);
+                hi[k] = hi[k].max(v[k]);
+            }
+        }
+        let corner = |v: &[f64; 2]| (0..2).all(|k| v[k] == lo[k] || v[k] == hi[k]);
+        let rectangle = vertices.iter().all(corner);
+        Reach {
+            vertices,
+            rectangle,
+            lo,
+            hi,
+        }
+    }
+
+    /// Output pixel window `[x_lo, x_hi, y_lo, y_hi]` (inclusive) around `reach` (grown by
+    /// [`WINDOW_MARGIN`]), or None when it misses the frame.
+    fn window(&self, reach: &Reach) -> Option<[usize; 4]> {
+        let (lo, hi) = (reach.lo, reach.hi);
         let (h, w) = self.shape();
         let sides = [w, h];
         let mut window = [0usize; 4];
@@ -353,7 +473,11 @@ mod tests {
                 let b = [x, y, x + rng.next_f64() * 120.0, y + rng.next_f64() * 90.0];
                 let window = [0, w - 1, 0, h - 1];
                 let expected = scanned_hull(&map, &b, window);
-                assert_eq!(box_hull(&map, &b, window), expected, "{b:?}");
+                assert_eq!(
+                    box_hull(&map, &b, window, &chain.reach(&b)),
+                    expected,
+                    "{b:?}"
+                );
                 let found = chain.apply_boxes(&[b], e).unwrap()[0];
                 assert_eq!(found, expected, "{b:?}");
             }
@@ -410,5 +534,159 @@ mod tests {
             }
         }
         assert_eq!(dropped, 0);
+    }
+
+    /// Chains of every kind of stage (rotations before, between and after elastic ones,
+    /// crops, resizes) on a 90 x 120 input.
+    fn mixed_chains() -> Vec<Chain> {
+        let e = &Executor::Serial;
+        let field = |h: usize, w: usize, alpha: f64, seed: u64| {
+            let imp = crate::rng::sample_impulses(h, w, 3, alpha, seed).unwrap();
+            Arc::new(DisplacementField::from_impulses(h, w, &imp, alpha, 9.0, e).unwrap())
+        };
+        let base = || Chain::new(90, 120).unwrap();
+        vec![
+            base()
+                .rotate(33.0, None, true)
+                .unwrap()
+                .crop(10.5, 4.0, 100, 80)
+                .unwrap(),
+            base()
+                .elastic(field(90, 120, 60.0, 1))
+                .unwrap()
+                .rotate(-60.0, None, false)
+                .unwrap(),
+            base()
+                .rotate(120.0, Some([20.0, 70.0]), true)
+                .unwrap()
+                .resize(50, 70)
+                .unwrap()
+                .elastic(field(50, 70, 50.0, 2))
+                .unwrap()
+                .rotate(15.0, None, false)
+                .unwrap(),
+            base()
+                .resize(40, 300)
+                .unwrap()
+                .elastic(field(40, 300, 70.0, 3))
+                .unwrap(),
+        ]
+    }
+
+    #[test]
+    fn reach_rows_hold_every_pixel_whose_source_lies_in_the_box() {
+        // Every output pixel whose source is in the box lies in its reach's row range (the
+        // early-exit hull searches only there), and the ranges are not much wider than the
+        // region: kills a reach that loses a stage, an edge or the margin (pixels missed) and
+        // one that spans the whole window (as slow as before: the work it saves is tested).
+        let mut rng = crate::rng::PortableRng::new(77);
+        for chain in mixed_chains() {
+            let map = chain.composed();
+            let (h, w) = chain.shape();
+            let mut boxes = vec![[60.0, 45.0, 60.0, 45.0], [-50.0, -50.0, 500.0, 500.0]];
+            boxes.extend((0..40).map(|_| {
+                let (x, y) = (rng.next_f64() * 140.0 - 10.0, rng.next_f64() * 110.0 - 10.0);
+                [x, y, x + rng.next_f64() * 60.0, y + rng.next_f64() * 50.0]
+            }));
+            let (mut spanned, mut inside) = (0usize, 0usize);
+            for b in &boxes {
+                let reach = chain.reach(b);
+                let window = chain.window(&reach);
+                for y in 0..h {
+                    // As box_hull asks: rows of the window, clipped to its columns.
+                    let span = window
+                        .filter(|win| (win[2]..=win[3]).contains(&y))
+                        .and_then(|win| reach.row(y, (win[0], win[1])));
+                    spanned += span.map_or(0, |(lo, hi)| hi + 1 - lo);
+                    for x in 0..w {
+                        let s = map.source(x, y);
+                        if s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3] {
+                            inside += 1;
+                            assert!(
+                                span.is_some_and(|(lo, hi)| (lo..=hi).contains(&x)),
+                                "{b:?}: pixel ({x}, {y}) outside the row range {span:?}"
+                            );
+                        }
+                    }
+                }
+            }
+            assert!(inside > 0);
+            // The elastic bounds and the margins widen the region by a few pixels per row (the
+            // whole windows would span 6-13 times the pixels inside).
+            assert!(spanned <= 3 * inside, "{spanned} vs {inside}");
+        }
+    }
+
+    #[test]
+    fn the_reach_of_a_rotated_box_is_the_rotated_box() {
+        // A 45 degree rotation of a 40 x 20 box: each row range is that of the
+        // rotated rectangle grown by the 1 px margin (the window alone spans its bounding
+        // box).
+        let chain = Chain::new(100, 100)
+            .unwrap()
+            .rotate(45.0, None, false)
+            .unwrap();
+        let b = [30.0, 40.0, 70.0, 60.0];
+        let reach = chain.reach(&b);
+        let c = [49.5, 49.5];
+        let (sin, cos) = (45f64.to_radians().sin(), 45f64.to_radians().cos());
+        // The rotation moves (x, y) to c + R (p - c), counter-clockwise on screen (y down).
+        let corners =
+            [[30.0, 40.0], [70.0, 40.0], [70.0, 60.0], [30.0, 60.0]].map(|p: [f64; 2]| {
+                let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
+                [c[0] + cos * dx + sin * dy, c[1] - sin * dx + cos * dy]
+            });
+        for y in 0..100 {
+            // The exact range of the rotated rectangle on rows y - 1 ..= y + 1, plus 1.
+            let mut range: Option<(f64, f64)> = None;
+            for k in 0..4 {
+                let (p, q) = (corners[k], corners[(k + 1) % 4]);
+                for step in 0..=2000 {
+                    let t = step as f64 / 2000.0;
+                    let v = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])];
+                    if (v[1] - y as f64).abs() <= 1.0 {
+                        range =
+                            Some(range.map_or((v[0], v[0]), |(a, b)| (a.min(v[0]), b.max(v[0]))));
+                    }
+                }
+            }
+            let expected =
+                range.map(|(a, b)| ((a - 1.0).ceil().max(0.0), (b + 1.0).floor().min(99.0)));
+            let got = reach.row(y, (0, 99)).map(|(a, b)| (a as f64, b as f64));
+            match (expected, got) {
+                (None, None) => {}
+                (Some(e), Some(g)) => {
+                    // The sampled edges miss the exact ends by at most 0.03 px.
+                    assert!(
+                        (e.0 - g.0).abs() <= 1.0 && (e.1 - g.1).abs() <= 1.0,
+                        "row {y}: {e:?} {g:?}"
+                    );
+                    assert!(
+                        g.0 <= e.0 && g.1 >= e.1,
+                        "row {y}: {g:?} narrower than {e:?}"
+                    );
+                }
+                other => panic!("row {y}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn convex_hulls_keep_the_corners_only() {
+        let square = vec![
+            [0.0, 0.0],
+            [2.0, 0.0],
+            [2.0, 2.0],
+            [0.0, 2.0],
+            [1.0, 1.0],
+            [1.0, 0.0],
+            [2.0, 2.0],
+        ];
+        let mut hull = convex_hull(square);
+        hull.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        assert_eq!(hull, vec![[0.0, 0.0], [0.0, 2.0], [2.0, 0.0], [2.0, 2.0]]);
+        assert_eq!(convex_hull(vec![[3.0, 4.0], [3.0, 4.0]]), vec![[3.0, 4.0]]);
+        let line = convex_hull(vec![[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]);
+        assert_eq!(line, vec![[0.0, 0.0], [2.0, 2.0]]);
     }
 }
