@@ -842,4 +842,60 @@ mod tests {
         assert!(DisplacementField::from_arrays(2, 2, &[0.0; 3], &[0.0; 4]).is_err());
         assert!(DisplacementField::from_arrays(1, 1, &[f32::NAN], &[0.0]).is_err());
     }
+
+    #[test]
+    fn displacement_bounds_of_one_impulse_are_the_grids_extremes_exactly() {
+        // With one impulse r depends on y only and c on x only, so the term's extremes over a
+        // rectangle are attained at its pixels: the bounds must equal the dense grid's min and
+        // max there, bit for bit (the interval arithmetic has no slack to hide a wrong
+        // product, a swapped range or a lost sign). Several impulses: the bounds hold the
+        // grid's values. Rectangles across the impulse's row and column, beside it and at the
+        // far edges; positive and negative values.
+        let e = &Executor::Serial;
+        let (h, w) = (37, 45);
+        for (imp, sigma) in [
+            (vec![[20.0, 14.0]], 6.0),
+            (vec![[-3.0, 40.5]], 9.0),
+            (vec![[44.0, 0.0], [10.0, 30.0], [25.5, -4.0]], 5.0),
+        ] {
+            let values: Vec<[f64; 2]> = (0..imp.len())
+                .map(|i| [[300.0, -200.0], [-150.0, 90.0], [40.0, 40.0]][i])
+                .collect();
+            let impulses = Impulses {
+                points: imp.clone(),
+                values,
+            };
+            let separable = ImpulseField::new(h, w, &impulses, 80.0, sigma).unwrap();
+            let grid = separable.evaluate(e).unwrap();
+            for (xs, ys) in [
+                (0..=44, 0..=36),
+                (15..=25, 10..=20),
+                (0..=3, 30..=36),
+                (40..=44, 0..=0),
+                (22..=22, 5..=9),
+            ] {
+                let (mut columns, mut rows) = (Vec::new(), Vec::new());
+                separable.column_ranges(xs.clone(), &mut columns);
+                separable.row_ranges(ys.clone(), &mut rows);
+                let bounds = separable.displacement_bounds(&columns, &rows);
+                for k in 0..2 {
+                    let values: Vec<f32> = ys
+                        .clone()
+                        .flat_map(|y| xs.clone().map(move |x| (x, y)))
+                        .map(|(x, y)| grid.displacements()[y * w + x][k])
+                        .collect();
+                    let min = values.iter().copied().fold(f32::INFINITY, f32::min);
+                    let max = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    if imp.len() == 1 {
+                        assert_eq!(bounds[k], [min, max], "{xs:?} x {ys:?}, axis {k}");
+                    } else {
+                        assert!(
+                            bounds[k][0] <= min && max <= bounds[k][1],
+                            "{xs:?} x {ys:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
 }

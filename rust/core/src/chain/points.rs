@@ -618,55 +618,81 @@ mod tests {
     }
 
     #[test]
-    fn the_reach_of_a_rotated_box_is_the_rotated_box() {
-        // A 45 degree rotation of a 40 x 20 box: each row range is that of the
-        // rotated rectangle grown by the 1 px margin (the window alone spans its bounding
-        // box).
-        let chain = Chain::new(100, 100)
-            .unwrap()
-            .rotate(45.0, None, false)
-            .unwrap();
+    fn the_reach_of_a_rotated_box_is_the_rotated_box_grown_by_the_bounds() {
+        // A 40 x 20 box rotated by 45 and by 30 degrees, the second then shifted by a uniform
+        // field (bound (3, 2): the reach is the rotated rectangle plus that rectangle, an
+        // octagon with horizontal and vertical edges). Each row range must be that of the
+        // region (sampled densely here) grown by the 1 px margin: not narrower (pixels
+        // missed) and at most a pixel wider (the window alone spans the bounding box).
         let b = [30.0, 40.0, 70.0, 60.0];
-        let reach = chain.reach(&b);
-        let c = [49.5, 49.5];
-        let (sin, cos) = (45f64.to_radians().sin(), 45f64.to_radians().cos());
-        // The rotation moves (x, y) to c + R (p - c), counter-clockwise on screen (y down).
-        let corners =
-            [[30.0, 40.0], [70.0, 40.0], [70.0, 60.0], [30.0, 60.0]].map(|p: [f64; 2]| {
-                let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
-                [c[0] + cos * dx + sin * dy, c[1] - sin * dx + cos * dy]
-            });
-        for y in 0..100 {
-            // The exact range of the rotated rectangle on rows y - 1 ..= y + 1, plus 1.
-            let mut range: Option<(f64, f64)> = None;
+        for (angle, shift) in [(45.0f64, None), (30.0, Some([3.0f32, -2.0f32]))] {
+            let mut chain = Chain::new(100, 100)
+                .unwrap()
+                .rotate(angle, None, false)
+                .unwrap();
+            if let Some([sx, sy]) = shift {
+                let field = DisplacementField::uniform(100, 100, sx, sy);
+                chain = chain.elastic(Arc::new(field)).unwrap();
+            }
+            let reach = chain.reach(&b);
+            let c = [49.5, 49.5];
+            let (sin, cos) = (angle.to_radians().sin(), angle.to_radians().cos());
+            // The rotation moves (x, y) to c + R (p - c), counter-clockwise on screen (y down).
+            let corners =
+                [[30.0, 40.0], [70.0, 40.0], [70.0, 60.0], [30.0, 60.0]].map(|p: [f64; 2]| {
+                    let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
+                    [c[0] + cos * dx + sin * dy, c[1] - sin * dx + cos * dy]
+                });
+            let [bx, by] = shift.map_or([0.0; 2], |[sx, sy]| [sx.abs() as f64, sy.abs() as f64]);
+            let offsets = [[-bx, -by], [bx, -by], [bx, by], [-bx, by]];
+            // The boundary of the region: the rectangle's edges moved to each offset, and the
+            // offsets' rectangle around each corner.
+            let sample = |p: [f64; 2], q: [f64; 2]| {
+                (0..=2000).map(move |step| {
+                    let t = step as f64 / 2000.0;
+                    [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])]
+                })
+            };
+            let mut boundary = Vec::new();
             for k in 0..4 {
                 let (p, q) = (corners[k], corners[(k + 1) % 4]);
-                for step in 0..=2000 {
-                    let t = step as f64 / 2000.0;
-                    let v = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])];
-                    if (v[1] - y as f64).abs() <= 1.0 {
-                        range =
-                            Some(range.map_or((v[0], v[0]), |(a, b)| (a.min(v[0]), b.max(v[0]))));
-                    }
+                for o in offsets {
+                    boundary.extend(sample(
+                        [p[0] + o[0], p[1] + o[1]],
+                        [q[0] + o[0], q[1] + o[1]],
+                    ));
+                }
+                for m in 0..4 {
+                    let (u, v) = (offsets[m], offsets[(m + 1) % 4]);
+                    boundary.extend(sample(
+                        [p[0] + u[0], p[1] + u[1]],
+                        [p[0] + v[0], p[1] + v[1]],
+                    ));
                 }
             }
-            let expected =
-                range.map(|(a, b)| ((a - 1.0).ceil().max(0.0), (b + 1.0).floor().min(99.0)));
-            let got = reach.row(y, (0, 99)).map(|(a, b)| (a as f64, b as f64));
-            match (expected, got) {
-                (None, None) => {}
-                (Some(e), Some(g)) => {
-                    // The sampled edges miss the exact ends by at most 0.03 px.
-                    assert!(
-                        (e.0 - g.0).abs() <= 1.0 && (e.1 - g.1).abs() <= 1.0,
-                        "row {y}: {e:?} {g:?}"
-                    );
-                    assert!(
-                        g.0 <= e.0 && g.1 >= e.1,
-                        "row {y}: {g:?} narrower than {e:?}"
-                    );
+            for y in 0..100 {
+                let mut range: Option<(f64, f64)> = None;
+                for v in boundary.iter().filter(|v| (v[1] - y as f64).abs() <= 1.0) {
+                    range = Some(range.map_or((v[0], v[0]), |(a, b)| (a.min(v[0]), b.max(v[0]))));
                 }
-                other => panic!("row {y}: {other:?}"),
+                let expected =
+                    range.map(|(a, b)| ((a - 1.0).ceil().max(0.0), (b + 1.0).floor().min(99.0)));
+                let got = reach.row(y, (0, 99)).map(|(a, b)| (a as f64, b as f64));
+                match (expected, got) {
+                    (None, None) => {}
+                    (Some(e), Some(g)) => {
+                        // The samples miss the exact ends by at most 0.03 px.
+                        assert!(
+                            (e.0 - g.0).abs() <= 1.0 && (e.1 - g.1).abs() <= 1.0,
+                            "{angle}: row {y}: {e:?} {g:?}"
+                        );
+                        assert!(
+                            g.0 <= e.0 && g.1 >= e.1,
+                            "{angle}: row {y}: {g:?} narrower than {e:?}"
+                        );
+                    }
+                    other => panic!("{angle}: row {y}: {other:?}"),
+                }
             }
         }
     }
