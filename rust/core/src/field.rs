@@ -878,7 +878,7 @@ mod tests {
                 separable.column_ranges(xs.clone(), &mut columns);
                 separable.row_ranges(ys.clone(), &mut rows);
                 let bounds = separable.displacement_bounds(&columns, &rows);
-                for k in 0..2 {
+                for (k, bound) in bounds.iter().enumerate() {
                     let values: Vec<f32> = ys
                         .clone()
                         .flat_map(|y| xs.clone().map(move |x| (x, y)))
@@ -887,12 +887,9 @@ mod tests {
                     let min = values.iter().copied().fold(f32::INFINITY, f32::min);
                     let max = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                     if imp.len() == 1 {
-                        assert_eq!(bounds[k], [min, max], "{xs:?} x {ys:?}, axis {k}");
+                        assert_eq!(*bound, [min, max], "{xs:?} x {ys:?}, axis {k}");
                     } else {
-                        assert!(
-                            bounds[k][0] <= min && max <= bounds[k][1],
-                            "{xs:?} x {ys:?}"
-                        );
+                        assert!(bound[0] <= min && max <= bound[1], "{xs:?} x {ys:?}");
                     }
                 }
             }
