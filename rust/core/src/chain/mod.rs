@@ -363,6 +363,80 @@ mod tests {
         assert!(invert_affine(&[f64::NAN, 0.0, 0.0, 0.0, 1.0, 0.0]).is_err());
     }
 
+    /// The argument an error names.
+    fn blamed<T: std::fmt::Debug>(result: Result<T>) -> &'static str {
+        match result {
+            Err(Error::InvalidArgument { argument, .. }) => argument,
+            other => panic!("expected an argument error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn crop_windows_may_touch_the_canvas_by_one_pixel_centre_on_every_side() {
+        // A 10 x 20 (height x width) canvas: pixel centres x in [0, 19], y in [0, 9]; a
+        // 5 x 5 window reaches 4 px right of and below its origin.
+        let chain = Chain::new(10, 20).unwrap();
+        for (x, y) in [
+            (19.0, 0.0),
+            (-4.0, 0.0),
+            (0.0, 9.0),
+            (0.0, -4.0),
+            (19.0, 9.0),
+        ] {
+            assert!(chain.crop(x, y, 5, 5).is_ok(), "({x}, {y})");
+        }
+        for (x, y) in [
+            (19.5, 0.0),
+            (-4.5, 0.0),
+            (0.0, 9.5),
+            (0.0, -4.5),
+            (20.0, 10.0),
+        ] {
+            assert_eq!(blamed(chain.crop(x, y, 5, 5)), "crop", "({x}, {y})");
+        }
+        for (x, y) in [
+            (f64::NAN, 0.0),
+            (0.0, f64::NAN),
+            (0.0, f64::INFINITY),
+            (f64::NEG_INFINITY, 0.0),
+        ] {
+            assert_eq!(blamed(chain.crop(x, y, 5, 5)), "x/y", "({x}, {y})");
+        }
+        assert_eq!(blamed(chain.crop(0.0, 0.0, 0, 5)), "width/height");
+    }
+
+    #[test]
+    fn singularity_is_judged_relative_to_the_matrix_scale() {
+        // det = s^2 for the scaled identity and ~1e-14 s^2 for the nearly singular one: the
+        // test |det| <= 1e-12 max|coefficient|^2 must give the same answer at every scale.
+        for s in [1e-9, 1e-3, 1.0, 1e3, 1e9] {
+            let inv = invert_affine(&[s, 0.0, 2.0, 0.0, s, -3.0]).unwrap();
+            let expected = [1.0 / s, 0.0, -2.0 / s, 0.0, 1.0 / s, 3.0 / s];
+            for (v, e) in inv.iter().zip(expected) {
+                assert!((v - e).abs() <= 1e-15 * e.abs(), "scale {s}: {inv:?}");
+            }
+            let nearly = [s, s, 0.0, s, s * (1.0 + 1e-14), 0.0];
+            let det = nearly[0] * nearly[4] - nearly[1] * nearly[3];
+            assert!(
+                det != 0.0 && det.abs() < 2e-14 * s * s,
+                "scale {s}: det {det}"
+            );
+            let error = invert_affine(&nearly).unwrap_err().to_string();
+            assert!(
+                error.contains("matrix") && error.contains("not invertible"),
+                "{error}"
+            );
+        }
+        // Finite and well-conditioned, but the inverse's offset overflows.
+        let error = invert_affine(&[1e-150, 0.0, 1e300, 0.0, 1e-150, 0.0])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.contains("matrix") && error.contains("no finite inverse"),
+            "{error}"
+        );
+    }
+
     #[test]
     fn single_stages_give_the_bits_of_warp_and_rotate() {
         let (h, w, c) = (37, 51, 3);
@@ -407,6 +481,7 @@ mod tests {
             .unwrap();
         assert_eq!(chain.shape(), (15, 20));
         let sources = chain.source_map(e).unwrap();
+        assert_eq!(sources.len(), 15 * 20);
         // By hand: rotation back, resize back (x2), uniform shift, crop offset.
         for (i, s) in sources.iter().enumerate() {
             let (x, y) = ((i % 20) as f64, (i / 20) as f64);
