@@ -384,6 +384,30 @@ mod tests {
     }
 
     #[test]
+    fn a_chain_without_stages_maps_every_pixel_to_itself() {
+        use crate::remap::{Border, Image, Interpolation};
+        let e = &Executor::Serial;
+        let (h, w) = (9, 37);
+        let chain = Chain::new(h, w).unwrap();
+        let map = chain.composed();
+        let grid: Vec<[f64; 2]> = (0..h * w)
+            .map(|i| [(i % w) as f64, (i / w) as f64])
+            .collect();
+        assert_eq!(chain.source_map(e).unwrap(), grid);
+        for (i, g) in grid.iter().enumerate() {
+            assert_eq!(map.source(i % w, i / w), *g);
+        }
+        let data: Vec<u16> = (0..h * w * 2).map(|i| (i * 7919 % 65536) as u16).collect();
+        let img = Image::new(&data, h, w, 2).unwrap();
+        for interpolation in [Interpolation::Nearest, Interpolation::Bilinear] {
+            let out = chain
+                .apply_image(img, Border::Constant, &[0.0], interpolation, true, e)
+                .unwrap();
+            assert_eq!(out, data, "{interpolation:?}");
+        }
+    }
+
+    #[test]
     fn vector_runs_are_bit_identical_to_the_portable_ones() {
         let mut rng = crate::rng::PortableRng::new(11);
         let mut draw = || (rng.next_f64() - 0.5) * 1e4;
