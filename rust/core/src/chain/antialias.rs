@@ -764,6 +764,53 @@ mod tests {
     }
 
     #[test]
+    fn taps_on_integer_reduced_coordinates_stay_in_their_spans() {
+        // A tap at an integer reduced coordinate reads its right (lower) neighbour with weight
+        // 0: the spans must still hold it, as every other tap. Sources land exactly on
+        // integers after a crop by whole pixels then a shrink by 4 (crop 1: x = 4 i + 2.5,
+        // factor 2, origin 0, so 2 i + 1) or by 8 (crop 2: factor 4). Kills `t > v` ->
+        // `t >= v` in mark_spans' floor (the last column and row of such a box were left out).
+        let e = &Executor::Serial;
+        let mut on_integers = 0;
+        for (crop, (ch, cw), (oh, ow)) in [
+            (1, (40, 40), (10, 10)),
+            (3, (24, 40), (6, 10)),
+            (2, (48, 64), (6, 8)),
+            (1, (20, 36), (5, 9)),
+        ] {
+            let (h, w) = (ch + crop + 1, cw + crop + 1);
+            let chain = Chain::new(h, w)
+                .unwrap()
+                .crop(crop as f64, crop as f64, cw, ch)
+                .unwrap()
+                .resize(oh, ow)
+                .unwrap();
+            let map = chain.composed();
+            let boxes = source_boxes(&map, (oh, ow), e).unwrap();
+            let plan = Plan::new(map.scale(), &boxes, (h, w), Border::Replicate).unwrap();
+            let to = plan.to_reduced();
+            for s in map.sources((oh, ow), e).unwrap() {
+                let q = crate::chain::apply_affine(&to, s);
+                on_integers +=
+                    usize::from(q[0] == q[0].floor()) + usize::from(q[1] == q[1].floor());
+                let (i, j) = (q[0].floor() as usize, q[1].floor() as usize);
+                for row in [j, j + 1] {
+                    let (start, end) = plan.spans[row];
+                    assert!(
+                        start <= i && i + 1 < end,
+                        "{q:?} outside {:?}",
+                        plan.spans[row]
+                    );
+                }
+            }
+        }
+        assert!(
+            on_integers > 100,
+            "{on_integers} taps on integers: the test tells nothing"
+        );
+    }
+
+    #[test]
     fn uint8_blocks_are_rounded_means_for_every_factor_and_channel_count() {
         // The u16 sums (Narrow) of every block width path: k = 1 (no pairs), 2 (the pairs, the
         // three-channel u64 lanes), 3 and 4 (windows), power-of-two boxes (shifts) and others.
