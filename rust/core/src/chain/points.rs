@@ -269,6 +269,34 @@ mod tests {
     }
 
     #[test]
+    fn invisibility_is_never_undone_by_a_later_stage() {
+        // SPEC §1.2: a point given invisible stays so, and one that leaves any stage's frame
+        // stays invisible even where later stages bring it back inside. Kills `*v &=` -> `|=`
+        // for affine stages in apply_points (both came back visible).
+        let e = &Executor::Serial;
+        let chain = Chain::new(100, 100)
+            .unwrap()
+            .crop(50.0, 0.0, 50, 100)
+            .unwrap()
+            .affine([1.0, 0.0, 60.0, 0.0, 1.0, 0.0], Some((100, 100)))
+            .unwrap();
+        // (10, 5) leaves the crop (x = -40) and lands at (20, 5); (70, 5) is given invisible
+        // and stays inside (20, 5) -> (80, 5); (70, 6) is the visible control.
+        let points = [[10.0, 5.0], [70.0, 5.0], [70.0, 6.0]];
+        let out = chain
+            .apply_points(&points, &[true, false, true], Method::Exact, 1.0, e)
+            .unwrap();
+        assert_eq!(
+            out,
+            [
+                ([20.0, 5.0], false),
+                ([80.0, 5.0], false),
+                ([80.0, 6.0], true)
+            ]
+        );
+    }
+
+    #[test]
     fn the_frame_ends_at_the_last_pixel_centre() {
         // A 100 x 80 crop: x' = x - 50, y' = y - 10; the frame is [0, 99] x [0, 79].
         let e = &Executor::Serial;
