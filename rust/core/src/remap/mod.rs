@@ -1442,6 +1442,31 @@ mod tests {
     }
 
     #[test]
+    fn fields_beyond_the_direct_read_extent_warp_as_their_explicit_sources() {
+        // A field taller (or wider) than DISPLACED_EXTENT must take explicit sources: the
+        // direct displacement reads are exact only within it. Kills `field.height() >
+        // DISPLACED_EXTENT` -> `==`, `<` in ElasticMap::with_coordinates (the tall field then
+        // took the direct reads; the slow impulse test covers only a wide field).
+        let e = &Executor::Serial;
+        let mut rng = crate::rng::PortableRng::new(5);
+        for (h, w) in [(DISPLACED_EXTENT + 5, 2), (2, DISPLACED_EXTENT + 5)] {
+            let mut shift = || ((rng.next_f64() - 0.5) * 6.0) as f32;
+            let (dx, dy): (Vec<f32>, Vec<f32>) = (0..h * w).map(|_| (shift(), shift())).unzip();
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let data: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+            let image = Image::new(&data, h, w, 3).unwrap();
+            let sources: Vec<[f64; 2]> = (0..h * w).map(|i| field.source(i % w, i / w)).collect();
+            let table = TableMap {
+                width: w,
+                sources: &sources,
+            };
+            let expected = remap(image, h, w, &table, Border::Replicate, &[0.0], e).unwrap();
+            let got = warp_image(image, &field, Border::Replicate, &[0.0], e).unwrap();
+            assert_eq!(got, expected, "{h} x {w}");
+        }
+    }
+
+    #[test]
     fn a_table_map_reads_its_own_entries() {
         // Kills TableMap::source -> [0.0; 2] (no kernel test reads single pixels of a table).
         let sources: Vec<[f64; 2]> = (0..12).map(|i| [i as f64 * 0.5, -(i as f64)]).collect();
