@@ -811,6 +811,42 @@ mod tests {
     }
 
     #[test]
+    fn a_box_starting_just_left_of_the_reduced_image_keeps_its_edge_column() {
+        // Replicate border: a tap left of the reduced image reads its column 0. The crop at
+        // x = -8 then the shrink by 4 put the first source at x = -6.5, left of the region
+        // (clipped at -4, origin -6), at reduced x = -0.5. Kills `t - 1.0` -> `t + 1.0` in
+        // mark_spans' floor (the span then started at column 1).
+        let e = &Executor::Serial;
+        let chain = Chain::new(20, 20)
+            .unwrap()
+            .crop(-8.0, 0.0, 40, 20)
+            .unwrap()
+            .resize(5, 10)
+            .unwrap();
+        let map = chain.composed();
+        let boxes = source_boxes(&map, (5, 10), e).unwrap();
+        let plan = Plan::new(map.scale(), &boxes, (20, 20), Border::Replicate).unwrap();
+        let (rh, rw) = plan.shape();
+        let to = plan.to_reduced();
+        let mut left_of_the_image = 0;
+        for s in map.sources((5, 10), e).unwrap() {
+            let q = crate::chain::apply_affine(&to, s);
+            left_of_the_image += usize::from(q[0] > -1.0 && q[0] < 0.0);
+            let tap = |v: f64, last: usize| (v.floor().max(0.0) as usize).min(last);
+            let (i0, i1) = (tap(q[0], rw - 1), tap(q[0] + 1.0, rw - 1));
+            for row in [tap(q[1], rh - 1), tap(q[1] + 1.0, rh - 1)] {
+                let (start, end) = plan.spans[row];
+                assert!(
+                    start <= i0 && i1 < end,
+                    "{q:?} outside {:?}",
+                    plan.spans[row]
+                );
+            }
+        }
+        assert!(left_of_the_image > 0, "no source at reduced x in (-1, 0)");
+    }
+
+    #[test]
     fn uint8_blocks_are_rounded_means_for_every_factor_and_channel_count() {
         // The u16 sums (Narrow) of every block width path: k = 1 (no pairs), 2 (the pairs, the
         // three-channel u64 lanes), 3 and 4 (windows), power-of-two boxes (shifts) and others.
