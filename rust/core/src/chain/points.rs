@@ -297,6 +297,30 @@ mod tests {
     }
 
     #[test]
+    fn point_arguments_are_checked_by_name() {
+        // Kills `!max_residual.is_finite() || max_residual <= 0.0` -> `&&` in apply_points
+        // (infinite and NaN residuals were accepted, as were negative ones).
+        let e = &Executor::Serial;
+        let chain = Chain::new(10, 10).unwrap();
+        let blamed = |visible: &[bool], max_residual: f64| match chain.apply_points(
+            &[[1.0, 2.0]],
+            visible,
+            Method::Exact,
+            max_residual,
+            e,
+        ) {
+            Err(Error::InvalidArgument { argument, .. }) => argument,
+            other => panic!("expected an argument error, got {other:?}"),
+        };
+        for bad in [0.0, -0.0, -1.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(blamed(&[true], bad), "max_residual", "{bad}");
+        }
+        assert_eq!(blamed(&[true, true], 1.0), "visible");
+        let ok = chain.apply_points(&[[1.0, 2.0]], &[true], Method::Exact, 1e-300, e);
+        assert_eq!(ok.unwrap(), [([1.0, 2.0], true)]);
+    }
+
+    #[test]
     fn the_frame_ends_at_the_last_pixel_centre() {
         // A 100 x 80 crop: x' = x - 50, y' = y - 10; the frame is [0, 99] x [0, 79].
         let e = &Executor::Serial;
