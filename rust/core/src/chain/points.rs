@@ -413,6 +413,27 @@ mod tests {
     }
 
     #[test]
+    fn boxes_through_fields_of_small_displacements_are_the_full_scans_hull() {
+        // Fields with |d| <= 1 (zero included): the window widens by the bound, never shrinks.
+        // Kills `lo[k] -= bound[k]` -> `/=` in Chain::window (boxes were cut or lost).
+        let e = &Executor::Serial;
+        for (dx, dy) in [(0.0, 0.0), (0.25, -0.5), (-1.0, 0.75)] {
+            let field = Arc::new(DisplacementField::uniform(30, 40, dx, dy));
+            let chain = Chain::new(30, 40).unwrap().elastic(field).unwrap();
+            let map = chain.composed();
+            for b in [
+                [10.0, 5.0, 20.0, 15.0],
+                [0.0, 0.0, 3.5, 2.0],
+                [30.2, 20.0, 39.0, 29.0],
+            ] {
+                let expected = scanned_hull(&map, &b, [0, 39, 0, 29]);
+                assert!(expected.is_some());
+                assert_eq!(chain.apply_boxes(&[b], e).unwrap()[0], expected, "{b:?}");
+            }
+        }
+    }
+
+    #[test]
     fn box_images_are_the_hull_of_the_pixels_inside() {
         let e = &Executor::Serial;
         let chain = Chain::new(100, 100)
