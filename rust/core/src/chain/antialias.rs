@@ -764,6 +764,89 @@ mod tests {
     }
 
     #[test]
+    fn taps_on_integer_reduced_coordinates_stay_in_their_spans() {
+        // A tap at an integer reduced coordinate reads its right (lower) neighbour with weight
+        // 0: the spans must still hold it, as every other tap. Sources land exactly on
+        // integers after a crop by whole pixels then a shrink by 4 (crop 1: x = 4 i + 2.5,
+        // factor 2, origin 0, so 2 i + 1) or by 8 (crop 2: factor 4). Kills `t > v` ->
+        // `t >= v` in mark_spans' floor (the last column and row of such a box were left out).
+        let e = &Executor::Serial;
+        let mut on_integers = 0;
+        for (crop, (ch, cw), (oh, ow)) in [
+            (1, (40, 40), (10, 10)),
+            (3, (24, 40), (6, 10)),
+            (2, (48, 64), (6, 8)),
+            (1, (20, 36), (5, 9)),
+        ] {
+            let (h, w) = (ch + crop + 1, cw + crop + 1);
+            let chain = Chain::new(h, w)
+                .unwrap()
+                .crop(crop as f64, crop as f64, cw, ch)
+                .unwrap()
+                .resize(oh, ow)
+                .unwrap();
+            let map = chain.composed();
+            let boxes = source_boxes(&map, (oh, ow), e).unwrap();
+            let plan = Plan::new(map.scale(), &boxes, (h, w), Border::Replicate).unwrap();
+            let to = plan.to_reduced();
+            for s in map.sources((oh, ow), e).unwrap() {
+                let q = crate::chain::apply_affine(&to, s);
+                on_integers +=
+                    usize::from(q[0] == q[0].floor()) + usize::from(q[1] == q[1].floor());
+                let (i, j) = (q[0].floor() as usize, q[1].floor() as usize);
+                for row in [j, j + 1] {
+                    let (start, end) = plan.spans[row];
+                    assert!(
+                        start <= i && i + 1 < end,
+                        "{q:?} outside {:?}",
+                        plan.spans[row]
+                    );
+                }
+            }
+        }
+        assert!(
+            on_integers > 100,
+            "{on_integers} taps on integers: the test tells nothing"
+        );
+    }
+
+    #[test]
+    fn a_box_starting_just_left_of_the_reduced_image_keeps_its_edge_column() {
+        // Replicate border: a tap left of the reduced image reads its column 0. The crop at
+        // x = -8 then the shrink by 4 put the first source at x = -6.5, left of the region
+        // (clipped at -4, origin -6), at reduced x = -0.5. Kills `t - 1.0` -> `t + 1.0` in
+        // mark_spans' floor (the span then started at column 1).
+        let e = &Executor::Serial;
+        let chain = Chain::new(20, 20)
+            .unwrap()
+            .crop(-8.0, 0.0, 40, 20)
+            .unwrap()
+            .resize(5, 10)
+            .unwrap();
+        let map = chain.composed();
+        let boxes = source_boxes(&map, (5, 10), e).unwrap();
+        let plan = Plan::new(map.scale(), &boxes, (20, 20), Border::Replicate).unwrap();
+        let (rh, rw) = plan.shape();
+        let to = plan.to_reduced();
+        let mut left_of_the_image = 0;
+        for s in map.sources((5, 10), e).unwrap() {
+            let q = crate::chain::apply_affine(&to, s);
+            left_of_the_image += usize::from(q[0] > -1.0 && q[0] < 0.0);
+            let tap = |v: f64, last: usize| (v.floor().max(0.0) as usize).min(last);
+            let (i0, i1) = (tap(q[0], rw - 1), tap(q[0] + 1.0, rw - 1));
+            for row in [tap(q[1], rh - 1), tap(q[1] + 1.0, rh - 1)] {
+                let (start, end) = plan.spans[row];
+                assert!(
+                    start <= i0 && i1 < end,
+                    "{q:?} outside {:?}",
+                    plan.spans[row]
+                );
+            }
+        }
+        assert!(left_of_the_image > 0, "no source at reduced x in (-1, 0)");
+    }
+
+    #[test]
     fn uint8_blocks_are_rounded_means_for_every_factor_and_channel_count() {
         // The u16 sums (Narrow) of every block width path: k = 1 (no pairs), 2 (the pairs, the
         // three-channel u64 lanes), 3 and 4 (windows), power-of-two boxes (shifts) and others.

@@ -389,6 +389,58 @@ mod tests {
     }
 
     #[test]
+    fn invisibility_is_never_undone_by_a_later_stage() {
+        // SPEC §1.2: a point given invisible stays so, and one that leaves any stage's frame
+        // stays invisible even where later stages bring it back inside. Kills `*v &=` -> `|=`
+        // for affine stages in apply_points (both came back visible).
+        let e = &Executor::Serial;
+        let chain = Chain::new(100, 100)
+            .unwrap()
+            .crop(50.0, 0.0, 50, 100)
+            .unwrap()
+            .affine([1.0, 0.0, 60.0, 0.0, 1.0, 0.0], Some((100, 100)))
+            .unwrap();
+        // (10, 5) leaves the crop (x = -40) and lands at (20, 5); (70, 5) is given invisible
+        // and stays inside (20, 5) -> (80, 5); (70, 6) is the visible control.
+        let points = [[10.0, 5.0], [70.0, 5.0], [70.0, 6.0]];
+        let out = chain
+            .apply_points(&points, &[true, false, true], Method::Exact, 1.0, e)
+            .unwrap();
+        assert_eq!(
+            out,
+            [
+                ([20.0, 5.0], false),
+                ([80.0, 5.0], false),
+                ([80.0, 6.0], true)
+            ]
+        );
+    }
+
+    #[test]
+    fn point_arguments_are_checked_by_name() {
+        // Kills `!max_residual.is_finite() || max_residual <= 0.0` -> `&&` in apply_points
+        // (infinite and NaN residuals were accepted, as were negative ones).
+        let e = &Executor::Serial;
+        let chain = Chain::new(10, 10).unwrap();
+        let blamed = |visible: &[bool], max_residual: f64| match chain.apply_points(
+            &[[1.0, 2.0]],
+            visible,
+            Method::Exact,
+            max_residual,
+            e,
+        ) {
+            Err(Error::InvalidArgument { argument, .. }) => argument,
+            other => panic!("expected an argument error, got {other:?}"),
+        };
+        for bad in [0.0, -0.0, -1.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(blamed(&[true], bad), "max_residual", "{bad}");
+        }
+        assert_eq!(blamed(&[true, true], 1.0), "visible");
+        let ok = chain.apply_points(&[[1.0, 2.0]], &[true], Method::Exact, 1e-300, e);
+        assert_eq!(ok.unwrap(), [([1.0, 2.0], true)]);
+    }
+
+    #[test]
     fn the_frame_ends_at_the_last_pixel_centre() {
         // A 100 x 80 crop: x' = x - 50, y' = y - 10; the frame is [0, 99] x [0, 79].
         let e = &Executor::Serial;
@@ -480,6 +532,27 @@ mod tests {
                 );
                 let found = chain.apply_boxes(&[b], e).unwrap()[0];
                 assert_eq!(found, expected, "{b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn boxes_through_fields_of_small_displacements_are_the_full_scans_hull() {
+        // Fields with |d| <= 1 (zero included): the window widens by the bound, never shrinks.
+        // Kills `lo[k] -= bound[k]` -> `/=` in Chain::window (boxes were cut or lost).
+        let e = &Executor::Serial;
+        for (dx, dy) in [(0.0, 0.0), (0.25, -0.5), (-1.0, 0.75)] {
+            let field = Arc::new(DisplacementField::uniform(30, 40, dx, dy));
+            let chain = Chain::new(30, 40).unwrap().elastic(field).unwrap();
+            let map = chain.composed();
+            for b in [
+                [10.0, 5.0, 20.0, 15.0],
+                [0.0, 0.0, 3.5, 2.0],
+                [30.2, 20.0, 39.0, 29.0],
+            ] {
+                let expected = scanned_hull(&map, &b, [0, 39, 0, 29]);
+                assert!(expected.is_some());
+                assert_eq!(chain.apply_boxes(&[b], e).unwrap()[0], expected, "{b:?}");
             }
         }
     }
