@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from fashionnet import config as cfg
+from fashionnet.data import held
 from fashionnet.data import sample as sample_module
 from fashionnet.data.check import check_dataset
 from fashionnet.data.images import read_image
-from fashionnet.data.synthetic import generate, picture_styles
+from fashionnet.data.synthetic import ensure_synthetic, generate, picture_styles
 from fashionnet.estimate import TrainingEstimate, seconds_per_call
 from fashionnet.train import train
 
@@ -55,6 +56,24 @@ def test_the_mix_style_draws_upright_robotic_and_held_in_turn(tmp_path):
         0: True, 1: True, 2: False, 3: True, 4: True, 5: False
     }  # fmt: skip
     assert shapes[2] == (48, 64)  # held: 4:3 scenes
+
+
+def test_the_mix_held_style_draws_three_of_five_held_and_every_category_in_each_style(tmp_path):
+    # kills: a cycle whose length shares a factor with the 8 categories (a category never
+    # held), the old i % 3 cycle, and a cache name that ignores the held module's version
+    styles = picture_styles("mix-held", 40)
+    assert styles[:5] == ["upright", "held", "robotic", "held", "held"]
+    assert styles.count("held") == 24 and styles.count("upright") == styles.count("robotic") == 8
+    for category in range(8):
+        assert set(styles[category::8]) == {"upright", "robotic", "held"}
+    root = generate(tmp_path / "mixheld", 5, "mix-held", seed=0, size=48)
+    good, problems = check_dataset(root, "deepfashion")
+    assert good == 5 and not problems
+    shapes = {int(p.stem.split("_")[1]): read_image(p).shape[:2]
+              for p in (root / "Img").rglob("*.jpg")}  # fmt: skip
+    assert [shapes[i] == (48, 64) for i in range(5)] == [False, True, False, True, True]
+    cached = ensure_synthetic(tmp_path / "cache", 1, "mix-held", 0, 32)
+    assert f".{held.VERSION}-mix-held-n1-" in cached.name
 
 
 def test_seconds_per_call_warms_up_once_then_times_the_asked_steps():

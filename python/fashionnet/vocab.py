@@ -36,8 +36,18 @@ SYNTHETIC_SOURCE = "synthetic"
 DRAWN_STYLES = ("upright", "robotic", "held")
 #: The style of a dataset that mixes the drawn styles: picture i in DRAWN_STYLES[i % 3].
 MIXED_STYLE = "mix"
+#: A mix weighted towards the robot-lab scenes (issue 14): picture i in
+#: MIX_CYCLES[MIXED_HELD_STYLE][i % 5], 3/5 held, 1/5 upright, 1/5 robotic. A cycle's length
+#: must be coprime with the 8 categories (picture i has category i % 8), so that every
+#: category is drawn in every style of the cycle.
+MIXED_HELD_STYLE = "mix-held"
+#: The drawn style of picture i of a mixed dataset: MIX_CYCLES[style][i % len(cycle)].
+MIX_CYCLES = {
+    MIXED_STYLE: DRAWN_STYLES,
+    MIXED_HELD_STYLE: ("upright", "held", "robotic", "held", "held"),
+}
 #: Styles of a synthetic dataset (fashionnet.data.synthetic.generate, `fashionnet synth`).
-SYNTHETIC_STYLES = (*DRAWN_STYLES, MIXED_STYLE)
+SYNTHETIC_STYLES = (*DRAWN_STYLES, *MIX_CYCLES)
 
 #: Where a run computes: CUDA when available, else the CPU; or forced.
 DEVICES = ("auto", "cpu", "cuda")

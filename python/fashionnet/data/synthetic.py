@@ -12,7 +12,8 @@ module, cluttered background, grey robot arms with grippers holding the garment 
 or waist; landmarks covered by an arm get visibility code 1, landmarks outside the frame 2)
 and "held" (4:3 robot-lab scenes of garments draped by a cloth simulation and held by two
 white robot arms; see ``fashionnet.data.held``). A "mix" dataset draws picture i in
-``DRAWN_STYLES[i % 3]`` (upright, robotic, held in turn).
+``DRAWN_STYLES[i % 3]`` (upright, robotic, held in turn); "mix-held" draws 3 of every 5
+pictures held (``vocab.MIX_CYCLES``).
 Garment geometry lives in a canonical frame (garment height 1, centred at 0, +x = the
 wearer's left, i.e. the image right for a front view, as in DeepFashion and the in-lab set).
 Same seed => same files: image i is drawn from ``np.random.default_rng([seed, i])``.
@@ -29,7 +30,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from fashionnet.vocab import DRAWN_STYLES, MAX_SEED, MIXED_STYLE
+from fashionnet.vocab import DRAWN_STYLES, MAX_SEED, MIX_CYCLES
 from fashionnet.vocab import SYNTHETIC_STYLES as STYLES
 
 from . import deepfashion as df
@@ -333,8 +334,9 @@ def attribute_vector(names: set[str]) -> np.ndarray:
 
 def picture_styles(style: str, n: int) -> list[str]:
     """The drawn style of each of the ``n`` pictures of a ``style`` dataset."""
-    if style == MIXED_STYLE:
-        return [DRAWN_STYLES[i % len(DRAWN_STYLES)] for i in range(n)]
+    if style in MIX_CYCLES:
+        cycle = MIX_CYCLES[style]
+        return [cycle[i % len(cycle)] for i in range(n)]
     return [style] * n
 
 
@@ -436,7 +438,7 @@ def ensure_synthetic(
     """Root of a synthetic dataset in ``cache_dir``, generated once (temp dir, then rename)."""
     cache_dir = Path(cache_dir)
     version = f"{CACHE_VERSION}"
-    if style in ("held", MIXED_STYLE):
+    if style == "held" or style in MIX_CYCLES:
         version += f".{held.VERSION}"
     root = cache_dir / f"synthetic-v{version}-{style}-n{n}-seed{seed}-{size}px"
     if (root / df.PARTITION).is_file():
