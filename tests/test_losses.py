@@ -336,3 +336,50 @@ def test_a_float64_pos_weight_tensor_gives_the_float32_loss():
     single = attribute_loss(logits, target, torch.tensor([2.0, 3.0, 4.0]))
     double = attribute_loss(logits, target, torch.tensor([2.0, 3.0, 4.0], dtype=torch.float64))
     assert single.dtype == double.dtype == torch.float32 and torch.equal(single, double)
+
+
+def test_the_bce_heatmap_loss_is_the_binary_cross_entropy_over_visible_maps():
+    # kills: "bce" computing the MSE, BCE over invisible maps, a NaN target of an invisible
+    # map reaching the loss or the gradient, a divisor other than the visible count
+    torch.manual_seed(0)
+    pred = torch.rand(2, 3, 4, 4) * 0.9 + 0.05
+    target = torch.rand(2, 3, 4, 4)
+    target[1, 2] = float("nan")
+    visible = torch.tensor([[True, False, True], [False, True, False]])
+    per_map = [
+        float(torch.nn.functional.binary_cross_entropy(pred[b, k], target[b, k]))
+        for b, k in ((0, 0), (0, 2), (1, 1))
+    ]
+    leaf = pred.clone().requires_grad_(True)
+    loss = heatmap_loss(leaf, target, visible, "bce")
+    loss.backward()
+    loss = float(loss.detach())
+    assert loss == pytest.approx(sum(per_map) / 3, rel=1e-6)
+    assert loss != pytest.approx(float(heatmap_loss(pred, target, visible)), rel=1e-2)
+    assert torch.isfinite(leaf.grad).all() and not leaf.grad[0, 1].any()
+    assert not leaf.grad[1, 2].any()
+    criterion = FashionNetLoss(heatmap_loss="bce")
+    batch = {"heatmaps": target, "visible": visible}
+    assert float(criterion.terms({"heatmaps": pred}, batch, ("heatmap",))[0][0]) == loss
+
+
+def test_the_bce_heatmap_gradient_does_not_vanish_at_the_background_level():
+    # the reason for "bce": on the sigmoid's logit the MSE gradient at a peak pixel is
+    # 2 (p - t) p (1 - p), about 0.01 at p = 0.005 (the branch's initial level), the BCE's
+    # p - t, about 1 (kills: the option reaching the MSE)
+    logit = torch.full((1, 1, 1, 1), math.log(0.005 / 0.995), requires_grad=True)
+    visible = torch.ones(1, 1, dtype=torch.bool)
+    grads = {}
+    for kind in ("mse", "bce"):
+        logit.grad = None
+        heatmap_loss(torch.sigmoid(logit), torch.ones(1, 1, 1, 1), visible, kind).backward()
+        grads[kind] = float(logit.grad.detach())
+    assert grads["bce"] == pytest.approx(0.005 - 1, rel=1e-4)
+    assert grads["mse"] == pytest.approx(2 * (0.005 - 1) * 0.005 * 0.995, rel=1e-4)
+
+
+def test_an_unknown_heatmap_loss_is_refused_naming_it():
+    with pytest.raises(ValueError, match="heatmap_loss must be one of .*'mse', 'bce'.*'l1'"):
+        FashionNetLoss(heatmap_loss="l1")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        heatmap_loss(torch.zeros(1, 1, 2, 2), torch.zeros(1, 1, 2, 2), torch.ones(1, 1).bool(), "x")

@@ -22,6 +22,7 @@ from fashionnet.vocab import (
     DATA_FORMATS,
     DEFAULT_HEATMAP_SIGMA,
     DEVICES,
+    HEATMAP_LOSSES,
     MAX_SEED,
     MODEL_KINDS,
     PRESETS,
@@ -101,7 +102,8 @@ class TrainConfig:
     """Schedule (SPEC §2.2): Adam at ``lr``, multiplied by ``lr_gamma`` every ``lr_step``
     epochs; ``epochs1`` landmark epochs, then up to ``epochs2`` classification epochs with early
     stopping on validation top-1 after ``patience`` epochs without improvement.
-    ``heatmap_sigma`` is the target Gaussians' sigma in pixels of the network input.
+    ``heatmap_sigma`` is the target Gaussians' sigma in pixels of the network input;
+    ``heatmap_loss`` "mse" (the paper's) or "bce" (``losses.heatmap_loss``).
     ``batch_size`` is the global batch (divided among DDP processes). ``attributes`` adds the
     attribute loss in stage 2; ``deterministic`` asks torch for deterministic kernels.
     ``estimate_steps`` > 0 measures that many steps per stage and prints the run's time
@@ -110,6 +112,7 @@ class TrainConfig:
 
     seed: int = 0
     heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA
+    heatmap_loss: str = "mse"
     batch_size: int = 32
     val_batch_size: int = 64
     lr: float = 2e-4
@@ -156,6 +159,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "model.backbone": BACKBONES,
     "augment.preset": PRESETS,
     "train.device": DEVICES,
+    "train.heatmap_loss": HEATMAP_LOSSES,
 }
 _POSITIVE = {
     "data.synthetic_n",

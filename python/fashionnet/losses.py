@@ -16,9 +16,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fashionnet._checks import check_non_negative, check_positive
+from fashionnet._checks import check_choice, check_non_negative, check_positive
 from fashionnet.heatmaps import gaussian_heatmaps_torch
-from fashionnet.vocab import DEFAULT_HEATMAP_SIGMA
+from fashionnet.vocab import DEFAULT_HEATMAP_SIGMA, HEATMAP_LOSSES
 
 IGNORE_CATEGORY = -1
 DEFAULT_POS_WEIGHT = 10.0
@@ -41,8 +41,11 @@ def _check_tensor(name: str, value: object, ndim: int) -> torch.Tensor:
     return value
 
 
-def heatmap_term(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor) -> Term:
+def heatmap_term(
+    pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor, kind: str = "mse"
+) -> Term:
     """:func:`heatmap_loss` and its count, the number of visible landmarks."""
+    check_choice("kind", kind, HEATMAP_LOSSES)
     _check_tensor("pred", pred, 4)
     _check_tensor("target", target, 4)
     _check_tensor("visible", visible, 2)
@@ -55,23 +58,35 @@ def heatmap_term(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor
     mask = visible.to(torch.bool)
     # where() before squaring rather than a multiplication afterwards: a NaN target of an
     # invisible map reaches neither the value nor the gradient.
-    diff = torch.where(mask[:, :, None, None], pred.float() - target.float(), 0.0)
     count = mask.sum()
+    if kind == "bce":
+        # invisible maps: pred and target replaced by 0.5 (finite, no gradient), then zeroed
+        keep = mask[:, :, None, None]
+        half = torch.full_like(pred, 0.5, dtype=torch.float32)
+        p = torch.where(keep, pred.float(), half)
+        t = torch.where(keep, target.float(), half)
+        per_pixel = F.binary_cross_entropy(p, t, reduction="none")
+        per_pixel = torch.where(keep, per_pixel, 0.0)
+        return Term(per_pixel.mean(dim=(2, 3)).sum() / count.clamp(min=1), count)
+    diff = torch.where(mask[:, :, None, None], pred.float() - target.float(), 0.0)
     return Term(diff.square().mean(dim=(2, 3)).sum() / count.clamp(min=1), count)
 
 
-def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the pixels of the visible landmarks' maps.
+def heatmap_loss(
+    pred: torch.Tensor, target: torch.Tensor, visible: torch.Tensor, kind: str = "mse"
+) -> torch.Tensor:
+    """Mean squared error (``kind`` "mse") or binary cross-entropy ("bce", the targets taken
+    as per-pixel probabilities) over the pixels of the visible landmarks' maps.
 
     Args:
         pred, target: (B, K, H, W) heatmaps.
         visible: (B, K) bool; maps of invisible landmarks do not contribute.
 
     Returns:
-        sum over visible (b, k) and pixels of (pred - target)^2 / (n_visible * H * W);
-        0 when no landmark is visible.
+        sum over visible (b, k) and pixels of (pred - target)^2 (or the BCE) / (n_visible *
+        H * W); 0 when no landmark is visible.
     """
-    return heatmap_term(pred, target, visible).loss
+    return heatmap_term(pred, target, visible, kind).loss
 
 
 def category_term(logits: torch.Tensor, target: torch.Tensor) -> Term:
@@ -154,6 +169,7 @@ class FashionNetLoss(nn.Module):
         attribute_pos_weight: scalar or (A,) tensor for :func:`attribute_loss`.
         heatmap_sigma: Gaussian sigma in input pixels, used to render targets from
             ``batch["landmarks"]`` when the batch has no "heatmaps".
+        heatmap_loss: "mse" (the paper's) or "bce" (:func:`heatmap_loss`).
 
     ``forward(outputs, batch)`` takes the model's dict and a batch dict (docs/design.md:
     "heatmaps" or "landmarks", "visible", "category", "attributes") and returns
@@ -168,12 +184,14 @@ class FashionNetLoss(nn.Module):
         attribute_weight: float = 1.0,
         attribute_pos_weight: float | torch.Tensor = DEFAULT_POS_WEIGHT,
         heatmap_sigma: float = DEFAULT_HEATMAP_SIGMA,
+        heatmap_loss: str = "mse",
     ) -> None:
         super().__init__()
         self.heatmap_weight = check_non_negative("heatmap_weight", heatmap_weight)
         self.category_weight = check_non_negative("category_weight", category_weight)
         self.attribute_weight = check_non_negative("attribute_weight", attribute_weight)
         self.heatmap_sigma = check_positive("heatmap_sigma", heatmap_sigma)
+        self.heatmap_loss = check_choice("heatmap_loss", heatmap_loss, HEATMAP_LOSSES)
         self.register_buffer(
             "attribute_pos_weight", torch.as_tensor(attribute_pos_weight, dtype=torch.float32)
         )
@@ -222,7 +240,7 @@ class FashionNetLoss(nn.Module):
                 width,
                 self.heatmap_sigma,
             )
-        return heatmap_term(pred, target, visible)
+        return heatmap_term(pred, target, visible, self.heatmap_loss)
 
     def forward(
         self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]

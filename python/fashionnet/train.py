@@ -236,7 +236,9 @@ class Trainer:
         if config.model.vgg16_weights and resume_state is None:
             load_vgg16_state_dict(model, Path(config.model.vgg16_weights).expanduser())
         self.model = model.to(self.device, memory_format=self.precision.memory_format)
-        self.criterion = FashionNetLoss(heatmap_sigma=train_cfg.heatmap_sigma).to(self.device)
+        self.criterion = FashionNetLoss(
+            heatmap_sigma=train_cfg.heatmap_sigma, heatmap_loss=train_cfg.heatmap_loss
+        ).to(self.device)
         self.history: list[dict[str, Any]] = []
         self.stage = 1
         self.early = EarlyStopping(train_cfg.patience)

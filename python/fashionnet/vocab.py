@@ -59,6 +59,11 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 #: Sigma in pixels of the network input of the Gaussian landmark targets (paper: 5 px at 224).
 DEFAULT_HEATMAP_SIGMA = 5.0
+#: Heatmap losses (config train.heatmap_loss): "mse" the paper's per-pixel squared error;
+#: "bce" per-pixel binary cross-entropy against the Gaussian targets (its gradient on the
+#: head's logits is p - t, where the MSE's is 2 (p - t) p (1 - p), which vanishes at the
+#: maps' background level p ~ 0.005 that the branch starts at).
+HEATMAP_LOSSES = ("mse", "bce")
 #: The paper's network input size in pixels.
 PAPER_INPUT_SIZE = 224
 #: The paper's elastic warp at PAPER_INPUT_SIZE (Sec. III-B.2): alpha, sigma in pixels,
