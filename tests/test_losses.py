@@ -383,3 +383,12 @@ def test_an_unknown_heatmap_loss_is_refused_naming_it():
         FashionNetLoss(heatmap_loss="l1")
     with pytest.raises(ValueError, match="kind must be one of"):
         heatmap_loss(torch.zeros(1, 1, 2, 2), torch.zeros(1, 1, 2, 2), torch.ones(1, 1).bool(), "x")
+
+
+def test_the_bce_heatmap_loss_stays_finite_at_predictions_of_exactly_0_and_1():
+    # kills: the clamp of the written-out BCE removed (log 0 = -inf, gradient inf / NaN)
+    pred = torch.tensor([[[[0.0, 1.0], [0.5, 0.0]]]], requires_grad=True)
+    target = torch.tensor([[[[1.0, 0.0], [0.5, 0.0]]]])
+    loss = heatmap_loss(pred, target, torch.ones(1, 1, dtype=torch.bool), "bce")
+    loss.backward()
+    assert math.isfinite(float(loss.detach())) and torch.isfinite(pred.grad).all()

@@ -24,6 +24,8 @@ IGNORE_CATEGORY = -1
 DEFAULT_POS_WEIGHT = 10.0
 #: The loss terms, in the order of :meth:`FashionNetLoss.terms`'s vectors.
 TERMS = ("heatmap", "category", "attributes")
+#: The BCE heatmap loss clamps predictions to [BCE_EPS, 1 - BCE_EPS].
+BCE_EPS = 1e-6
 
 
 class Term(NamedTuple):
@@ -65,7 +67,10 @@ def heatmap_term(
         half = torch.full_like(pred, 0.5, dtype=torch.float32)
         p = torch.where(keep, pred.float(), half)
         t = torch.where(keep, target.float(), half)
-        per_pixel = F.binary_cross_entropy(p, t, reduction="none")
+        # written out (not F.binary_cross_entropy, which CUDA autocast refuses); p clamped
+        # off 0 and 1 so that neither log is infinite
+        p = p.clamp(BCE_EPS, 1.0 - BCE_EPS)
+        per_pixel = -(t * torch.log(p) + (1.0 - t) * torch.log1p(-p))
         per_pixel = torch.where(keep, per_pixel, 0.0)
         return Term(per_pixel.mean(dim=(2, 3)).sum() / count.clamp(min=1), count)
     diff = torch.where(mask[:, :, None, None], pred.float() - target.float(), 0.0)
