@@ -36,7 +36,8 @@ TINY = {
 
 def test_the_sim2real_config_loads_and_names_its_mix_and_backbone():
     config = cfg.load("sim2real")
-    assert config.data.source == "synthetic" and config.data.synthetic_style == "mix"
+    assert config.data.source == "synthetic" and config.data.synthetic_style == "mix-held"
+    assert config.train.heatmap_loss == "bce"
     assert config.model.backbone == "efficientnet-lite0"
     assert config.model.backbone_weights == ""  # the pretrained wheel
     assert config.model.freeze_backbone and config.model.kind == "paper"
