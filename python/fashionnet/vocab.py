@@ -36,8 +36,18 @@ SYNTHETIC_SOURCE = "synthetic"
 DRAWN_STYLES = ("upright", "robotic", "held")
 #: The style of a dataset that mixes the drawn styles: picture i in DRAWN_STYLES[i % 3].
 MIXED_STYLE = "mix"
+#: A mix weighted towards the robot-lab scenes (issue 14): picture i in
+#: MIX_CYCLES[MIXED_HELD_STYLE][i % 5], 3/5 held, 1/5 upright, 1/5 robotic. A cycle's length
+#: must be coprime with the 8 categories (picture i has category i % 8), so that every
+#: category is drawn in every style of the cycle.
+MIXED_HELD_STYLE = "mix-held"
+#: The drawn style of picture i of a mixed dataset: MIX_CYCLES[style][i % len(cycle)].
+MIX_CYCLES = {
+    MIXED_STYLE: DRAWN_STYLES,
+    MIXED_HELD_STYLE: ("upright", "held", "robotic", "held", "held"),
+}
 #: Styles of a synthetic dataset (fashionnet.data.synthetic.generate, `fashionnet synth`).
-SYNTHETIC_STYLES = (*DRAWN_STYLES, MIXED_STYLE)
+SYNTHETIC_STYLES = (*DRAWN_STYLES, *MIX_CYCLES)
 
 #: Where a run computes: CUDA when available, else the CPU; or forced.
 DEVICES = ("auto", "cpu", "cuda")
@@ -49,6 +59,11 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 #: Sigma in pixels of the network input of the Gaussian landmark targets (paper: 5 px at 224).
 DEFAULT_HEATMAP_SIGMA = 5.0
+#: Heatmap losses (config train.heatmap_loss): "mse" the paper's per-pixel squared error;
+#: "bce" per-pixel binary cross-entropy against the Gaussian targets (its gradient on the
+#: head's logits is p - t, where the MSE's is 2 (p - t) p (1 - p), which vanishes at the
+#: maps' background level p ~ 0.005 that the branch starts at).
+HEATMAP_LOSSES = ("mse", "bce")
 #: The paper's network input size in pixels.
 PAPER_INPUT_SIZE = 224
 #: The paper's elastic warp at PAPER_INPUT_SIZE (Sec. III-B.2): alpha, sigma in pixels,
