@@ -296,32 +296,15 @@ pub struct ImpulseField {
     sigma: f64,
     /// alpha / (2 pi sigma^2).
     norm: f64,
+    /// 1 / (2 sigma^2).
+    inv_two_var: f64,
     /// `c_i(x)` per impulse: n x width.
     columns: Vec<f64>,
-    /// `r_i(y)` per impulse: n x height.
-    rows: Vec<f64>,
 }
 
 /// Per-impulse row factors `(i, u_i r_i(y), v_i r_i(y))` of one row, without the impulses whose
 /// factor is 0 ([`ImpulseField::row_weights`]).
 pub type RowWeights = Vec<(usize, f64, f64)>;
-
-/// `(min, max)` over `range` of each impulse's row of `table` (n x `len`), into `out`.
-fn factor_ranges(
-    table: &[f64],
-    len: usize,
-    range: RangeInclusive<usize>,
-    out: &mut Vec<(f64, f64)>,
-) {
-    out.clear();
-    out.extend(table.chunks_exact(len).map(|factors| {
-        factors[range.clone()]
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &f| {
-                (lo.min(f), hi.max(f))
-            })
-    }));
-}
 
 impl ImpulseField {
     /// Checks the arguments of [`DisplacementField::from_impulses`] and computes the column
@@ -378,18 +361,12 @@ impl ImpulseField {
         }
         let norm = alpha / (2.0 * PI * sigma * sigma);
         let inv_two_var = 1.0 / (2.0 * sigma * sigma);
-        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) per impulse: n x width, and row
-        // factors alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2)): n x height.
+        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) per impulse: n x width.
         let mut columns = try_filled(n.saturating_mul(width), 0.0f64, "field columns")?;
-        let mut rows = try_filled(n.saturating_mul(height), 0.0f64, "field rows")?;
         for (i, p) in impulses.points.iter().enumerate() {
             for (x, c) in columns[i * width..(i + 1) * width].iter_mut().enumerate() {
                 let d = x as f64 - p[0];
                 *c = (-d * d * inv_two_var).exp();
-            }
-            for (y, r) in rows[i * height..(i + 1) * height].iter_mut().enumerate() {
-                let d = y as f64 - p[1];
-                *r = norm * (-d * d * inv_two_var).exp();
             }
         }
         Ok(ImpulseField {
@@ -399,8 +376,8 @@ impl ImpulseField {
             alpha,
             sigma,
             norm,
+            inv_two_var,
             columns,
-            rows,
         })
     }
 
@@ -437,17 +414,23 @@ impl ImpulseField {
     /// [`Self::row_weights`] into `weights` (cleared first; a buffer reused across rows).
     fn fill_row_weights(&self, y: usize, weights: &mut RowWeights) {
         weights.clear();
-        let height = self.height;
         weights.extend(
             self.impulses
                 .values
                 .iter()
                 .enumerate()
                 .filter_map(|(i, v)| {
-                    let factor = self.rows[i * height + y];
+                    let factor = self.row_factor(i, y);
                     (factor != 0.0).then(|| (i, factor * v[0], factor * v[1]))
                 }),
         );
+    }
+
+    /// `r_i(y) = alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2))`.
+    #[inline]
+    fn row_factor(&self, i: usize, y: usize) -> f64 {
+        let dist = y as f64 - self.impulses.points[i][1];
+        self.norm * (-dist * dist * self.inv_two_var).exp()
     }
 
     /// Bounds `[[dx_lo, dx_hi], [dy_lo, dy_hi]]` that contain every displacement of the
@@ -486,14 +469,27 @@ impl ImpulseField {
 
     /// `(min, max)` of the column factor `c_i(x)` over `xs`, per impulse, into `out`.
     pub fn column_ranges(&self, xs: RangeInclusive<usize>, out: &mut Vec<(f64, f64)>) {
-        factor_ranges(&self.columns, self.width, xs, out);
+        out.clear();
+        out.extend(self.columns.chunks_exact(self.width).map(|factors| {
+            factors[xs.clone()]
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &f| {
+                    (lo.min(f), hi.max(f))
+                })
+        }));
     }
 
     /// `(min, max)` of the row factor `r_i(y)` over `ys`, per impulse, into `out`.
     pub fn row_ranges(&self, ys: RangeInclusive<usize>, out: &mut Vec<(f64, f64)>) {
-        factor_ranges(&self.rows, self.height, ys, out);
+        out.clear();
+        out.extend((0..self.impulses.points.len()).map(|i| {
+            ys.clone()
+                .map(|y| self.row_factor(i, y))
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
+                    (lo.min(f), hi.max(f))
+                })
+        }));
     }
-
     /// Displacements of pixels `(x_start + k, y)` into `out[k]`, `weights` those of row `y`
     /// ([`Self::row_weights`]): the dense field's bits. `x_start + out.len()` must not exceed
     /// the width.
