@@ -699,6 +699,20 @@ mod tests {
         }
     }
 
+    /// The bilinear taps of reduced coordinate `q` (columns floor(x), +1 on rows floor(y),
+    /// +1) lie in those rows' spans.
+    fn assert_taps_in_spans(plan: &Plan, q: [f64; 2]) {
+        let (i, j) = (q[0].floor() as usize, q[1].floor() as usize);
+        for row in [j, j + 1] {
+            let (start, end) = plan.spans[row];
+            assert!(
+                start <= i && i + 1 < end,
+                "{q:?} outside {:?}",
+                plan.spans[row]
+            );
+        }
+    }
+
     #[test]
     fn blocks_are_means_and_the_map_points_at_their_centres() {
         let (h, w) = (12, 16);
@@ -751,15 +765,7 @@ mod tests {
                 q[1] >= 1.0 && q[1].floor() + 1.0 <= (rh - 1) as f64,
                 "{q:?}"
             );
-            let (i, j) = (q[0].floor() as usize, q[1].floor() as usize);
-            for row in [j, j + 1] {
-                let (start, end) = plan.spans[row];
-                assert!(
-                    start <= i && i + 1 < end,
-                    "{q:?} outside {:?}",
-                    plan.spans[row]
-                );
-            }
+            assert_taps_in_spans(&plan, q);
         }
     }
 
@@ -793,15 +799,7 @@ mod tests {
                 let q = crate::chain::apply_affine(&to, s);
                 on_integers +=
                     usize::from(q[0] == q[0].floor()) + usize::from(q[1] == q[1].floor());
-                let (i, j) = (q[0].floor() as usize, q[1].floor() as usize);
-                for row in [j, j + 1] {
-                    let (start, end) = plan.spans[row];
-                    assert!(
-                        start <= i && i + 1 < end,
-                        "{q:?} outside {:?}",
-                        plan.spans[row]
-                    );
-                }
+                assert_taps_in_spans(&plan, q);
             }
         }
         assert!(
