@@ -1219,4 +1219,450 @@ mod tests {
             assert!(error < 1e-9, "{target:?}: {sol:?}");
         }
     }
+
+    #[test]
+    fn tiles_count_cells_so_the_last_pixel_opens_no_tile() {
+        // A side of n pixels has n - 1 cells (one degenerate cell for n = 1): TILE cells per
+        // tile, and the last pixel's degenerate cell belongs to the last tile.
+        for (n, tiles) in [
+            (1, 1),
+            (2, 1),
+            (TILE, 1),
+            (TILE + 1, 1),
+            (TILE + 2, 2),
+            (2 * TILE + 1, 2),
+            (2 * TILE + 2, 3),
+        ] {
+            assert_eq!(tile_grid(n, 3), (tiles, 1), "width {n}");
+            assert_eq!(tile_grid(3, n), (1, tiles), "height {n}");
+        }
+    }
+
+    #[test]
+    fn refine_reaches_the_root_of_unfolded_bilinear_cells_from_every_corner() {
+        // Random bilinear cells (c != 0) whose Jacobian keeps its sign over the cell, a root
+        // inside, Gauss-Newton from each corner: the exact Jacobian converges quadratically,
+        // so 40 iterations reach the root to rounding. A wrong Jacobian term or line search
+        // still descends but stalls or creeps (residuals 1e-9 to 0.4 after 40 iterations).
+        let mut rng = PortableRng::new(7);
+        let mut uniform = |lo: f64, hi: f64| lo + (hi - lo) * rng.next_f64();
+        let mut cells = 0;
+        while cells < 300 {
+            let scale = [0.3, 1.0, 2.0][(uniform(0.0, 3.0) as usize).min(2)];
+            let a = [
+                1.0 + uniform(-0.25, 0.25) * scale,
+                uniform(-0.5, 0.5) * scale,
+            ];
+            let b = [
+                uniform(-0.5, 0.5) * scale,
+                1.0 + uniform(-0.25, 0.25) * scale,
+            ];
+            let c = [uniform(-1.0, 1.0) * scale, uniform(-1.0, 1.0) * scale];
+            let (s, t) = (uniform(0.05, 0.95), uniform(0.05, 0.95));
+            let jacobian = |s: f64, t: f64| {
+                (a[0] + c[0] * t) * (b[1] + c[1] * s) - (a[1] + c[1] * t) * (b[0] + c[0] * s)
+            };
+            let corners = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]];
+            if corners.iter().any(|&[u, v]| jacobian(u, v) <= 0.05) {
+                continue;
+            }
+            cells += 1;
+            let cell = Cell {
+                origin: [0.0, 0.0],
+                size: [1.0, 1.0],
+                p00: [0.0, 0.0],
+                a,
+                b,
+                c,
+            };
+            let target = cell.offset(s, t, [0.0, 0.0]);
+            for start in corners {
+                let ([rs, rt], residual) = cell.refine(start, target);
+                assert!(
+                    residual < 1e-12 && (rs - s).abs() < 1e-9 && (rt - t).abs() < 1e-9,
+                    "a {a:?} b {b:?} c {c:?} root ({s}, {t}) from {start:?}: ({rs}, {rt}), {residual}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn refine_solves_steep_cells_as_well_as_flat_ones() {
+        // The damping is relative to the Jacobian's scale: the same bilinear cell stretched
+        // from 1e-6 to 1e8 px per cell converges to the same parameters (a damping growing
+        // with the square of that scale stalls at 1e6 px and stops half a cell away at 1e7;
+        // one shrinking with it stops 0.65 away at 1e-6).
+        for scale in [1e-6, 1e-3, 1.0, 1e3, 1e6, 1e7, 1e8] {
+            let cell = Cell {
+                origin: [0.0, 0.0],
+                size: [1.0, 1.0],
+                p00: [2.0 * scale, 3.0 * scale],
+                a: [1.0 * scale, 0.2 * scale],
+                b: [0.3 * scale, 1.0 * scale],
+                c: [0.4 * scale, -0.3 * scale],
+            };
+            let (s, t) = (0.35, 0.7);
+            let target = cell.offset(s, t, [0.0, 0.0]);
+            let ([rs, rt], residual) = cell.refine([1.0, 0.0], target);
+            assert!(
+                residual <= 1e-12 * scale.max(1.0)
+                    && (rs - s).abs() < 1e-9
+                    && (rt - t).abs() < 1e-9,
+                "scale {scale}: ({rs}, {rt}), residual {residual}"
+            );
+        }
+    }
+
+    #[test]
+    fn tile_boxes_are_the_corner_image_boxes_up_to_float32_rounding() {
+        // Containment alone passes for boxes that are too large (reading other rows or
+        // columns, or widened by more than the rounding): each side must be the extreme of
+        // the tile's own corner images, moved out by at most the float32 rounding bound.
+        for (seed, (h, w, scale)) in [(40, 37, 3.0f32), (3, 70_001, 9000.0), (33, 2, 0.5)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut rng = PortableRng::new(seed as u64 + 100);
+            let mut shift = || ((rng.next_f64() - 0.5) * 2.0) as f32 * scale;
+            let dx: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let dy: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let tiles = TileBounds::new(&field).unwrap();
+            let extent = h.max(w) as f64;
+            for (i, b) in tiles.boxes.iter().enumerate() {
+                let mut exact = [
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                ];
+                for (x, y) in tile_pixels(&tiles, i, h, w) {
+                    let [px, py] = field.source(x, y);
+                    exact = [
+                        exact[0].min(px),
+                        exact[1].max(px),
+                        exact[2].min(py),
+                        exact[3].max(py),
+                    ];
+                }
+                for (k, (&side, &e)) in b.iter().zip(&exact).enumerate() {
+                    let outwards = if k.is_multiple_of(2) {
+                        e - side
+                    } else {
+                        side - e
+                    };
+                    let limit = 3.0 * f64::from(f32::EPSILON) * (e.abs() + extent);
+                    assert!(
+                        (0.0..=limit).contains(&outwards),
+                        "{h} x {w}, tile {i}: side {k} of {b:?} is {outwards} outside {exact:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_tile_is_skipped_exactly_when_the_target_is_beyond_a_side_of_its_box() {
+        // The solutions do not show a filter that skips too little (the cells are tested
+        // again), so the predicate itself: inside or within the slack of every side it keeps
+        // the tile, beyond any one side (the other coordinate inside) it skips it.
+        let tiles = TileBounds {
+            columns: 2,
+            boxes: vec![EVERYWHERE, [0.0, 10.0, 20.0, 30.0]],
+        };
+        let slack = 0.5 * FILTER_SLACK;
+        let beyond = 2.0 * FILTER_SLACK;
+        for (target, kept) in [
+            ([5.0, 25.0], true),
+            ([-slack, 20.0 - slack], true),
+            ([10.0 + slack, 30.0 + slack], true),
+            ([-beyond, 25.0], false),
+            ([10.0 + beyond, 25.0], false),
+            ([5.0, 20.0 - beyond], false),
+            ([5.0, 30.0 + beyond], false),
+        ] {
+            assert_eq!(tiles.may_contain(1, 0, target), kept, "{target:?}");
+            assert!(tiles.may_contain(0, 0, target), "{target:?}");
+        }
+    }
+
+    #[test]
+    fn closed_form_roots_reach_the_edges_and_corners_of_the_cell() {
+        // Targets on the images of the corners, edge midpoints and centre of axis-aligned
+        // cells (b + c s with a zero component: t must come from the other, larger one) and
+        // a sheared bilinear one: the closed form alone finds each (s, t), including s or t
+        // exactly 0 or 1 (the acceptance interval reaches 1e-9 beyond both ends).
+        let cells = [
+            [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
+            [[1.0, 0.0], [0.0, 1.0], [0.5, 0.0]],
+            [[1.0, 0.0], [0.0, 1.0], [0.0, -0.4]],
+            [[1.0, 0.2], [0.3, 1.0], [0.4, -0.3]],
+        ];
+        // Each also transposed (x and y swapped), so that t comes from either equation.
+        let swap = |[x, y]: [f64; 2]| [y, x];
+        let transposed = cells.map(|cell| cell.map(swap));
+        for [a, b, c] in cells.into_iter().chain(transposed) {
+            let cell = Cell {
+                origin: [0.0, 0.0],
+                size: [1.0, 1.0],
+                p00: [2.0, 3.0],
+                a,
+                b,
+                c,
+            };
+            for s in [0.0, 0.5, 1.0] {
+                for t in [0.0, 0.5, 1.0] {
+                    let target = cell.offset(s, t, [0.0, 0.0]);
+                    let roots = cell.closed_form_roots(target);
+                    assert!(
+                        roots
+                            .iter()
+                            .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
+                        "a {a:?} b {b:?} c {c:?} ({s}, {t}): {roots:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_fallback_finds_the_middle_of_a_stretched_edge_segment() {
+        // Column 20 maps to x = 15 and column 21 to x = 26 (dy = 0), the target lies 0.3 px
+        // above the frame: no root, and the nearest image point is the middle of the edge
+        // segment (20, 0)-(21, 0), whose end points map 5.5 px away. The eight best pixels lie
+        // elsewhere (about 1.5-2.8 px), so only ranking the segment's own closest point finds
+        // it; refining the cells around the best pixels stops at 1.5 px. Then with column 21
+        // the last one (the segment ends on the search window's last column), and the same
+        // transposed (a vertical segment, the target left of the frame).
+        let stretch = |i: usize| match i {
+            20 => -5.0,
+            21 => 5.0,
+            _ => 0.0,
+        };
+        for (vertical, n) in [(false, 40), (false, 22), (true, 40), (true, 22)] {
+            let (h, w) = if vertical { (n, 20) } else { (20, n) };
+            let (mut dx, mut dy) = (vec![0.0f32; h * w], vec![0.0f32; h * w]);
+            for y in 0..h {
+                for x in 0..w {
+                    if vertical {
+                        dy[y * w + x] = stretch(y);
+                    } else {
+                        dx[y * w + x] = stretch(x);
+                    }
+                }
+            }
+            let (target, point) = if vertical {
+                ([-0.3, 20.5], [0.0, 20.5])
+            } else {
+                ([20.5, -0.3], [20.5, 0.0])
+            };
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
+            assert!((sol.residual - 0.3).abs() < 1e-9, "{target:?}: {sol:?}");
+            let error = (sol.point[0] - point[0]).abs() + (sol.point[1] - point[1]).abs();
+            assert!(error < 1e-9, "{target:?}: {sol:?}");
+        }
+    }
+
+    #[test]
+    fn a_cell_is_searched_exactly_when_the_target_is_in_its_corner_box() {
+        // Corner images (2, 3), (3, 3.2), (2.3, 4), (3.7, 3.9): the box [2, 3.7] x [3, 4].
+        // The cell filter before it lets through more (its slack is larger), so only the
+        // predicate shows a test that is too wide or built from the wrong corners.
+        let cell = Cell {
+            origin: [0.0, 0.0],
+            size: [1.0, 1.0],
+            p00: [2.0, 3.0],
+            a: [1.0, 0.2],
+            b: [0.3, 1.0],
+            c: [0.4, -0.3],
+        };
+        let (x_mid, y_mid) = (2.85, 3.5);
+        let sides = [(2.0, -1.0), (3.7, 1.0), (3.0, -1.0), (4.0, 1.0)];
+        for (k, (v, o)) in sides.into_iter().enumerate() {
+            let at = |offset: f64| {
+                let u = v + o * offset;
+                if k < 2 {
+                    [u, y_mid]
+                } else {
+                    [x_mid, u]
+                }
+            };
+            assert!(cell.may_contain(at(0.0)), "side {k} itself");
+            assert!(cell.may_contain(at(-0.1)), "side {k}, inside");
+            assert!(
+                cell.may_contain(at(0.5 * BOX_SLACK)),
+                "side {k}, in the slack"
+            );
+            assert!(!cell.may_contain(at(2.0 * BOX_SLACK)), "side {k}, beyond");
+        }
+    }
+
+    #[test]
+    fn the_cell_filter_passes_exactly_the_cells_whose_corner_box_holds_the_target() {
+        // Cells the filter passes wrongly are tested again by Cell::may_contain, so the
+        // solutions do not show a filter that passes too much: compare the filter itself with
+        // the corner boxes (within FILTER_SLACK) of every cell, for windows and column ranges
+        // starting anywhere (the last column's degenerate cell and the last row included),
+        // and targets on, just inside and just beyond the corner images.
+        let mut rng = PortableRng::new(3);
+        for (h, w) in [(6, 9), (5, 4), (1, 7), (8, 1)] {
+            let mut shift = || ((rng.next_f64() - 0.5) * 4.0) as f32;
+            let dx: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let dy: Vec<f32> = (0..h * w).map(|_| shift()).collect();
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let mut targets = Vec::new();
+            for i in 0..h * w {
+                let [px, py] = field.source(i % w, i / w);
+                for (ox, oy) in [
+                    (-2.0, 0.5),
+                    (-0.5, -2.0),
+                    (0.0, 0.0),
+                    (0.5, 2.0),
+                    (2.0, -0.5),
+                ] {
+                    targets.push([px + ox * FILTER_SLACK, py + oy * FILTER_SLACK]);
+                }
+            }
+            for _ in 0..30 {
+                targets.push([
+                    rng.next_f64() * (w + 2) as f64 - 1.0,
+                    rng.next_f64() * (h + 2) as f64 - 1.0,
+                ]);
+            }
+            for (n, &target) in targets.iter().enumerate() {
+                let x_lo = n % w;
+                let cell_x_hi = x_lo + (n / w) % (w - x_lo);
+                let mut filter = CellFilter::new(&field, target, x_lo, cell_x_hi);
+                for y0 in 0..h {
+                    let first = x_lo + (n + y0) % (cell_x_hi + 1 - x_lo);
+                    filter.advance(y0, first, cell_x_hi);
+                    let y1 = (y0 + 1).min(h - 1);
+                    for x0 in first..=cell_x_hi {
+                        let x1 = (x0 + 1).min(w - 1);
+                        let corners = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)]
+                            .map(|(x, y)| field.source(x, y));
+                        let lo =
+                            |k: usize| corners.iter().map(|c| c[k]).fold(f64::INFINITY, f64::min);
+                        let hi = |k: usize| {
+                            corners
+                                .iter()
+                                .map(|c| c[k])
+                                .fold(f64::NEG_INFINITY, f64::max)
+                        };
+                        let inside = (0..2).all(|k| {
+                            target[k] >= lo(k) - FILTER_SLACK && target[k] <= hi(k) + FILTER_SLACK
+                        });
+                        assert_eq!(
+                            filter.may_contain(x0),
+                            inside,
+                            "{h} x {w}, cell ({x0}, {y0}) of {x_lo}..={cell_x_hi} from {first}, {target:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn closed_form_roots_are_exact_for_tiny_steep_and_nearly_affine_cells() {
+        // The bilinear cell above scaled to 1e-4 and 1e4 px, with its bilinear term shrunk
+        // to 1e-6 and 1e-10 of the others: the affine shortcut is judged relative to the
+        // quadratic's scale (an absolute one takes a tiny cell's bilinear quadratic for a
+        // linear one: 0.03 off), and the stable root formula stays exact where the
+        // quadratic term is small (the cancelling one loses 1e-11 to 1e-6).
+        for scale in [1e-4, 1.0, 1e4] {
+            for bilinear in [1.0, 1e-6, 1e-10] {
+                let cell = Cell {
+                    origin: [0.0, 0.0],
+                    size: [1.0, 1.0],
+                    p00: [2.0 * scale, 3.0 * scale],
+                    a: [scale, 0.2 * scale],
+                    b: [0.3 * scale, scale],
+                    c: [0.4 * scale * bilinear, -0.3 * scale * bilinear],
+                };
+                let (s, t) = (0.35, 0.7);
+                let roots = cell.closed_form_roots(cell.offset(s, t, [0.0, 0.0]));
+                assert!(
+                    roots
+                        .iter()
+                        .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
+                    "scale {scale}, bilinear {bilinear}: {roots:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn closed_form_roots_of_a_cell_folding_over_the_target_are_both_preimages() {
+        // a chosen so that (0.2, 0.3) and (0.8, 0.6) map to the same point: the quadratic
+        // has both roots inside the cell, and both are returned (solve ranks them).
+        let (b, c) = ([0.3, 1.0], [1.0, -2.0]);
+        let ([s1, t1], [s2, t2]) = ([0.2, 0.3], [0.8, 0.6]);
+        let a = [0, 1].map(|k| (b[k] * (t1 - t2) + c[k] * (s1 * t1 - s2 * t2)) / (s2 - s1));
+        let cell = Cell {
+            origin: [0.0, 0.0],
+            size: [1.0, 1.0],
+            p00: [2.0, 3.0],
+            a,
+            b,
+            c,
+        };
+        let roots = cell.closed_form_roots(cell.offset(s1, t1, [0.0, 0.0]));
+        for (s, t) in [(s1, t1), (s2, t2)] {
+            assert!(
+                roots
+                    .iter()
+                    .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
+                "({s}, {t}) not in {roots:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn closed_form_roots_find_the_double_root_of_a_tangent_target() {
+        // a x c = -2, a x b = q x c and q x b = 0: the quadratic -2 s^2 = 0 has the double
+        // root s = 0 (k = 0, the branch -qb / (2 qa)), the preimage (0, 0.5).
+        let cell = Cell {
+            origin: [0.0, 0.0],
+            size: [1.0, 1.0],
+            p00: [2.0, 3.0],
+            a: [1.0, 0.0],
+            b: [0.0, 1.0],
+            c: [-2.0, -2.0],
+        };
+        let roots = cell.closed_form_roots([2.0, 3.5]);
+        assert!(
+            roots
+                .iter()
+                .any(|r| r[0].abs() < 1e-12 && (r[1] - 0.5).abs() < 1e-12),
+            "{roots:?}"
+        );
+    }
+
+    #[test]
+    fn refine_finds_the_least_squares_point_of_a_cell_collapsed_to_a_segment() {
+        // a = b, c = 0: the cell maps onto a segment (the Jacobian is singular everywhere) and
+        // the target lies 0.2 px beside it, above s + t = 0.6. Only the damping makes the
+        // Gauss-Newton system solvable; from every start the residual must reach 0.2.
+        let a = [1.0, 0.5];
+        let cell = Cell {
+            origin: [0.0, 0.0],
+            size: [1.0, 1.0],
+            p00: [2.0, 3.0],
+            a,
+            b: a,
+            c: [0.0, 0.0],
+        };
+        let norm = a[0].hypot(a[1]);
+        let normal = [-a[1] / norm, a[0] / norm];
+        let target = [0, 1].map(|k| cell.p00[k] + 0.6 * a[k] + 0.2 * normal[k]);
+        for start in [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.5]] {
+            let ([s, t], residual) = cell.refine(start, target);
+            assert!(
+                (residual - 0.2).abs() < 1e-12 && (s + t - 0.6).abs() < 1e-6,
+                "from {start:?}: ({s}, {t}), residual {residual}"
+            );
+        }
+    }
 }
