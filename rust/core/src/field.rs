@@ -772,6 +772,15 @@ mod tests {
         let over = ImpulseField::new(3, 3, &big(4.0 * f32::MAX as f64 / unit), 1.0, 1.0).unwrap();
         assert!(!over.certainly_finite());
         assert!(over.evaluate(&Executor::Serial).is_err());
+        // The bound is the product of the scale and the values' sum: moderate factors whose
+        // product overflows are not certain (and fail), a tiny scale makes huge values safe.
+        let alpha_of = |norm: f64| norm * 2.0 * PI; // sigma = 1
+        let product = ImpulseField::new(3, 3, &big(1e20), alpha_of(1e20), 1.0).unwrap();
+        assert!(!product.certainly_finite());
+        assert!(product.evaluate(&Executor::Serial).is_err());
+        let tiny = ImpulseField::new(3, 3, &big(3e38), alpha_of(1e-30), 1.0).unwrap();
+        assert!(tiny.certainly_finite());
+        assert!(tiny.evaluate(&Executor::Serial).unwrap().bound()[0] <= 3e8 * 1.000001);
     }
 
     #[test]
@@ -837,6 +846,63 @@ mod tests {
         assert!(DisplacementField::from_impulses(3, 3, &huge, 1e30, 1e-10, e).is_err());
         assert!(DisplacementField::from_arrays(2, 2, &[0.0; 3], &[0.0; 4]).is_err());
         assert!(DisplacementField::from_arrays(1, 1, &[f32::NAN], &[0.0]).is_err());
+    }
+
+    #[test]
+    fn images_are_accepted_up_to_max_pixels_and_refused_beyond() {
+        // The limit keeps pixel indices in u32; the check needs no allocation, so it is tested
+        // at its edge: MAX_PIXELS pixels pass (refused afterwards only for the planes' length),
+        // one more, 2^31 and an overflowing product are refused naming the shape.
+        let argument = |r: Result<DisplacementField>| match r {
+            Err(Error::InvalidArgument { argument, .. }) => argument,
+            other => panic!("expected a refusal, got {other:?}"),
+        };
+        assert_eq!(MAX_PIXELS, (1 << 31) - 1);
+        assert_eq!(check_size(MAX_PIXELS, 1).unwrap(), MAX_PIXELS);
+        assert_eq!(check_size(1, MAX_PIXELS).unwrap(), MAX_PIXELS);
+        assert_eq!(
+            argument(DisplacementField::from_arrays(MAX_PIXELS, 1, &[], &[])),
+            "dx"
+        );
+        for (h, w) in [(MAX_PIXELS + 1, 1), (1 << 16, 1 << 15), (usize::MAX, 2)] {
+            assert_eq!(
+                argument(DisplacementField::from_arrays(h, w, &[], &[])),
+                "height/width",
+                "{h} x {w}"
+            );
+        }
+    }
+
+    #[test]
+    fn fields_are_equal_exactly_when_their_shapes_and_grids_are() {
+        let e = &Executor::Serial;
+        let imp = crate::rng::sample_impulses(6, 4, 2, 30.0, 5).unwrap();
+        let sampled = DisplacementField::from_impulses(6, 4, &imp, 30.0, 3.0, e).unwrap();
+        let (dx, dy) = (sampled.plane(0).unwrap(), sampled.plane(1).unwrap());
+        // The same grid from arrays (no separable form) is equal.
+        assert_eq!(
+            DisplacementField::from_arrays(6, 4, &dx, &dy).unwrap(),
+            sampled
+        );
+        // One value changed in either plane, or the same values in another shape, are not.
+        let mut other = dx.clone();
+        other[7] = f32::from_bits(other[7].to_bits() ^ 1);
+        assert_ne!(
+            DisplacementField::from_arrays(6, 4, &other, &dy).unwrap(),
+            sampled
+        );
+        assert_ne!(
+            DisplacementField::from_arrays(6, 4, &dx, &other).unwrap(),
+            sampled
+        );
+        assert_ne!(
+            DisplacementField::from_arrays(4, 6, &dx, &dy).unwrap(),
+            sampled
+        );
+        assert_ne!(
+            DisplacementField::from_arrays(3, 8, &dx, &dy).unwrap(),
+            sampled
+        );
     }
 
     #[test]
