@@ -658,7 +658,12 @@ mod tests {
             [1, 1, 2, 2, 3, 5]
         );
         assert_eq!(factor(1e30), MAX_FACTOR);
-        for s in [2.01, 3.3, 7.9, 100.0] {
+        // Up to the cap the factor is ceil(s / 2); from 2 MAX_FACTOR on it is the cap.
+        assert_eq!(
+            [2050.5, 3000.0, 4094.0, 4095.0, 4096.0, 5000.0].map(factor),
+            [1026, 1500, 2047, MAX_FACTOR, MAX_FACTOR, MAX_FACTOR]
+        );
+        for s in [2.01, 3.3, 7.9, 100.0, 3999.0] {
             let k = factor(s) as f64;
             assert!(s / k <= 2.0 && s / (k - 1.0) > 2.0);
         }
