@@ -716,6 +716,25 @@ mod tests {
     use crate::parallel::Executor;
     use crate::rng::{sample_impulses, PortableRng};
 
+    /// The unit cell at the origin with corner image (2, 3) and terms a, b, c.
+    fn unit_cell(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> Cell {
+        Cell {
+            origin: [0.0, 0.0],
+            size: [1.0, 1.0],
+            p00: [2.0, 3.0],
+            a,
+            b,
+            c,
+        }
+    }
+
+    /// Whether `roots` hold the cell point (s, t) to 1e-12.
+    fn holds_root(roots: &[[f64; 2]], s: f64, t: f64) -> bool {
+        roots
+            .iter()
+            .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12)
+    }
+
     fn forward(field: &DisplacementField, p: [f64; 2]) -> [f64; 2] {
         // Bilinear P(p) = p + d(p).
         let (x0, y0) = (p[0].floor() as usize, p[1].floor() as usize);
@@ -1015,23 +1034,11 @@ mod tests {
         let affine = [[1.0, 0.2], [0.3, 1.0], [0.0, 0.0]];
         let bilinear = [[1.0, 0.2], [0.3, 1.0], [0.4, -0.3]];
         for [a, b, c] in [affine, bilinear] {
-            let cell = Cell {
-                origin: [0.0, 0.0],
-                size: [1.0, 1.0],
-                p00: [2.0, 3.0],
-                a,
-                b,
-                c,
-            };
+            let cell = unit_cell(a, b, c);
             let (s, t) = (0.35, 0.7);
             let target = cell.offset(s, t, [0.0, 0.0]);
             let roots = cell.closed_form_roots(target);
-            assert!(
-                roots
-                    .iter()
-                    .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
-                "{roots:?}"
-            );
+            assert!(holds_root(&roots, s, t), "{roots:?}");
             for [rs, rt] in roots {
                 let r = cell.offset(rs, rt, target);
                 assert!(r[0].abs().max(r[1].abs()) < 1e-12, "{r:?}");
@@ -1402,22 +1409,13 @@ mod tests {
         let swap = |[x, y]: [f64; 2]| [y, x];
         let transposed = cells.map(|cell| cell.map(swap));
         for [a, b, c] in cells.into_iter().chain(transposed) {
-            let cell = Cell {
-                origin: [0.0, 0.0],
-                size: [1.0, 1.0],
-                p00: [2.0, 3.0],
-                a,
-                b,
-                c,
-            };
+            let cell = unit_cell(a, b, c);
             for s in [0.0, 0.5, 1.0] {
                 for t in [0.0, 0.5, 1.0] {
                     let target = cell.offset(s, t, [0.0, 0.0]);
                     let roots = cell.closed_form_roots(target);
                     assert!(
-                        roots
-                            .iter()
-                            .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
+                        holds_root(&roots, s, t),
                         "a {a:?} b {b:?} c {c:?} ({s}, {t}): {roots:?}"
                     );
                 }
@@ -1584,9 +1582,7 @@ mod tests {
                 let (s, t) = (0.35, 0.7);
                 let roots = cell.closed_form_roots(cell.offset(s, t, [0.0, 0.0]));
                 assert!(
-                    roots
-                        .iter()
-                        .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
+                    holds_root(&roots, s, t),
                     "scale {scale}, bilinear {bilinear}: {roots:?}"
                 );
             }
@@ -1600,22 +1596,10 @@ mod tests {
         let (b, c) = ([0.3, 1.0], [1.0, -2.0]);
         let ([s1, t1], [s2, t2]) = ([0.2, 0.3], [0.8, 0.6]);
         let a = [0, 1].map(|k| (b[k] * (t1 - t2) + c[k] * (s1 * t1 - s2 * t2)) / (s2 - s1));
-        let cell = Cell {
-            origin: [0.0, 0.0],
-            size: [1.0, 1.0],
-            p00: [2.0, 3.0],
-            a,
-            b,
-            c,
-        };
+        let cell = unit_cell(a, b, c);
         let roots = cell.closed_form_roots(cell.offset(s1, t1, [0.0, 0.0]));
         for (s, t) in [(s1, t1), (s2, t2)] {
-            assert!(
-                roots
-                    .iter()
-                    .any(|r| (r[0] - s).abs() < 1e-12 && (r[1] - t).abs() < 1e-12),
-                "({s}, {t}) not in {roots:?}"
-            );
+            assert!(holds_root(&roots, s, t), "({s}, {t}) not in {roots:?}");
         }
     }
 
@@ -1632,12 +1616,7 @@ mod tests {
             c: [-2.0, -2.0],
         };
         let roots = cell.closed_form_roots([2.0, 3.5]);
-        assert!(
-            roots
-                .iter()
-                .any(|r| r[0].abs() < 1e-12 && (r[1] - 0.5).abs() < 1e-12),
-            "{roots:?}"
-        );
+        assert!(holds_root(&roots, 0.0, 0.5), "{roots:?}");
     }
 
     #[test]
