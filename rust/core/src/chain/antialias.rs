@@ -1017,6 +1017,35 @@ mod tests {
     }
 
     #[test]
+    fn rows_reading_only_beyond_the_left_edge_get_the_fill() {
+        // A sheared shrink, backward (x, y) = (4 xo + 16 yo - 60, 4 yo): output row 0 reads
+        // x in [-60, -44] only, so its reduced rows' spans lie wholly left of the image (in
+        // the region's margin, ending columns before it), while row 4 reads the image.
+        let (h, w) = (20, 20);
+        let data: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let forward = [0.25, -1.0, 15.0, 0.0, 0.25, 0.0];
+        let chain = Chain::new(h, w)
+            .unwrap()
+            .affine(forward, Some((5, 5)))
+            .unwrap();
+        let image = Image::new(&data, h, w, 3).unwrap();
+        let bilinear = crate::remap::Interpolation::Bilinear;
+        let fill = [7.0, 8.0, 9.0];
+        let out = chain
+            .apply_image(
+                image,
+                Border::Constant,
+                &fill,
+                bilinear,
+                true,
+                &Executor::Serial,
+            )
+            .unwrap();
+        assert_eq!(&out[..5 * 3], &[7, 8, 9].repeat(5)[..]);
+        assert!(out[4 * 5 * 3..].chunks(3).any(|p| p != [7, 8, 9]));
+    }
+
+    #[test]
     fn checkerboard_shrinks_flat() {
         let (h, w) = (72, 96);
         let data: Vec<u8> = (0..h * w)
