@@ -887,22 +887,15 @@ mod tests {
         // One value changed in either plane, or the same values in another shape, are not.
         let mut other = dx.clone();
         other[7] = f32::from_bits(other[7].to_bits() ^ 1);
-        assert_ne!(
-            DisplacementField::from_arrays(6, 4, &other, &dy).unwrap(),
-            sampled
-        );
-        assert_ne!(
-            DisplacementField::from_arrays(6, 4, &dx, &other).unwrap(),
-            sampled
-        );
-        assert_ne!(
-            DisplacementField::from_arrays(4, 6, &dx, &dy).unwrap(),
-            sampled
-        );
-        assert_ne!(
-            DisplacementField::from_arrays(3, 8, &dx, &dy).unwrap(),
-            sampled
-        );
+        for (h, w, x, y) in [
+            (6, 4, &other, &dy),
+            (6, 4, &dx, &other),
+            (4, 6, &dx, &dy),
+            (3, 8, &dx, &dy),
+        ] {
+            let field = DisplacementField::from_arrays(h, w, x, y).unwrap();
+            assert_ne!(field, sampled, "{h} x {w}");
+        }
     }
 
     #[test]

@@ -1467,14 +1467,7 @@ mod tests {
         // Corner images (2, 3), (3, 3.2), (2.3, 4), (3.7, 3.9): the box [2, 3.7] x [3, 4].
         // The cell filter before it lets through more (its slack is larger), so only the
         // predicate shows a test that is too wide or built from the wrong corners.
-        let cell = Cell {
-            origin: [0.0, 0.0],
-            size: [1.0, 1.0],
-            p00: [2.0, 3.0],
-            a: [1.0, 0.2],
-            b: [0.3, 1.0],
-            c: [0.4, -0.3],
-        };
+        let cell = unit_cell([1.0, 0.2], [0.3, 1.0], [0.4, -0.3]);
         let (x_mid, y_mid) = (2.85, 3.5);
         let sides = [(2.0, -1.0), (3.7, 1.0), (3.0, -1.0), (4.0, 1.0)];
         for (k, (v, o)) in sides.into_iter().enumerate() {
@@ -1607,14 +1600,7 @@ mod tests {
     fn closed_form_roots_find_the_double_root_of_a_tangent_target() {
         // a x c = -2, a x b = q x c and q x b = 0: the quadratic -2 s^2 = 0 has the double
         // root s = 0 (k = 0, the branch -qb / (2 qa)), the preimage (0, 0.5).
-        let cell = Cell {
-            origin: [0.0, 0.0],
-            size: [1.0, 1.0],
-            p00: [2.0, 3.0],
-            a: [1.0, 0.0],
-            b: [0.0, 1.0],
-            c: [-2.0, -2.0],
-        };
+        let cell = unit_cell([1.0, 0.0], [0.0, 1.0], [-2.0, -2.0]);
         let roots = cell.closed_form_roots([2.0, 3.5]);
         assert!(holds_root(&roots, 0.0, 0.5), "{roots:?}");
     }
