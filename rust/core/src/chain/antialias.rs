@@ -702,6 +702,19 @@ mod tests {
             );
             assert!(plan.spans.iter().any(|&(s, e)| s == 0 && e == columns));
         }
+        // The same down the image (sources from far above to far below): every reduced row
+        // is marked, none beyond the last.
+        let sources: Vec<[f64; 2]> = (0..8).map(|i| [10.0, -60.0 + 30.0 * i as f64]).collect();
+        for border in [Border::Constant, Border::Replicate] {
+            let plan = Plan::new([4.0, 4.0], &run_boxes(&sources, 8), (20, 20), border).unwrap();
+            let (rows, _) = plan.shape();
+            assert_eq!(plan.spans.len(), rows, "{border:?}");
+            assert!(
+                plan.spans.iter().all(|&(s, e)| s < e),
+                "{border:?}: unmarked rows in {:?}",
+                plan.spans
+            );
+        }
     }
 
     /// The bilinear taps of reduced coordinate `q` (columns floor(x), +1 on rows floor(y),
@@ -852,24 +865,31 @@ mod tests {
     #[test]
     fn uint8_blocks_are_rounded_means_for_every_factor_and_channel_count() {
         // The u16 sums (Narrow) of every block width path: k = 1 (no pairs), 2 (the pairs, the
-        // three-channel u64 lanes), 3 and 4 (windows), power-of-two boxes (shifts) and others.
-        let (h, w) = (48, 60);
+        // three-channel u64 lanes), 3 and 4 (windows), power-of-two boxes (shifts) and others;
+        // and boxes of more than 257 samples (17 x 18, 16 x 17), whose sums of bright pixels
+        // overflow u16, so they take u32 sums (Native).
         let e = &Executor::Serial;
-        for ((kx, out_w), (ky, out_h)) in [
-            ((1, 30), (2, 16)),
-            ((2, 20), (2, 16)),
-            ((2, 20), (1, 24)),
-            ((2, 20), (4, 6)),
-            ((3, 12), (2, 16)),
-            ((4, 8), (4, 6)),
+        for ((h, w), (kx, out_w), (ky, out_h)) in [
+            ((48, 60), (1, 30), (2, 16)),
+            ((48, 60), (2, 20), (2, 16)),
+            ((48, 60), (2, 20), (1, 24)),
+            ((48, 60), (2, 20), (4, 6)),
+            ((48, 60), (3, 12), (2, 16)),
+            ((48, 60), (4, 8), (4, 6)),
+            ((70, 68), (17, 2), (18, 2)),
+            ((68, 64), (16, 2), (17, 2)),
         ] {
             let chain = Chain::new(h, w).unwrap().resize(out_h, out_w).unwrap();
             let map = chain.composed();
             let boxes = source_boxes(&map, (out_h, out_w), e).unwrap();
             let plan = Plan::new(map.scale(), &boxes, (h, w), Border::Replicate).unwrap();
             assert_eq!(plan.factors, [kx, ky]);
-            for c in 1..=5 {
-                let data: Vec<u8> = (0..h * w * c).map(|i| (i * 97 % 256) as u8).collect();
+            for (c, bright) in (1..=5).flat_map(|c| [(c, false), (c, true)]) {
+                let value = |i: usize| match bright {
+                    false => (i * 97 % 256) as u8,
+                    true => 255 - (i * 97 % 13) as u8,
+                };
+                let data: Vec<u8> = (0..h * w * c).map(value).collect();
                 let image = Image::new(&data, h, w, c).unwrap();
                 let reduced = plan.reduce(image, Border::Replicate, &[0.0], e).unwrap();
                 let (_, rw) = plan.shape();
@@ -892,7 +912,7 @@ mod tests {
                             assert_eq!(
                                 reduced[(j * rw + i) * c + ch],
                                 u8::from_sum(sum, &divisor),
-                                "k {kx} x {ky}, {c} channels, block ({i}, {j}) channel {ch}"
+                                "k {kx} x {ky}, {c} channels (bright {bright}), block ({i}, {j}) channel {ch}"
                             );
                         }
                     }
@@ -1068,31 +1088,53 @@ mod tests {
 
     #[test]
     fn antialiased_channels_equal_each_channel_alone() {
-        // Every channel count of the reduction (the fixed sizes and the generic one).
+        // Every channel count of the reduction (the fixed sizes and the generic one), for a
+        // plain resize (spans from the region's first column), a rotated crop inside the image
+        // (a region origin right of column 0, spans starting inside their rows) and one that
+        // reaches beyond the left edge (spans starting left of the image).
         let (h, w) = (40, 52);
-        let chain = Chain::new(h, w).unwrap().resize(9, 11).unwrap();
+        let resize = Chain::new(h, w).unwrap().resize(9, 11).unwrap();
+        let rotated = Chain::new(h, w)
+            .unwrap()
+            .rotate(30.0, None, false)
+            .unwrap()
+            .crop(14.0, 8.0, 30, 26)
+            .unwrap()
+            .resize(7, 8)
+            .unwrap();
+        let beyond_left = Chain::new(h, w)
+            .unwrap()
+            .rotate(30.0, None, false)
+            .unwrap()
+            .crop(-9.0, 4.0, 30, 26)
+            .unwrap()
+            .resize(7, 8)
+            .unwrap();
         let e = &Executor::Serial;
         let bilinear = crate::remap::Interpolation::Bilinear;
-        for c in 1..=5 {
-            let data: Vec<u8> = (0..h * w * c).map(|i| (i * 37 % 251) as u8).collect();
-            let image = Image::new(&data, h, w, c).unwrap();
-            let whole = chain
-                .apply_image(image, Border::Reflect, &[0.0], bilinear, true, e)
-                .unwrap();
-            for ch in 0..c {
-                let plane: Vec<u8> = data.iter().skip(ch).step_by(c).copied().collect();
-                let alone = chain
-                    .apply_image(
-                        Image::new(&plane, h, w, 1).unwrap(),
-                        Border::Reflect,
-                        &[0.0],
-                        bilinear,
-                        true,
-                        e,
-                    )
-                    .unwrap();
-                let mine: Vec<u8> = whole.iter().skip(ch).step_by(c).copied().collect();
-                assert_eq!(mine, alone, "channel {ch} of {c}");
+        let chains = [
+            ("resize", resize),
+            ("rotated crop", rotated),
+            ("rotated crop beyond the left edge", beyond_left),
+        ];
+        for (name, chain) in chains {
+            for border in [Border::Reflect, Border::Constant, Border::Replicate] {
+                for c in 1..=5 {
+                    let data: Vec<u8> = (0..h * w * c).map(|i| (i * 37 % 251) as u8).collect();
+                    let image = Image::new(&data, h, w, c).unwrap();
+                    let whole = chain
+                        .apply_image(image, border, &[9.0], bilinear, true, e)
+                        .unwrap();
+                    for ch in 0..c {
+                        let plane: Vec<u8> = data.iter().skip(ch).step_by(c).copied().collect();
+                        let plane = Image::new(&plane, h, w, 1).unwrap();
+                        let alone = chain
+                            .apply_image(plane, border, &[9.0], bilinear, true, e)
+                            .unwrap();
+                        let mine: Vec<u8> = whole.iter().skip(ch).step_by(c).copied().collect();
+                        assert_eq!(mine, alone, "{name}, {border:?}: channel {ch} of {c}");
+                    }
+                }
             }
         }
     }

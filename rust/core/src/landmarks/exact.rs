@@ -526,6 +526,8 @@ fn rank(solution: &Solution, target: [f64; 2]) -> (f64, f64) {
     (r, d2)
 }
 
+/// Replaces `best` by `candidate` when it ranks strictly better ([`rank`]): of equally ranked
+/// candidates the first found (in the search's order) stays.
 fn keep_better(best: &mut Option<Solution>, candidate: Solution, target: [f64; 2]) {
     let better = match best {
         None => true,
@@ -742,6 +744,28 @@ mod tests {
         let s = p[0] - cell.origin[0];
         let t = p[1] - cell.origin[1];
         cell.offset(s, t, [0.0, 0.0])
+    }
+
+    #[test]
+    fn candidates_rank_exact_ones_by_distance_and_ties_keep_the_first() {
+        let target = [5.0, 5.0];
+        let at = |x: f64, residual: f64| Solution {
+            point: [x, 5.0],
+            residual,
+        };
+        let mut best = None;
+        let mut offer = |candidate: Solution| {
+            keep_better(&mut best, candidate, target);
+            best.expect("a candidate").point[0]
+        };
+        assert_eq!(offer(at(6.0, 0.0)), 6.0);
+        // As near and as exact: the first stays.
+        assert_eq!(offer(at(4.0, 0.0)), 6.0);
+        // Exact ones by distance only: farther loses, nearer wins with a larger exact residual.
+        assert_eq!(offer(at(7.0, 0.0)), 6.0);
+        assert_eq!(offer(at(5.5, EXACT_RESIDUAL)), 5.5);
+        // An inexact one loses to any exact one, even at the target itself.
+        assert_eq!(offer(at(5.0, 2.0 * EXACT_RESIDUAL)), 5.5);
     }
 
     #[test]
@@ -996,6 +1020,69 @@ mod tests {
                 assert!(err <= 1e-3, "seed {seed}: forward error {err}");
             }
         }
+    }
+
+    #[test]
+    fn without_a_root_the_fallback_comes_within_a_fortieth_pixel_of_the_true_minimum() {
+        // Random 7 x 8 fields of large displacements (folds; most targets in and around the
+        // frame have no exact preimage) against the least |P(p) - L| over every cell sampled
+        // at 1/60 px. The fallback refines the best few pixels and segment points to local
+        // minima: here 8 of its 227 cases end above the sampled minimum, at most 0.014 px.
+        // Returning the main search's inexact best (skipping the fallback) ends 2.3 px above
+        // it, refining no cell 0.05 px.
+        let mut rng = PortableRng::new(3);
+        let (h, w) = (7usize, 8usize);
+        let mut fallbacks = 0;
+        for case in 0..400 {
+            let mut shift = || ((rng.next_f64() - 0.5) * 5.0) as f32;
+            let (dx, dy): (Vec<f32>, Vec<f32>) = (0..h * w).map(|_| (shift(), shift())).unzip();
+            let field = DisplacementField::from_arrays(h, w, &dx, &dy).unwrap();
+            let target = [rng.next_f64() * 12.0 - 2.0, rng.next_f64() * 11.0 - 2.0];
+            let sol = solve(&field, &TileBounds::new(&field).unwrap(), target, 2.0);
+            if sol.residual <= EXACT_RESIDUAL {
+                continue;
+            }
+            fallbacks += 1;
+            // Cells nearest first by their corner box (which holds the cell's image, so its
+            // distance bounds the cell's residuals from below); the rest are skipped.
+            let mut cells: Vec<(f64, usize, usize)> = Vec::new();
+            for y0 in 0..h - 1 {
+                for x0 in 0..w - 1 {
+                    let corners =
+                        [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(i, j)| field.source(x0 + i, y0 + j));
+                    let (lo, hi) = (0..2).fold(([0.0; 2], [0.0; 2]), |(mut lo, mut hi), k| {
+                        let values = corners.map(|c| c[k]);
+                        (lo[k], hi[k]) = range4(values[0], values[1], values[2], values[3]);
+                        (lo, hi)
+                    });
+                    let gap = |k: usize| (lo[k] - target[k]).max(target[k] - hi[k]).max(0.0);
+                    cells.push((gap(0).hypot(gap(1)), x0, y0));
+                }
+            }
+            cells.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let n = 60;
+            let mut least = f64::INFINITY;
+            for (bound, x0, y0) in cells {
+                if bound >= least {
+                    break;
+                }
+                for i in 0..=n {
+                    for j in 0..=n {
+                        let p = [
+                            x0 as f64 + i as f64 / n as f64,
+                            y0 as f64 + j as f64 / n as f64,
+                        ];
+                        least = least.min(squared_distance(forward(&field, p), target).sqrt());
+                    }
+                }
+            }
+            assert!(
+                sol.residual <= least + 0.025,
+                "case {case}: residual {} vs the sampled minimum {least}",
+                sol.residual
+            );
+        }
+        assert_eq!(fallbacks, 227);
     }
 
     #[test]

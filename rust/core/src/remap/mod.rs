@@ -1227,8 +1227,8 @@ mod tests {
         let (h, w) = (23, 31);
         let mut rng = crate::rng::PortableRng::new(29);
         let (out_h, out_w) = (19, 300);
-        // Half steps (the rounding boundary) and their neighbours, the edges, outside, NaN
-        // and extreme sources.
+        // Half steps (the rounding boundary) and their neighbours, the edges (also one axis
+        // alone), outside, NaN and extreme sources.
         let table: Vec<[f64; 2]> = (0..out_h * out_w)
             .map(|i| {
                 let (x, y) = (rng.next_f64(), rng.next_f64());
@@ -1241,6 +1241,9 @@ mod tests {
                     4 => [f64::NAN, y],
                     5 => [1e300, -1e300],
                     6 => [x * (w as f64 + 20.0) - 10.0, y * (h as f64 + 20.0) - 10.0],
+                    // On the far half step of one axis only, inside on the other.
+                    7 => [w as f64 - 0.5, y * (h - 1) as f64],
+                    8 => [x * (w - 1) as f64, h as f64 - 0.5],
                     _ => [x * (w - 1) as f64, y * (h - 1) as f64],
                 }
             })
@@ -1439,6 +1442,141 @@ mod tests {
         )
         .is_err());
         assert!(Border::parse("wrap").is_err());
+    }
+
+    #[test]
+    fn bilinear_samples_of_every_dtype_are_the_weighted_taps() {
+        // Interior sources at random fractions against the textbook blend in f64: float32 and
+        // uint16 interpolate in f32 (within 1e-4 relative of it, then rounded for uint16),
+        // float64 in f64; uint8 in fixed point (within one level).
+        fn check<T: Sample>((absolute, relative): (f64, f64), value: impl Fn(usize) -> T) {
+            let (h, w, c) = (6, 7, 2);
+            let data: Vec<T> = (0..h * w * c).map(value).collect();
+            let mut rng = crate::rng::PortableRng::new(9);
+            let sources: Vec<[f64; 2]> = (0..40)
+                .map(|_| [rng.next_f64() * 5.9, rng.next_f64() * 4.9])
+                .collect();
+            let table = TableMap {
+                width: 8,
+                sources: &sources,
+            };
+            let image = Image::new(&data, h, w, c).unwrap();
+            let out = remap(
+                image,
+                5,
+                8,
+                &table,
+                Border::Constant,
+                &[0.0],
+                &Executor::Serial,
+            );
+            let out = out.unwrap();
+            for (i, &[x, y]) in sources.iter().enumerate() {
+                let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                let (ax, ay) = (x - x0 as f64, y - y0 as f64);
+                for ch in 0..c {
+                    let tap = |dx: usize, dy: usize| {
+                        data[((y0 + dy) * w + x0 + dx) * c + ch].widen().to_f64()
+                    };
+                    let expected = (1.0 - ax) * (1.0 - ay) * tap(0, 0)
+                        + ax * (1.0 - ay) * tap(1, 0)
+                        + (1.0 - ax) * ay * tap(0, 1)
+                        + ax * ay * tap(1, 1);
+                    let got = out[i * c + ch].widen().to_f64();
+                    let name = std::any::type_name::<T>();
+                    assert!(
+                        (got - expected).abs() <= absolute + relative * expected.abs(),
+                        "{name} at ({x}, {y}) channel {ch}: {got} vs {expected}"
+                    );
+                }
+            }
+        }
+        check::<f64>((1e-12, 1e-12), |i| (i * 37 % 101) as f64 - 40.5);
+        check::<f32>((1e-4, 1e-4), |i| (i * 37 % 101) as f32 * 0.75 - 30.0);
+        check::<u16>((0.5, 1e-4), |i| (i * 7919 % 65536) as u16);
+        check::<u8>((1.0, 0.0), |i| (i * 37 % 256) as u8);
+    }
+
+    #[test]
+    fn fills_are_accepted_up_to_the_dtype_limits_inclusive() {
+        fn limits<T: Sample>(below: f64, above: f64) {
+            let name = std::any::type_name::<T>();
+            assert_eq!(
+                expand_fill::<T>(&[T::MIN, T::MAX], 2).unwrap(),
+                [T::MIN, T::MAX],
+                "{name}"
+            );
+            assert_eq!(expand_fill::<T>(&[T::MAX], 3).unwrap(), [T::MAX; 3]);
+            for bad in [below, above, f64::INFINITY, f64::NAN] {
+                let err = expand_fill::<T>(&[bad], 1).unwrap_err().to_string();
+                assert!(err.contains("fill"), "{name} {bad}: {err}");
+            }
+        }
+        limits::<u8>(-0.5, 255.5);
+        limits::<u16>(-0.5, 65535.5);
+        limits::<f32>(-f64::MAX, f64::MAX);
+        limits::<f64>(f64::NEG_INFINITY, f64::INFINITY);
+    }
+
+    #[test]
+    fn rows_wider_than_a_chunk_read_the_sources_of_their_own_pixels() {
+        // Sources one pixel to the right: every output pixel is its right neighbour, the last
+        // column the fill, in every chunk of CHUNK pixels (the other wide tests compare two
+        // paths through the same chunking). Bilinear (the AVX2 uint8 kernel and the float one)
+        // and nearest.
+        let (h, w) = (3, 2 * CHUNK + 9);
+        let sources: Vec<[f64; 2]> = (0..h * w)
+            .map(|i| [(i % w) as f64 + 1.0, (i / w) as f64])
+            .collect();
+        let table = TableMap {
+            width: w,
+            sources: &sources,
+        };
+        fn shifted<T: Sample + PartialEq + std::fmt::Debug>(
+            data: &[T],
+            out: &[T],
+            (h, w, c): (usize, usize, usize),
+            fill: T,
+        ) {
+            for i in 0..h * w {
+                for ch in 0..c {
+                    let expected = if i % w + 1 < w {
+                        data[(i + 1) * c + ch]
+                    } else {
+                        fill
+                    };
+                    assert_eq!(out[i * c + ch], expected, "pixel {i} channel {ch}");
+                }
+            }
+        }
+        let e = &Executor::Serial;
+        let bytes: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let image = Image::new(&bytes, h, w, 3).unwrap();
+        let out = remap(image, h, w, &table, Border::Constant, &[7.0], e).unwrap();
+        shifted(&bytes, &out, (h, w, 3), 7);
+        let out = remap_nearest(image, h, w, &table, Border::Constant, &[7.0], e).unwrap();
+        shifted(&bytes, &out, (h, w, 3), 7);
+        let floats: Vec<f32> = (0..h * w).map(|i| (i * 37 % 251) as f32 * 0.5).collect();
+        let image = Image::new(&floats, h, w, 1).unwrap();
+        let out = remap(image, h, w, &table, Border::Constant, &[7.0], e).unwrap();
+        shifted(&floats, &out, (h, w, 1), 7.0);
+    }
+
+    #[test]
+    fn tall_impulse_fields_warp_as_their_dense_fields() {
+        // Taller than DISPLACED_EXTENT: the run buffers must become explicit sources (the slow
+        // impulse test covers only a wide field). Kills `field.height() > DISPLACED_EXTENT`
+        // -> `<` in ImpulseMap::with_coordinates.
+        let (h, w) = (DISPLACED_EXTENT + 5, 2);
+        let imp = crate::rng::sample_impulses(h, w, 3, 300.0, 7).unwrap();
+        let separable = ImpulseField::new(h, w, &imp, 300.0, 7.0).unwrap();
+        let dense = separable.evaluate(&Executor::Serial).unwrap();
+        let data: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let image = Image::new(&data, h, w, 3).unwrap();
+        let e = &Executor::Serial;
+        let expected = warp_image(image, &dense, Border::Replicate, &[0.0], e).unwrap();
+        let got = warp_image_impulses(image, &separable, Border::Replicate, &[0.0], e).unwrap();
+        assert_eq!(got, expected);
     }
 
     #[test]
