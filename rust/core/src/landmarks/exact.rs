@@ -1050,12 +1050,11 @@ mod tests {
                 for x0 in 0..w - 1 {
                     let corners =
                         [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(i, j)| field.source(x0 + i, y0 + j));
-                    let (lo, hi) = (0..2).fold(([0.0; 2], [0.0; 2]), |(mut lo, mut hi), k| {
-                        let values = corners.map(|c| c[k]);
-                        (lo[k], hi[k]) = range4(values[0], values[1], values[2], values[3]);
-                        (lo, hi)
-                    });
-                    let gap = |k: usize| (lo[k] - target[k]).max(target[k] - hi[k]).max(0.0);
+                    let gap = |k: usize| {
+                        let v = corners.map(|c| c[k]);
+                        let (lo, hi) = range4(v[0], v[1], v[2], v[3]);
+                        (lo - target[k]).max(target[k] - hi).max(0.0)
+                    };
                     cells.push((gap(0).hypot(gap(1)), x0, y0));
                 }
             }

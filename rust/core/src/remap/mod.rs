@@ -951,14 +951,24 @@ mod tests {
     }
 
     /// Bilinear value at (x, y) in f64 with a constant-0 border (taps outside read 0).
-    fn exact_bilinear(data: &[u8], h: usize, w: usize, c: usize, x: f64, y: f64, k: usize) -> f64 {
+    fn exact_bilinear<T: Sample>(
+        data: &[T],
+        h: usize,
+        w: usize,
+        c: usize,
+        x: f64,
+        y: f64,
+        k: usize,
+    ) -> f64 {
         let (x0, y0) = (x.floor(), y.floor());
         let (ax, ay) = (x - x0, y - y0);
         let tap = |tx: f64, ty: f64| {
             if tx < 0.0 || ty < 0.0 || tx >= w as f64 || ty >= h as f64 {
                 0.0
             } else {
-                data[(ty as usize * w + tx as usize) * c + k] as f64
+                data[(ty as usize * w + tx as usize) * c + k]
+                    .widen()
+                    .to_f64()
             }
         };
         (1.0 - ax) * (1.0 - ay) * tap(x0, y0)
@@ -1461,27 +1471,11 @@ mod tests {
                 sources: &sources,
             };
             let image = Image::new(&data, h, w, c).unwrap();
-            let out = remap(
-                image,
-                5,
-                8,
-                &table,
-                Border::Constant,
-                &[0.0],
-                &Executor::Serial,
-            );
-            let out = out.unwrap();
+            let e = &Executor::Serial;
+            let out = remap(image, 5, 8, &table, Border::Constant, &[0.0], e).unwrap();
             for (i, &[x, y]) in sources.iter().enumerate() {
-                let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-                let (ax, ay) = (x - x0 as f64, y - y0 as f64);
                 for ch in 0..c {
-                    let tap = |dx: usize, dy: usize| {
-                        data[((y0 + dy) * w + x0 + dx) * c + ch].widen().to_f64()
-                    };
-                    let expected = (1.0 - ax) * (1.0 - ay) * tap(0, 0)
-                        + ax * (1.0 - ay) * tap(1, 0)
-                        + (1.0 - ax) * ay * tap(0, 1)
-                        + ax * ay * tap(1, 1);
+                    let expected = exact_bilinear(&data, h, w, c, x, y, ch);
                     let got = out[i * c + ch].widen().to_f64();
                     let name = std::any::type_name::<T>();
                     assert!(
