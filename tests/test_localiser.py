@@ -15,6 +15,7 @@ import torch
 from fashionnet import localiser as loc
 from fashionnet.boxes import box_iou
 from fashionnet.cli import main
+from fashionnet.snap import snap_box
 from fashionnet.transforms import BBoxCrop
 from fashionnet.vocab import IMAGENET_MEAN, IMAGENET_STD
 
@@ -183,13 +184,34 @@ def test_save_load_round_trip_gives_bit_identical_boxes(tmp_path, refine):
     assert not list(tmp_path.glob(".*.tmp"))  # atomic write left no temporary file
 
 
-def test_a_version_1_file_loads_as_a_localiser_without_refinement(tmp_path):
+def test_a_snapping_localiser_snaps_each_box_and_keeps_snap_in_its_file(tmp_path):
+    model = _random_localiser(5)
+    snapping = loc.Localiser(input_size=SIZE, head_channels=8, hidden=16, snap=True)
+    snapping.load_state_dict(model.state_dict())
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(0, 256, (90, 120, 3), dtype=np.uint8) for _ in range(2)]
+    frames[1][20:70, 30:100] = (200, 30, 30)  # a red garment on noise
+    plain = model.locate(frames)
+    np.testing.assert_array_equal(snapping.locate(frames, snap=False), plain)
+    expected = np.stack([snap_box(f, b) for f, b in zip(frames, plain, strict=True)])
+    np.testing.assert_array_equal(snapping.locate(frames), expected)
+    np.testing.assert_array_equal(model.locate(frames, snap=True), expected)
+    loaded = loc.Localiser.load(snapping.save(tmp_path / "snap.pt"))
+    assert loaded.snap is True
+    np.testing.assert_array_equal(loaded.locate(frames), expected)
+    with pytest.raises(TypeError, match="snap must be a bool, got 1"):
+        loc.Localiser(input_size=SIZE, snap=1)
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_older_files_load_without_refinement_or_snapping(tmp_path, version):
     model = _random_localiser(2)
     payload = torch.load(model.save(tmp_path / "loc.pt"), weights_only=True)
-    arch = {k: v for k, v in payload["arch"].items() if not k.startswith("refine")}
-    torch.save({**payload, "version": 1, "arch": arch}, tmp_path / "v1.pt")
-    loaded = loc.Localiser.load(tmp_path / "v1.pt")
-    assert loaded.refine_head is None
+    dropped = ("refine", "snap") if version == 1 else ("snap",)
+    arch = {k: v for k, v in payload["arch"].items() if not k.startswith(dropped)}
+    torch.save({**payload, "version": version, "arch": arch}, tmp_path / "old.pt")
+    loaded = loc.Localiser.load(tmp_path / "old.pt")
+    assert loaded.refine_head is None and loaded.snap is False
     frames = [np.random.default_rng(4).integers(0, 256, (40, 30, 3), dtype=np.uint8)]
     np.testing.assert_array_equal(loaded.locate(frames), model.locate(frames))
 
@@ -276,7 +298,7 @@ def test_training_reduces_the_loss_and_beats_a_constant_box(tiny_result, tiny_sc
     scenes = tiny_scenes[0]
     frames = [image for image, _ in scenes]
     truth = np.stack([box for _, box in scenes])
-    found = result.localiser.locate(frames)
+    found = result.localiser.locate(frames, snap=False)
     mean_box = truth.mean(axis=0, keepdims=True).repeat(len(truth), axis=0)
     iou, constant = box_iou(found, truth).mean(), box_iou(mean_box, truth).mean()
     assert iou > constant + 0.05, (iou, constant)
@@ -285,11 +307,15 @@ def test_training_reduces_the_loss_and_beats_a_constant_box(tiny_result, tiny_sc
         assert fit.val_iou == pytest.approx(max(fit.val_ious))
         assert fit.val_iou == fit.val_ious[fit.best_epoch - 1]
     # the validation score of each head is what locate gives with and without refinement
-    assert box_iou(result.localiser.locate(frames, refine=False), truth).mean() == pytest.approx(
-        result.first.val_iou, abs=1e-6
-    )
+    first = box_iou(result.localiser.locate(frames, refine=False, snap=False), truth).mean()
+    assert first == pytest.approx(result.first.val_iou, abs=1e-6)
     assert result.val_iou == result.refined.val_iou
     assert iou == pytest.approx(result.refined.val_iou, abs=1e-6)
+    # TINY snaps (the default): the report scores locate's snapped boxes, which differ
+    assert result.localiser.snap and result.localiser.arch["snap"]
+    snapped = result.localiser.locate(frames)
+    assert result.snapped_val_iou == pytest.approx(box_iou(snapped, truth).mean(), abs=1e-12)
+    assert not np.allclose(snapped, found)
 
 
 def test_same_seed_same_weights(tiny_result, weights_path, tiny_scenes):

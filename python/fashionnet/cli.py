@@ -209,7 +209,7 @@ def _train_localiser(args: argparse.Namespace) -> int:
     from fashionnet.localiser import DEFAULTS, train_localiser
 
     given = {"n": args.n, "seed": args.seed, "input_size": args.size, "epochs": args.epochs}
-    given.update(device=args.device, refine=args.refine)
+    given.update(device=args.device, refine=args.refine, snap=args.snap)
     settings = dataclasses.replace(DEFAULTS, **{k: v for k, v in given.items() if v is not None})
     result = train_localiser(settings, progress=args.progress)
     out = Path(args.out)
@@ -218,6 +218,7 @@ def _train_localiser(args: argparse.Namespace) -> int:
     report = {
         "settings": dataclasses.asdict(settings),
         "val_iou": result.val_iou,
+        "snapped_val_iou": result.snapped_val_iou,
         **{name: dataclasses.asdict(fit) for name, fit in fits.items() if fit is not None},
         "seconds": result.seconds,
     }
@@ -227,6 +228,8 @@ def _train_localiser(args: argparse.Namespace) -> int:
         for name, fit in fits.items()
         if fit is not None
     )
+    if result.snapped_val_iou is not None:
+        passes += f", snapped {result.snapped_val_iou:.3f}"
     print(
         f"synthetic held validation ({settings.val_n} scenes): mean IoU {passes}; "
         f"trained in {result.seconds:.0f} s"
@@ -244,7 +247,8 @@ def _add_train_localiser(subparsers) -> None:
         description="Render synthetic held robot-lab scenes, train the localiser's box head on "
         "a frozen ImageNet EfficientNet-Lite0 (needs the 'pretrained' extra) and keep the "
         "epoch with the best synthetic validation IoU; with --refine also a second head "
-        "that looks again at the frame cropped around the first box. Writes "
+        "that looks again at the frame cropped around the first box; its boxes are snapped "
+        "to the garment by GrabCut unless --no-snap. Writes "
         "OUT/localiser.pt (for predict --localiser and evaluate --bbox auto) and "
         "OUT/localiser.json.",
     )
@@ -262,6 +266,11 @@ def _add_train_localiser(subparsers) -> None:
         "--refine",
         action=argparse.BooleanOptionalAction,
         help=f"train the second-pass refinement head (default {DEFAULTS.refine})",
+    )
+    parser.add_argument(
+        "--snap",
+        action=argparse.BooleanOptionalAction,
+        help=f"snap its boxes to the garment by GrabCut (default {DEFAULTS.snap})",
     )
     parser.add_argument(
         "--progress", action=argparse.BooleanOptionalAction, help="tqdm bars (default: on a tty)"

@@ -185,6 +185,9 @@ class PredictorGraph(nn.Module):
     crops. Returns (boxes (B, 4) frame px, landmarks (B, K, 2) frame px (heatmap argmax
     mapped as fashionnet.boxes.to_frame), scores (B, K) heatmap maxima, heatmaps
     (B, K, h, w), category logits (B, C), attribute logits (B, A)).
+
+    A snapping localiser's GrabCut step (fashionnet.snap, OpenCV host code, not a tensor
+    program) is not in the graph: its boxes are ``locate(frames, snap=False)``'s.
     """
 
     def __init__(

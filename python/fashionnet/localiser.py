@@ -31,6 +31,9 @@ Design (docs/design.md, "Garment localiser"):
   box as fractions of that window. It trains on windows around the true box perturbed as a
   first pass errs (``Augmentation.refine_jitter``, ``refine_margins``); its epoch is picked by
   the IoU of the two-pass boxes on the synthetic validation split.
+- Snapping (``snap=True``, the trained localiser's default): each box, first or second pass,
+  is then snapped to the garment's outline in the frame by GrabCut (fashionnet.snap), which
+  needs no training and so does not inherit the synthetic-to-real gap of the heads.
 """
 
 from __future__ import annotations
@@ -55,14 +58,15 @@ from fashionnet.backbones import LITE0_STAGES, EfficientNetLite0, read_lite0_sta
 from fashionnet.boxes import box_iou
 from fashionnet.data import held
 from fashionnet.data.synthetic import CATEGORIES
+from fashionnet.snap import snap_box
 from fashionnet.transforms import BBoxCrop
 from fashionnet.vocab import DEVICES, IMAGENET_MEAN, IMAGENET_STD, MAX_SEED
 
 #: What Localiser.save writes in its file's "format" entry, and the layout version.
 FILE_FORMAT = "fashionnet-localiser"
-FILE_VERSION = 2
-#: Versions :meth:`Localiser.load` reads (1: no refinement head).
-READ_VERSIONS = (1, 2)
+FILE_VERSION = 3
+#: Versions :meth:`Localiser.load` reads (1: no refinement head; 1-2: no snapping).
+READ_VERSIONS = (1, 2, 3)
 #: Smallest part of each softmax split: a box is at least BOX_EPS of the frame wide/high.
 BOX_EPS = 1e-3
 #: Channels of the frozen backbone's output (EfficientNet-Lite0 block 15) and its stride.
@@ -101,6 +105,7 @@ class LocaliserSettings:
     refine: bool = False  # also train the second-pass head (module docstring)
     refine_views: int = 3  # refinement windows per training scene
     refine_margin: float = REFINE_MARGIN  # the window's margin at inference
+    snap: bool = True  # snap the boxes to the garment by GrabCut (module docstring)
 
 
 DEFAULTS = LocaliserSettings()
@@ -238,6 +243,7 @@ class Localiser(nn.Module):
         dropout: float = DEFAULTS.dropout,
         refine: bool = False,
         refine_margin: float = REFINE_MARGIN,
+        snap: bool = False,
     ) -> None:
         super().__init__()
         if (
@@ -255,7 +261,9 @@ class Localiser(nn.Module):
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
         if not isinstance(refine, bool):
             raise TypeError(f"refine must be a bool, got {refine!r}")
-        self.input_size = input_size
+        if not isinstance(snap, bool):
+            raise TypeError(f"snap must be a bool, got {snap!r}")
+        self.input_size, self.snap = input_size, snap
         self.refine_margin = check_non_negative("refine_margin", refine_margin)
         self.arch = {
             "input_size": input_size,
@@ -264,6 +272,7 @@ class Localiser(nn.Module):
             "dropout": float(dropout),
             "refine": refine,
             "refine_margin": self.refine_margin,
+            "snap": snap,
         }
         lite = EfficientNetLite0()
         self.stem = lite.stem
@@ -326,21 +335,26 @@ class Localiser(nn.Module):
         resized = [resize_frame(_check_frame(f, i), self.input_size) for i, f in enumerate(frames)]
         return normalise(np.stack(resized))
 
-    def locate(self, frames: Sequence[np.ndarray], refine: bool = True) -> np.ndarray:
+    def locate(
+        self, frames: Sequence[np.ndarray], refine: bool = True, snap: bool | None = None
+    ) -> np.ndarray:
         """(N, 4) float64 garment boxes (x1, y1, x2, y2) in frame pixels, pixel-centre
         convention (full frame = [0, 0, W-1, H-1]); with ``refine`` (and a refinement head)
-        the second pass's boxes, else the first pass's. No file I/O."""
+        the second pass's boxes, else the first pass's; then, with ``snap`` (None: the
+        localiser's own ``snap``), snapped to the garment (fashionnet.snap). No file I/O."""
         batch = self.preprocess(frames)
         with torch.no_grad():
             boxes = self(batch.to(self.device)).double().cpu().numpy()
         scale = np.array([[f.shape[1] - 1, f.shape[0] - 1] * 2 for f in frames], np.float64)
         boxes = boxes * scale
-        if not refine or self.refine_head is None:
+        if refine and self.refine_head is not None:
+            windows, crops = refine_crops(frames, boxes, self.refine_margin, self.input_size)
+            with torch.no_grad():
+                fractions = self.forward_refine(normalise(np.stack(crops)).to(self.device))
+            boxes = windows_to_frame(fractions.double().cpu().numpy(), windows)
+        if not (self.snap if snap is None else snap):
             return boxes
-        windows, crops = refine_crops(frames, boxes, self.refine_margin, self.input_size)
-        with torch.no_grad():
-            fractions = self.forward_refine(normalise(np.stack(crops)).to(self.device))
-        return windows_to_frame(fractions.double().cpu().numpy(), windows)
+        return np.stack([snap_box(frame, box) for frame, box in zip(frames, boxes, strict=True)])
 
     def save(self, path: str | Path) -> Path:
         """Write the localiser (architecture + weights) to ``path`` atomically."""
@@ -558,13 +572,15 @@ class HeadFit:
 class TrainResult:
     """What :func:`train_localiser` returns: the trained localiser (each head at its best
     synthetic-val epoch), the first head's fit, the refinement head's (None without
-    refinement) and the wall seconds. ``val_iou`` is the mean val IoU of the boxes
-    :meth:`Localiser.locate` returns (two-pass with refinement)."""
+    refinement) and the wall seconds. ``val_iou`` is the mean val IoU of the heads' boxes
+    (two-pass with refinement), ``snapped_val_iou`` that of :meth:`Localiser.locate`'s
+    snapped boxes (None without snapping)."""
 
     localiser: Localiser
     first: HeadFit
     refined: HeadFit | None = None
     seconds: float = 0.0
+    snapped_val_iou: float | None = None
 
     @property
     def val_iou(self) -> float:
@@ -581,8 +597,9 @@ def _check_settings(s: LocaliserSettings) -> None:
         raise ValueError(f"seed must be an integer in [0, {MAX_SEED}], got {s.seed!r}")
     if s.lr <= 0:
         raise ValueError(f"lr must be positive, got {s.lr!r}")
-    if not isinstance(s.refine, bool):
-        raise ValueError(f"refine must be a bool, got {s.refine!r}")
+    for name in ("refine", "snap"):
+        if not isinstance(getattr(s, name), bool):
+            raise ValueError(f"{name} must be a bool, got {getattr(s, name)!r}")
     check_non_negative("refine_margin", s.refine_margin)
 
 
@@ -663,6 +680,7 @@ def train_localiser(
         dropout=settings.dropout,
         refine=settings.refine,
         refine_margin=settings.refine_margin,
+        snap=settings.snap,
     ).to(device)
     if scenes is None:
         train_scenes = render_scenes(
@@ -708,7 +726,11 @@ def train_localiser(
             settings, progress,
         )  # fmt: skip
     model.train(False)
-    return TrainResult(model, first, refined, time.perf_counter() - start)
+    snapped = None
+    if settings.snap:  # the heads' epochs are picked unsnapped; this scores what locate gives
+        frames = [image for image, _ in val_scenes]
+        snapped = float(box_iou(model.locate(frames), val_truth).mean())
+    return TrainResult(model, first, refined, time.perf_counter() - start, snapped)
 
 
 def _fit_refinement(model, train_scenes, val_scenes, first_boxes, settings, progress) -> HeadFit:
