@@ -51,7 +51,8 @@ def snap_box(
     around ``box``; ``box`` itself (a float64 copy) when the grown box is under MIN_RECT px
     or leaves less than MIN_BACKGROUND of the frame outside it, GrabCut finds no foreground
     or its box overlaps ``box`` by less than ``agreement`` IoU.
-    Deterministic (OpenCV's RNG, which GrabCut's k-means draws from, is reset here)."""
+    Deterministic: it resets OpenCV's global RNG (``cv2.setRNGSeed(0)``), which GrabCut's
+    k-means draws from."""
     margin = check_non_negative("margin", margin)
     agreement = check_probability("agreement", agreement)
     iterations = check_int("iterations", iterations, 1)
