@@ -201,6 +201,8 @@ def test_a_snapping_localiser_snaps_each_box_and_keeps_snap_in_its_file(tmp_path
     np.testing.assert_array_equal(loaded.locate(frames), expected)
     with pytest.raises(TypeError, match="snap must be a bool, got 1"):
         loc.Localiser(input_size=SIZE, snap=1)
+    with pytest.raises(TypeError, match="snap must be None or a bool, got 'no'"):
+        snapping.locate(frames, snap="no")
 
 
 @pytest.mark.parametrize("version", [1, 2])

@@ -342,6 +342,8 @@ class Localiser(nn.Module):
         convention (full frame = [0, 0, W-1, H-1]); with ``refine`` (and a refinement head)
         the second pass's boxes, else the first pass's; then, with ``snap`` (None: the
         localiser's own ``snap``), snapped to the garment (fashionnet.snap). No file I/O."""
+        if snap is not None and not isinstance(snap, bool):
+            raise TypeError(f"snap must be None or a bool, got {snap!r}")
         batch = self.preprocess(frames)
         with torch.no_grad():
             boxes = self(batch.to(self.device)).double().cpu().numpy()
