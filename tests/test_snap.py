@@ -69,10 +69,11 @@ def test_boxes_too_small_to_cut_or_without_background_are_returned_unchanged():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"frame": np.zeros((10, 10), np.uint8)}, "frame must be an H x W x 3 uint8"),
-        ({"frame": np.zeros((10, 10, 3), np.float32)}, "frame must be an H x W x 3 uint8"),
-        ({"box": [1.0, 2.0, 3.0]}, "box must be 4 finite numbers"),
-        ({"box": [1.0, 2.0, np.nan, 9.0]}, "box must be 4 finite numbers"),
+        ({"frame": np.zeros((10, 10), np.uint8)}, "frame must be H x W x 3 uint8"),
+        ({"frame": np.zeros((10, 10, 3), np.float32)}, "frame must be H x W x 3 uint8"),
+        ({"box": [1.0, 2.0, 3.0]}, "box must be 4 numbers"),
+        ({"box": [1.0, 2.0, np.nan, 9.0]}, "box must be finite"),
+        ({"box": [30.0, 2.0, 20.0, 9.0]}, "box is empty"),
         ({"margin": -0.1}, "margin"),
         ({"iterations": 0}, "iterations"),
         ({"side": True}, "side"),

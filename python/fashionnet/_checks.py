@@ -13,6 +13,8 @@ import numbers
 from collections.abc import Collection, Sequence
 from typing import Any
 
+import numpy as np
+
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
@@ -71,3 +73,14 @@ def check_choice(name: str, value: Any, choices: Collection) -> Any:
     if value not in choices:
         raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
     return value
+
+
+def check_frame(name: str, frame: object) -> np.ndarray:
+    """``frame`` if it is an H x W x 3 uint8 array, else a TypeError / ValueError naming it."""
+    if not isinstance(frame, np.ndarray):
+        raise TypeError(
+            f"{name} must be an H x W x 3 uint8 numpy array, got {type(frame).__name__}"
+        )
+    if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3 or 0 in frame.shape:
+        raise ValueError(f"{name} must be H x W x 3 uint8 RGB, got {frame.dtype} {frame.shape}")
+    return frame

@@ -24,7 +24,7 @@ import torch
 from fashionnet import boxes
 from fashionnet import checkpoint as ckpt
 from fashionnet import distributed as dist
-from fashionnet._checks import check_int
+from fashionnet._checks import check_frame, check_int
 from fashionnet.data.labels import CATEGORY_NAMES, LANDMARK_NAMES
 from fashionnet.inputs import evaluation_set, frame_sample
 from fashionnet.localiser import Localiser
@@ -204,17 +204,6 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     array = np.array(array)
     array.setflags(write=False)
     return array
-
-
-def check_frame(name: str, frame: object) -> np.ndarray:
-    """``frame`` if it is an H x W x 3 uint8 array, else a TypeError / ValueError naming it."""
-    if not isinstance(frame, np.ndarray):
-        raise TypeError(
-            f"{name} must be an H x W x 3 uint8 numpy array, got {type(frame).__name__}"
-        )
-    if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3 or 0 in frame.shape:
-        raise ValueError(f"{name} must be H x W x 3 uint8 RGB, got {frame.dtype} {frame.shape}")
-    return frame
 
 
 def locate(localiser: Any, frames: list[np.ndarray], names: list[str]) -> list[np.ndarray]:

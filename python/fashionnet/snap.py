@@ -21,8 +21,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from fashionnet._checks import check_int, check_non_negative, check_probability
-from fashionnet.boxes import box_iou
+from fashionnet._checks import check_frame, check_int, check_non_negative, check_probability
+from fashionnet.boxes import box_iou, check_box
 
 #: Growth of the box on each side (fraction of its width / height) before GrabCut.
 SNAP_MARGIN = 0.2
@@ -57,13 +57,9 @@ def snap_box(
     agreement = check_probability("agreement", agreement)
     iterations = check_int("iterations", iterations, 1)
     side = check_int("side", side, 2)
-    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim != 3 \
-            or frame.shape[2] != 3:  # fmt: skip
-        raise ValueError(f"frame must be an H x W x 3 uint8 array, got {_describe(frame)}")
-    box = np.asarray(box, dtype=np.float64)
-    if box.shape != (4,) or not np.isfinite(box).all():
-        raise ValueError(f"box must be 4 finite numbers x1, y1, x2, y2, got {box!r}")
+    frame = check_frame("frame", frame)
     height, width = frame.shape[:2]
+    box = check_box("box", box, width, height)
     scale = min(1.0, side / max(height, width))
     small_w, small_h = max(2, round(width * scale)), max(2, round(height * scale))
     small = frame if scale == 1.0 else cv2.resize(frame, (small_w, small_h), cv2.INTER_AREA)
@@ -99,9 +95,3 @@ def snap_box(
     if box_iou(snapped[None], box[None])[0] < agreement:
         return box.copy()
     return snapped
-
-
-def _describe(value: object) -> str:
-    if isinstance(value, np.ndarray):
-        return f"{value.dtype} array of shape {value.shape}"
-    return type(value).__name__
