@@ -1,7 +1,12 @@
 """Output digests of the elasticwarp kernels, recorded on main at 8956c49 (before the speed work
 of issue 11): sha256 of every output byte of warp / rotate / Warp / warp_batch over a fixed set
 of seeds, shapes, dtypes, borders and chains. An optimisation that changes any output bit fails
-here; one that changes outputs on purpose must say so and record new digests."""
+here; one that changes outputs on purpose must say so and record new digests.
+
+Re-recorded since: the "chain-*" digests, when the exact solver's fallback (no exact preimage)
+began to refine its starts in a defined order (by squared distance, then y, then x) instead of
+the order std's select_nth_unstable left them in; of equally ranked refinements the first
+stays, so one out-of-frame landmark of these chains moved by 1.7e-12 px."""
 
 from __future__ import annotations
 
@@ -222,19 +227,19 @@ RECORDED: dict[str, str] = {
     "rotate-float64-constant": "410f11f1577f34f1",
     "rotate-float64-replicate": "69e7fa438610d07c",
     "rotate-float64-reflect": "dbc56f72913e7ff5",
-    "chain-uint8-constant-aa1": "be0159da0ef467d5",
-    "chain-uint8-constant-aa0": "7c040032a8b84946",
-    "chain-uint8-replicate-aa1": "9cb1b51e095c7c4a",
-    "chain-uint8-replicate-aa0": "fc34ec3f93cfed8d",
-    "chain-uint8-reflect-aa1": "61f482970f576f73",
-    "chain-uint8-reflect-aa0": "dd5b45caf8e0617d",
-    "chain-float32-constant-aa1": "39c144aa1abbc0b2",
-    "chain-float32-constant-aa0": "70875d19b260ad16",
-    "chain-float32-replicate-aa1": "6ff1b41d86dd455d",
-    "chain-float32-replicate-aa0": "78d7e3c210de2912",
-    "chain-float32-reflect-aa1": "300325733210972e",
-    "chain-float32-reflect-aa0": "7dfb736f4144ea73",
-    "chain-uint8-constant-nearest": "3cf3526e32f61af3",
+    "chain-uint8-constant-aa1": "17ff0b8a6961b6f7",
+    "chain-uint8-constant-aa0": "66ad12c1ae89e4bd",
+    "chain-uint8-replicate-aa1": "365bd9f572ea9b25",
+    "chain-uint8-replicate-aa0": "7c34f2041a4c8d7c",
+    "chain-uint8-reflect-aa1": "084474af5788dbc2",
+    "chain-uint8-reflect-aa0": "054d52c2feac62e0",
+    "chain-float32-constant-aa1": "e12698fec3f3717a",
+    "chain-float32-constant-aa0": "b24af71d3cd6d4d7",
+    "chain-float32-replicate-aa1": "d2be18803605116e",
+    "chain-float32-replicate-aa0": "6fb45003258dc94d",
+    "chain-float32-reflect-aa1": "523ba86699f78e2c",
+    "chain-float32-reflect-aa0": "2caa7b0d980d9f58",
+    "chain-uint8-constant-nearest": "aa68a238954865d6",
     "batch-uint8-reflect": "489a6aaad4b2891a",
 }
 

@@ -26,6 +26,10 @@ const DAMPING: f64 = 1e-12;
 const STEP_TOLERANCE: f64 = 1e-13;
 /// Best window pixels refined when no exact root exists.
 const FALLBACK_STARTS: usize = 8;
+/// Cells [`nearby_root`]'s Newton steps visit at most.
+const NEWTON_STEPS: usize = 8;
+/// Pixels added to a first root's distance when the cells near it are searched ([`solve`]).
+const NEAR_SLACK: f64 = 1.0;
 
 /// The best point found and its residual |P(p) - L| in pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -176,6 +180,25 @@ impl TileBounds {
             }
         }
         Ok(TileBounds { columns, boxes })
+    }
+
+    /// A lower bound of the squared distance to `target` of the images of tile `(tx, ty)`'s
+    /// corner pixels and of the points of the grid segments between them (its box grown by
+    /// [`FILTER_SLACK`], which covers the rounding of a point on a segment); 0 for a tile
+    /// without a computed box.
+    fn squared_distance(&self, tx: usize, ty: usize, target: [f64; 2]) -> f64 {
+        let b = self.boxes[ty * self.columns + tx];
+        let gap = |v: f64, lo: f64, hi: f64| {
+            if v < lo - FILTER_SLACK {
+                lo - FILTER_SLACK - v
+            } else if v > hi + FILTER_SLACK {
+                v - (hi + FILTER_SLACK)
+            } else {
+                0.0
+            }
+        };
+        let (dx, dy) = (gap(target[0], b[0], b[1]), gap(target[1], b[2], b[3]));
+        dx * dx + dy * dy
     }
 
     /// Whether the target may lie in the images of tile `(tx, ty)`'s cells.
@@ -515,6 +538,49 @@ fn segment_closest(p: [f64; 2], q: [f64; 2], target: [f64; 2]) -> Option<(f64, f
     })
 }
 
+/// The [`FALLBACK_STARTS`] smallest of the offered `(squared distance, point)` pairs in the
+/// order of squared distance, then y, then x (a total order: of the pairs offered, these are
+/// the same whatever order they come in), kept sorted.
+#[derive(Default)]
+struct Starts {
+    best: [(f64, [f64; 2]); FALLBACK_STARTS],
+    len: usize,
+}
+
+impl Starts {
+    fn offer(&mut self, r2: f64, point: [f64; 2]) {
+        let order = |a: &(f64, [f64; 2]), b: &(f64, [f64; 2])| {
+            a.0.total_cmp(&b.0)
+                .then(a.1[1].total_cmp(&b.1[1]))
+                .then(a.1[0].total_cmp(&b.1[0]))
+        };
+        let item = (r2, point);
+        if self.len == FALLBACK_STARTS {
+            let worst = &self.best[FALLBACK_STARTS - 1];
+            if r2 > worst.0 || order(&item, worst).is_ge() {
+                return;
+            }
+        } else {
+            self.len += 1;
+        }
+        let mut i = self.len - 1;
+        while i > 0 && order(&item, &self.best[i - 1]).is_lt() {
+            self.best[i] = self.best[i - 1];
+            i -= 1;
+        }
+        self.best[i] = item;
+    }
+
+    /// Whether no pair of squared distance `lower` or more can be kept any more.
+    fn cannot_take(&self, lower: f64) -> bool {
+        self.len == FALLBACK_STARTS && lower > self.best[FALLBACK_STARTS - 1].0
+    }
+
+    fn best(&self) -> &[(f64, [f64; 2])] {
+        &self.best[..self.len]
+    }
+}
+
 /// Ranking of candidate solutions: exact ones by distance to L, others by residual.
 fn rank(solution: &Solution, target: [f64; 2]) -> (f64, f64) {
     let d2 = (solution.point[0] - target[0]).powi(2) + (solution.point[1] - target[1]).powi(2);
@@ -575,32 +641,75 @@ impl SearchWindow {
     }
 }
 
-/// Point of the domain minimising |p + d(p) - L|, searched within `L +- (bound + margin)`;
-/// `tiles` are the field's [`TileBounds`] ([`TileBounds::around`] this target and margin, or
-/// [`TileBounds::new`]). `target` must be finite.
-pub fn solve(
+/// An exact preimage of `target` found by Newton's method on the bilinear map from `target`
+/// itself (each step in the cell holding the current point, whose closed-form roots are tried
+/// first), or None when it does not converge within [`NEWTON_STEPS`] cells. Only its distance
+/// to the target is used ([`solve`]), never its bits.
+fn nearby_root(field: &DisplacementField, target: [f64; 2]) -> Option<[f64; 2]> {
+    let (w, h) = (field.width(), field.height());
+    if w < 2 || h < 2 {
+        return None;
+    }
+    let (x_last, y_last) = ((w - 1) as f64, (h - 1) as f64);
+    let mut q = [target[0].clamp(0.0, x_last), target[1].clamp(0.0, y_last)];
+    for _ in 0..NEWTON_STEPS {
+        // q is finite and inside the domain: truncation is the floor.
+        let (x0, y0) = ((q[0] as usize).min(w - 2), (q[1] as usize).min(h - 2));
+        let cell = Cell::new(field, x0, y0);
+        if cell.may_contain(target) {
+            for root in cell.closed_form_roots(target) {
+                let (st, residual) = cell.refine(root, target);
+                if residual <= EXACT_RESIDUAL {
+                    return Some(cell.point(st[0], st[1]));
+                }
+            }
+        }
+        let (s, t) = (q[0] - x0 as f64, q[1] - y0 as f64);
+        let r = cell.offset(s, t, target);
+        let js = [cell.a[0] + cell.c[0] * t, cell.a[1] + cell.c[1] * t];
+        let jt = [cell.b[0] + cell.c[0] * s, cell.b[1] + cell.c[1] * s];
+        let det = cross(js, jt);
+        if det == 0.0 || !det.is_finite() {
+            return None;
+        }
+        let step = [
+            (jt[0] * r[1] - jt[1] * r[0]) / det,
+            (js[1] * r[0] - js[0] * r[1]) / det,
+        ];
+        let next = [
+            (q[0] + step[0]).clamp(0.0, x_last),
+            (q[1] + step[1]).clamp(0.0, y_last),
+        ];
+        if !(next[0].is_finite() && next[1].is_finite()) || next == q {
+            return None;
+        }
+        q = next;
+    }
+    None
+}
+
+/// Offers `cell`'s point refined from `start` to `best` ([`keep_better`]).
+fn consider(cell: &Cell, start: [f64; 2], target: [f64; 2], best: &mut Option<Solution>) {
+    let (st, residual) = cell.refine(start, target);
+    let candidate = Solution {
+        point: cell.point(st[0], st[1]),
+        residual,
+    };
+    keep_better(best, candidate, target);
+}
+
+/// The best candidate of the cells `x_lo..=cell_x_hi` x `y_lo..=cell_y_hi` ([`rank`]; of equal
+/// ones the first in the search's order): the closed-form roots of every cell whose corner
+/// images may hold the target, polished, and the centre refined where a cell has none.
+fn best_of_cells(
     field: &DisplacementField,
     tiles: &TileBounds,
     target: [f64; 2],
-    margin: f64,
-) -> Solution {
-    let SearchWindow {
-        x_lo,
-        x_hi,
-        y_lo,
-        y_hi,
-        cell_x_hi,
-        cell_y_hi,
-    } = SearchWindow::new(field, target, margin);
+    (x_lo, cell_x_hi): (usize, usize),
+    (y_lo, cell_y_hi): (usize, usize),
+) -> Option<Solution> {
     let mut best: Option<Solution> = None;
-    let consider = |cell: &Cell, st: [f64; 2], best: &mut Option<Solution>| {
-        let (st, residual) = cell.refine(st, target);
-        let candidate = Solution {
-            point: cell.point(st[0], st[1]),
-            residual,
-        };
-        keep_better(best, candidate, target);
-    };
+    let consider = |cell: &Cell, st, best: &mut _| consider(cell, st, target, best);
     let mut candidates = CellFilter::new(field, target, x_lo, cell_x_hi);
     // Cells lo..=hi in tile `tile` of `count`; the last tile also holds the degenerate cell
     // of the last pixel (a one-pixel-wide window at the far edge), whose corners are its own.
@@ -641,6 +750,74 @@ pub fn solve(
             }
         }
     }
+    best
+}
+
+/// Cells `lo..=hi` of one axis of a window, narrowed to those holding a point within `reach`
+/// of `centre`; None when none is left. Every cell left out lies more than `reach` away.
+fn cells_within(centre: f64, reach: f64, (lo, hi): (usize, usize)) -> Option<(usize, usize)> {
+    // Cell c spans [c, c + 1]: beyond reach when c + 1 < centre - reach or c > centre + reach.
+    let first = (centre - reach).floor() - 1.0;
+    let last = (centre + reach).floor();
+    let first = if first > lo as f64 {
+        first as usize
+    } else {
+        lo
+    };
+    let last = if last < hi as f64 { last as usize } else { hi };
+    (last >= first && last >= lo && first <= hi).then_some((first, last))
+}
+
+/// Point of the domain minimising |p + d(p) - L|, searched within `L +- (bound + margin)`;
+/// `tiles` are the field's [`TileBounds`] ([`TileBounds::around`] this target and margin, or
+/// [`TileBounds::new`]). `target` must be finite.
+///
+/// Exact preimages rank by their distance to L, so once [`nearby_root`] has found one at
+/// distance r, only the cells within `r +` [`NEAR_SLACK`] of L can hold a better one: those
+/// are searched first, and their best is the answer of the whole window when it is exact and
+/// within that reach (every other cell lies farther away and ranks strictly worse; the order
+/// among the cells searched is the whole search's). Otherwise the whole window is searched.
+pub fn solve(
+    field: &DisplacementField,
+    tiles: &TileBounds,
+    target: [f64; 2],
+    margin: f64,
+) -> Solution {
+    solve_within(field, tiles, target, margin, true)
+}
+
+/// [`solve`], with (`near`) or without the search of the cells near a first root.
+fn solve_within(
+    field: &DisplacementField,
+    tiles: &TileBounds,
+    target: [f64; 2],
+    margin: f64,
+    near: bool,
+) -> Solution {
+    let SearchWindow {
+        x_lo,
+        x_hi,
+        y_lo,
+        y_hi,
+        cell_x_hi,
+        cell_y_hi,
+    } = SearchWindow::new(field, target, margin);
+    if let Some(root) = near.then(|| nearby_root(field, target)).flatten() {
+        let reach = squared_distance(root, target).sqrt() + NEAR_SLACK;
+        let xs = cells_within(target[0], reach, (x_lo, cell_x_hi));
+        let ys = cells_within(target[1], reach, (y_lo, cell_y_hi));
+        if let (Some(xs), Some(ys)) = (xs, ys) {
+            // The first root's cell is among these and gives the same candidate here (the
+            // same cell arithmetic), so an exact best lies within the reach.
+            if let Some(found) = best_of_cells(field, tiles, target, xs, ys) {
+                if found.residual <= EXACT_RESIDUAL {
+                    return found;
+                }
+            }
+        }
+    }
+    let mut best = best_of_cells(field, tiles, target, (x_lo, cell_x_hi), (y_lo, cell_y_hi));
+    let consider = |cell: &Cell, st, best: &mut _| consider(cell, st, target, best);
     if let Some(found) = best {
         if found.residual <= EXACT_RESIDUAL {
             return found;
@@ -649,35 +826,50 @@ pub fn solve(
     // No exact root: the minimum lies inside a cell (a stationary point) or on a grid
     // segment, where the map is linear. Rank the pixels and the closest points of the grid
     // segments of the window, and refine the cells around the best of them.
-    let mut points: Vec<(f64, [f64; 2])> = Vec::new();
-    for y in y_lo..=y_hi {
-        for x in x_lo..=x_hi {
-            let p = field.source(x, y);
-            points.push((squared_distance(p, target), [x as f64, y as f64]));
-            for (nx, ny) in [(x + 1, y), (x, y + 1)] {
-                if nx > x_hi || ny > y_hi {
-                    continue;
-                }
-                if let Some((u, r2)) = segment_closest(p, field.source(nx, ny), target) {
-                    let point = [
-                        x as f64 + u * (nx - x) as f64,
-                        y as f64 + u * (ny - y) as f64,
-                    ];
-                    points.push((r2, point));
+    // The pixels are taken a tile at a time, nearest tile first (by the distance of its box
+    // of images to L), and the tiles that cannot hold a better start than the worst kept one
+    // are skipped: the starts are those of a scan of the whole window, in any order.
+    let (columns, rows) = (tiles.columns, tiles.boxes.len() / tiles.columns);
+    let pixels_of = |tile: usize, count: usize, lo: usize, hi: usize| {
+        let last = if tile + 1 == count {
+            hi
+        } else {
+            hi.min(tile * TILE + TILE - 1)
+        };
+        lo.max(tile * TILE)..=last
+    };
+    let mut order: Vec<(f64, usize, usize)> = Vec::new();
+    for ty in tile_of(y_lo, rows)..=tile_of(y_hi, rows) {
+        for tx in tile_of(x_lo, columns)..=tile_of(x_hi, columns) {
+            order.push((tiles.squared_distance(tx, ty, target), tx, ty));
+        }
+    }
+    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2)).then(a.1.cmp(&b.1)));
+    let mut starts = Starts::default();
+    for (lower, tx, ty) in order {
+        if starts.cannot_take(lower) {
+            break;
+        }
+        for y in pixels_of(ty, rows, y_lo, y_hi) {
+            for x in pixels_of(tx, columns, x_lo, x_hi) {
+                let p = field.source(x, y);
+                starts.offer(squared_distance(p, target), [x as f64, y as f64]);
+                for (nx, ny) in [(x + 1, y), (x, y + 1)] {
+                    if nx > x_hi || ny > y_hi {
+                        continue;
+                    }
+                    if let Some((u, r2)) = segment_closest(p, field.source(nx, ny), target) {
+                        let point = [
+                            x as f64 + u * (nx - x) as f64,
+                            y as f64 + u * (ny - y) as f64,
+                        ];
+                        starts.offer(r2, point);
+                    }
                 }
             }
         }
     }
-    let starts = FALLBACK_STARTS.min(points.len());
-    let order = |a: &(f64, [f64; 2]), b: &(f64, [f64; 2])| {
-        a.0.total_cmp(&b.0)
-            .then(a.1[1].total_cmp(&b.1[1]))
-            .then(a.1[0].total_cmp(&b.1[0]))
-    };
-    if starts < points.len() {
-        points.select_nth_unstable_by(starts - 1, order);
-    }
-    for &(r2, point) in &points[..starts] {
+    for &(r2, point) in starts.best() {
         keep_better(
             &mut best,
             Solution {
@@ -807,8 +999,117 @@ mod tests {
     }
 
     #[test]
+    fn searching_near_a_first_root_gives_the_whole_windows_solution() {
+        // Smooth fields, folding ones (several preimages per target, where the nearest must
+        // win), tiny and one-pixel-wide ones; targets inside, at the edges and outside. The
+        // near search must return exactly what the whole window's search returns, and take
+        // the near path for most targets of a smooth field (or it saves nothing).
+        let mut rng = PortableRng::new(21);
+        let mut near_taken = 0usize;
+        for (seed, (h, w, n, alpha, sigma)) in [
+            (224usize, 224usize, 3usize, 500.0, 40.0),
+            (60, 80, 6, 400.0, 8.0),
+            (40, 37, 8, 900.0, 5.0),
+            (50, 50, 12, 2000.0, 6.0),
+            (9, 12, 3, 60.0, 2.0),
+            (2, 30, 2, 40.0, 3.0),
+            (1, 50, 3, 40.0, 4.0),
+            (30, 1, 3, 40.0, 4.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            for repeat in 0..10u64 {
+                let imp = sample_impulses(h, w, n, alpha, seed as u64 * 100 + repeat).unwrap();
+                let field =
+                    DisplacementField::from_impulses(h, w, &imp, alpha, sigma, &Executor::Serial)
+                        .unwrap();
+                let tiles = TileBounds::new(&field).unwrap();
+                for _ in 0..40 {
+                    let target = [
+                        rng.next_f64() * (w as f64 + 6.0) - 3.0,
+                        rng.next_f64() * (h as f64 + 6.0) - 3.0,
+                    ];
+                    let whole = solve_within(&field, &tiles, target, 2.0, false);
+                    assert_eq!(
+                        solve(&field, &tiles, target, 2.0),
+                        whole,
+                        "{h} x {w} seed {seed}/{repeat}: {target:?}"
+                    );
+                    if seed == 0 && nearby_root(&field, target).is_some() {
+                        near_taken += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            near_taken >= 250,
+            "near path taken for {near_taken} of 400 targets"
+        );
+    }
+
+    #[test]
+    fn fallback_starts_are_the_smallest_pairs_in_order_whatever_the_offering_order() {
+        let mut rng = PortableRng::new(2);
+        for count in [0usize, 1, 5, 8, 9, 40, 300] {
+            // Few distinct distances, so ties are broken by y and x.
+            let pairs: Vec<(f64, [f64; 2])> = (0..count)
+                .map(|_| {
+                    let r2 = (rng.next_f64() * 6.0).floor();
+                    (r2, [(rng.next_f64() * 5.0).floor(), rng.next_f64()])
+                })
+                .collect();
+            let mut sorted = pairs.clone();
+            sorted.sort_by(|a, b| {
+                a.0.total_cmp(&b.0)
+                    .then(a.1[1].total_cmp(&b.1[1]))
+                    .then(a.1[0].total_cmp(&b.1[0]))
+            });
+            sorted.truncate(FALLBACK_STARTS);
+            for reverse in [false, true] {
+                let mut starts = Starts::default();
+                let order: Vec<_> = if reverse {
+                    pairs.iter().rev().collect()
+                } else {
+                    pairs.iter().collect()
+                };
+                for &(r2, point) in order {
+                    starts.offer(r2, point);
+                }
+                assert_eq!(starts.best(), &sorted[..], "{count} pairs");
+            }
+        }
+    }
+
+    #[test]
+    fn nearby_roots_are_preimages() {
+        let imp = sample_impulses(120, 100, 3, 500.0, 4).unwrap();
+        let field =
+            DisplacementField::from_impulses(120, 100, &imp, 500.0, 30.0, &Executor::Serial)
+                .unwrap();
+        let mut rng = PortableRng::new(3);
+        let mut found = 0;
+        for _ in 0..200 {
+            let target = [rng.next_f64() * 99.0, rng.next_f64() * 119.0];
+            if let Some(p) = nearby_root(&field, target) {
+                let image = forward(&field, p);
+                assert!(
+                    squared_distance(image, target).sqrt() <= 1e-6,
+                    "{target:?}: {p:?}"
+                );
+                found += 1;
+            }
+        }
+        assert!(found >= 150, "{found} of 200");
+    }
+
+    #[test]
     fn tile_pruning_does_not_change_the_solution() {
+        // The exact search and the fallback's ranking of the window (tiles nearest first,
+        // stopped at the first tile that cannot hold a better start) skip tiles by their
+        // boxes; with no box computed nothing is skipped.
         let mut rng = PortableRng::new(5);
+        let mut fallbacks = 0;
         for seed in 0..20u64 {
             let (h, w) = (
                 20 + (seed as usize * 7) % 50,
@@ -822,13 +1123,19 @@ mod tests {
                 columns: tiles.columns,
                 boxes: vec![EVERYWHERE; tiles.boxes.len()],
             };
-            for _ in 0..20 {
-                let target = [rng.next_f64() * w as f64, rng.next_f64() * h as f64];
+            for _ in 0..40 {
+                // Targets inside and outside the frame (whose search ends in the fallback).
+                let target = [
+                    rng.next_f64() * (w as f64 + 30.0) - 15.0,
+                    rng.next_f64() * (h as f64 + 30.0) - 15.0,
+                ];
                 let pruned = solve(&field, &tiles, target, 2.0);
                 let full = solve(&field, &everything, target, 2.0);
                 assert_eq!(pruned, full, "seed {seed} target {target:?}");
+                fallbacks += usize::from(full.residual > EXACT_RESIDUAL);
             }
         }
+        assert!(fallbacks >= 200, "{fallbacks} of 800 searches fell back");
     }
 
     /// The same grid without its separable form (as a field from arrays).
