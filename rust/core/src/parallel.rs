@@ -26,21 +26,41 @@ pub const MAX_THREADS: usize = 1024;
 pub const MIN_PARALLEL_NS: f64 = 1.0e6;
 
 struct Slot {
+    /// The thread count set, 0 for the default.
     threads: usize,
     pool: Option<(u32, Arc<rayon::ThreadPool>)>,
+    /// The default thread count and the process id it was read in.
+    default: Option<(u32, usize)>,
 }
 
 static SLOT: Mutex<Slot> = Mutex::new(Slot {
     threads: 0,
     pool: None,
+    default: None,
 });
 
 fn slot() -> MutexGuard<'static, Slot> {
     SLOT.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-fn default_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+impl Slot {
+    /// The thread count in effect: the one set, else the available parallelism, read once per
+    /// process (reading it opens the cgroup files, tens of microseconds: more than a small
+    /// kernel's work).
+    fn threads(&mut self) -> usize {
+        if self.threads != 0 {
+            return self.threads;
+        }
+        let pid = std::process::id();
+        match self.default {
+            Some((owner, threads)) if owner == pid => threads,
+            _ => {
+                let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+                self.default = Some((pid, threads));
+                threads
+            }
+        }
+    }
 }
 
 fn abandon(pool: Option<(u32, Arc<rayon::ThreadPool>)>) {
@@ -72,12 +92,7 @@ pub fn set_num_threads(threads: usize) -> Result<()> {
 
 /// The configured number of worker threads (default: the available parallelism).
 pub fn num_threads() -> usize {
-    let guard = slot();
-    if guard.threads == 0 {
-        default_threads()
-    } else {
-        guard.threads
-    }
+    slot().threads()
 }
 
 /// Forgets the inherited pool; call in a freshly forked child.
@@ -106,11 +121,7 @@ impl Executor {
     /// The executor of the process-wide setting (builds the pool lazily).
     pub fn configured() -> Result<Self> {
         let mut guard = slot();
-        let threads = if guard.threads == 0 {
-            default_threads()
-        } else {
-            guard.threads
-        };
+        let threads = guard.threads();
         if threads <= 1 {
             return Ok(Executor::Serial);
         }
@@ -335,6 +346,27 @@ mod tests {
             }
             Executor::Serial => panic!("expected a pool"),
         }
+    }
+
+    #[test]
+    fn the_default_thread_count_is_read_once_per_process() {
+        // On a local slot (not the process-wide one): a default read in this process is kept,
+        // one inherited from another process is read again, a count set wins.
+        let available = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let pid = std::process::id();
+        let mut local = Slot {
+            threads: 0,
+            pool: None,
+            default: None,
+        };
+        assert_eq!(local.threads(), available);
+        assert_eq!(local.default, Some((pid, available)));
+        local.default = Some((pid, available + 5));
+        assert_eq!(local.threads(), available + 5);
+        local.default = Some((pid.wrapping_add(1), available + 5));
+        assert_eq!(local.threads(), available);
+        local.threads = 3;
+        assert_eq!(local.threads(), 3);
     }
 
     #[test]
