@@ -208,6 +208,10 @@ def shape(value: object, name: str) -> tuple[int, int]:
 
 def pair(value: object, name: str) -> tuple[float, float]:
     """A pair (x, y) of finite reals."""
+    if type(value) is tuple and len(value) == 2:  # the common case skips np.ndim's conversion
+        x, y = value
+        if type(x) in (float, int) and type(y) in (float, int):
+            return (real(x, name), real(y, name))
     if isinstance(value, (str, bytes)) or _ndim(value) != 1 or len(value) != 2:
         raise ValueError(f"{name} must be a pair (x, y), got {_describe(value)}")
     return (real(value[0], name), real(value[1], name))
