@@ -7,6 +7,7 @@ import pytest
 import torch
 from refusals import assert_refusal
 
+import elasticwarp
 from fashionnet.data import open_dataset
 from fashionnet.data.synthetic import generate
 from fashionnet.inputs import evaluation_set
@@ -165,6 +166,29 @@ def test_iterating_never_draws_from_torch_global_rng(base):
     before = torch.get_rng_state()
     assert len(_batches(loader, epochs=(0, 1))) == 4
     assert torch.equal(torch.get_rng_state(), before)
+
+
+class _Threads(torch.utils.data.Dataset):
+    """Reports the elasticwarp thread count of the process that loads each item."""
+
+    def __len__(self) -> int:
+        return 4
+
+    def __getitem__(self, index):
+        return elasticwarp.get_num_threads()
+
+
+def test_workers_run_elasticwarp_on_one_thread_and_the_main_process_keeps_its_setting():
+    before = elasticwarp.get_num_threads()
+    elasticwarp.set_num_threads(2)
+    try:
+        loader = make_loader(_Threads(), batch_size=2, shuffle=False, seed=0, num_workers=2)
+        assert [int(v) for batch in loader for v in batch] == [1, 1, 1, 1]
+        main = make_loader(_Threads(), batch_size=2, shuffle=False, seed=0)
+        assert [int(v) for batch in main for v in batch] == [2, 2, 2, 2]
+        assert elasticwarp.get_num_threads() == 2
+    finally:
+        elasticwarp.set_num_threads(before)
 
 
 def test_seed_worker_seeds_every_global_rng_from_base_seed_and_worker_id():

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
+import elasticwarp
 from fashionnet._checks import check_int
 from fashionnet.transforms import Transform
 
@@ -108,7 +109,10 @@ class _EpochIndexed(Dataset):
 
 
 def seed_worker(worker_id: int, base_seed: int) -> None:
-    """Seed numpy's, Python's and torch's global RNGs from (base_seed, worker id)."""
+    """Seed numpy's, Python's and torch's global RNGs from (base_seed, worker id), and give
+    elasticwarp one thread in the worker, as DataLoader gives torch one (the workers are the
+    parallelism; a pool per worker would oversubscribe the cores)."""
+    elasticwarp.set_num_threads(1)
     seed = int(np.random.SeedSequence([base_seed, worker_id]).generate_state(1)[0])
     np.random.seed(seed % WORKER_SEED_MODULUS)  # noqa: NPY002 (for user transforms)
     random.seed(seed)
