@@ -9,7 +9,9 @@ and a memcpy of the same bytes; how far the paper's pixel recovery lands from th
 sub-pixel one; how 4 Python threads scale (the Rust calls release the GIL); a whole
 augmentation chain (rotate + crop + resize + elastic of 960x720 to 224 with landmarks) as one
 Warp vs today's two-step path and other libraries; warp_batch vs the per-sample loop; the
-default thread count vs one thread. Not a test: nothing is asserted.
+default thread count vs one thread (set explicitly, and never set: in a fresh process, where
+the default is what a user who never calls set_num_threads gets). Not a test: nothing is
+asserted.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import argparse  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from concurrent.futures import ThreadPoolExecutor  # noqa: E402
 
@@ -529,8 +533,35 @@ def thread_rows(repeats: int, default_threads: int) -> list[str]:
             f"| {side}x{side}x{CHANNELS} | {one * 1e3:.3f} | {default * 1e3:.3f} | "
             f"{one / default:.2f}x |"
         )
+    side = 224
+    child = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import bench_warp; "
+        "print(*bench_warp.unset_vs_one(int(sys.argv[2]), int(sys.argv[3])))"
+    )
+    args = [sys.executable, "-c", child, os.path.dirname(os.path.abspath(__file__))]
+    out = subprocess.run([*args, str(side), str(repeats)], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    unset, one = map(float, out.split())
+    rows.append(
+        f"| {side}x{side}x{CHANNELS}, count never set (fresh process) | {one * 1e3:.3f} | "
+        f"{unset * 1e3:.3f} | {one / unset:.2f}x |"
+    )
     ew.set_num_threads(1)
     return rows
+
+
+def unset_vs_one(side: int, repeats: int) -> tuple[float, float]:
+    """(s per ew.warp with the thread count never set, s with 1 thread) in this process: the
+    default a user gets who never calls set_num_threads (the rows above set it)."""
+    image, landmarks = make_inputs(side, side)
+
+    def call(seed):
+        ew.warp(image, landmarks, seed=seed)
+
+    unset, _ = median_seconds(call, repeats)
+    ew.set_num_threads(1)
+    one, _ = median_seconds(call, repeats)
+    return unset, one
 
 
 #: The sections main() prints (--only picks some).
