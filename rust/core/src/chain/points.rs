@@ -174,22 +174,21 @@ fn box_hull<M: SourceMap>(
         .expect("row `top` has a hit");
     right = right.max(last);
     left = left.min(hit(bottom, (bottom_lo, last), true).expect("the row has a hit at `last`"));
-    for y in top + 1..bottom {
-        // Only pixels beyond the columns found so far can widen the hull.
-        if left == x_lo && right == x_hi {
-            break;
-        }
-        let Some((lo, hi)) = row(y) else { continue };
-        if left > lo {
-            if let Some(x) = hit(y, (lo, left - 1), true) {
-                left = x;
-            }
-        }
-        if right < hi {
-            if let Some(x) = hit(y, (right + 1, hi), false) {
-                right = x;
-            }
-        }
+    // Only the pixels of the rows between beyond the columns found so far can widen the hull:
+    // they are searched a column at a time from the window's edges inwards, so the search
+    // stops at the extreme column (a row at a time would read every row's margin).
+    let rows: Vec<Option<(usize, usize)>> = (top + 1..bottom).map(row).collect();
+    let inside = |s: [f64; 2]| s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3];
+    let column_hit = |x: usize| {
+        rows.iter().enumerate().any(|(k, range)| {
+            range.is_some_and(|(lo, hi)| lo <= x && x <= hi) && inside(map.source(x, top + 1 + k))
+        })
+    };
+    if let Some(x) = (x_lo..left).find(|&x| column_hit(x)) {
+        left = x;
+    }
+    if let Some(x) = (right + 1..=x_hi).rev().find(|&x| column_hit(x)) {
+        right = x;
     }
     Some([left as f64, top as f64, right as f64, bottom as f64])
 }
