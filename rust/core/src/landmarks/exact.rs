@@ -75,6 +75,18 @@ fn tile_of(cell: usize, count: usize) -> usize {
     (cell / TILE).min(count - 1)
 }
 
+/// The indices `lo..=hi` (cells or pixels) that tile `tile` of `count` holds, as
+/// `(first, last)`: the last tile holds everything beyond its start (the degenerate cell of the
+/// last pixel, and the last pixel itself).
+fn tile_span(tile: usize, count: usize, lo: usize, hi: usize) -> (usize, usize) {
+    let last = if tile + 1 == count {
+        hi
+    } else {
+        hi.min(tile * TILE + TILE - 1)
+    };
+    (lo.max(tile * TILE), last)
+}
+
 impl TileBounds {
     /// The boxes of every tile.
     pub fn new(field: &DisplacementField) -> Result<Self> {
@@ -711,24 +723,14 @@ fn best_of_cells(
     let mut best: Option<Solution> = None;
     let consider = |cell: &Cell, st, best: &mut _| consider(cell, st, target, best);
     let mut candidates = CellFilter::new(field, target, x_lo, cell_x_hi);
-    // Cells lo..=hi in tile `tile` of `count`; the last tile also holds the degenerate cell
-    // of the last pixel (a one-pixel-wide window at the far edge), whose corners are its own.
-    let clip = |tile: usize, count: usize, lo: usize, hi: usize| {
-        let end = if tile + 1 == count {
-            hi
-        } else {
-            hi.min(tile * TILE + TILE - 1)
-        };
-        (lo.max(tile * TILE), end)
-    };
     let (columns, rows) = (tiles.columns, tiles.boxes.len() / tiles.columns);
     for ty in tile_of(y_lo, rows)..=tile_of(cell_y_hi, rows) {
-        let (first_row, last_row) = clip(ty, rows, y_lo, cell_y_hi);
+        let (first_row, last_row) = tile_span(ty, rows, y_lo, cell_y_hi);
         for tx in tile_of(x_lo, columns)..=tile_of(cell_x_hi, columns) {
             if !tiles.may_contain(tx, ty, target) {
                 continue;
             }
-            let (first, last) = clip(tx, columns, x_lo, cell_x_hi);
+            let (first, last) = tile_span(tx, columns, x_lo, cell_x_hi);
             for y0 in first_row..=last_row {
                 candidates.advance(y0, first, last);
                 for x0 in first..=last {
@@ -830,14 +832,6 @@ fn solve_within(
     // of images to L), and the tiles that cannot hold a better start than the worst kept one
     // are skipped: the starts are those of a scan of the whole window, in any order.
     let (columns, rows) = (tiles.columns, tiles.boxes.len() / tiles.columns);
-    let pixels_of = |tile: usize, count: usize, lo: usize, hi: usize| {
-        let last = if tile + 1 == count {
-            hi
-        } else {
-            hi.min(tile * TILE + TILE - 1)
-        };
-        lo.max(tile * TILE)..=last
-    };
     let mut order: Vec<(f64, usize, usize)> = Vec::new();
     for ty in tile_of(y_lo, rows)..=tile_of(y_hi, rows) {
         for tx in tile_of(x_lo, columns)..=tile_of(x_hi, columns) {
@@ -850,8 +844,12 @@ fn solve_within(
         if starts.cannot_take(lower) {
             break;
         }
-        for y in pixels_of(ty, rows, y_lo, y_hi) {
-            for x in pixels_of(tx, columns, x_lo, x_hi) {
+        let ((first_row, last_row), (first, last)) = (
+            tile_span(ty, rows, y_lo, y_hi),
+            tile_span(tx, columns, x_lo, x_hi),
+        );
+        for y in first_row..=last_row {
+            for x in first..=last {
                 let p = field.source(x, y);
                 starts.offer(squared_distance(p, target), [x as f64, y as f64]);
                 for (nx, ny) in [(x + 1, y), (x, y + 1)] {
