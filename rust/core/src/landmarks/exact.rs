@@ -776,9 +776,10 @@ fn cells_within(centre: f64, reach: f64, (lo, hi): (usize, usize)) -> Option<(us
 ///
 /// Exact preimages rank by their distance to L, so once [`nearby_root`] has found one at
 /// distance r, only the cells within `r +` [`NEAR_SLACK`] of L can hold a better one: those
-/// are searched first, and their best is the answer of the whole window when it is exact and
-/// within that reach (every other cell lies farther away and ranks strictly worse; the order
-/// among the cells searched is the whole search's). Otherwise the whole window is searched.
+/// are searched first, and their best is the answer of the whole window when it is exact (it
+/// then lies within that reach, as the first root's cell is among them; every other cell lies
+/// farther away and ranks strictly worse; the order among the cells searched is the whole
+/// search's). Otherwise the whole window is searched.
 pub fn solve(
     field: &DisplacementField,
     tiles: &TileBounds,
