@@ -30,6 +30,12 @@ const NS_PER_TESTED_PIXEL: f64 = 5.0;
 /// stops at its first hit; a short run's buffer is cheap to set up).
 const SCAN_RUN: usize = SHORT_RUN;
 
+/// Whether source `s` lies in the closed box `b` (x1, y1, x2, y2).
+#[inline]
+fn in_box(s: [f64; 2], b: &[f64; 4]) -> bool {
+    s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3]
+}
+
 /// The first (`from_left`) or last pixel `x` of `xs` (inclusive bounds, `lo <= hi`) on row `y`
 /// whose source `S(x, y)` lies in the closed box `b`, evaluating the sources a run at a time.
 fn first_hit<M: SourceMap>(
@@ -39,7 +45,6 @@ fn first_hit<M: SourceMap>(
     (lo, hi): (usize, usize),
     from_left: bool,
 ) -> Option<usize> {
-    let inside = |s: [f64; 2]| s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3];
     let runs = (hi - lo) / SCAN_RUN + 1;
     for k in 0..runs {
         let (start, n) = if from_left {
@@ -52,9 +57,9 @@ fn first_hit<M: SourceMap>(
         };
         let hit = map.with_coordinates(start, y, n, |coordinates| {
             if from_left {
-                (0..n).find(|&i| inside(coordinates.at(i)))
+                (0..n).find(|&i| in_box(coordinates.at(i), b))
             } else {
-                (0..n).rev().find(|&i| inside(coordinates.at(i)))
+                (0..n).rev().find(|&i| in_box(coordinates.at(i), b))
             }
         });
         if let Some(i) = hit {
@@ -178,10 +183,10 @@ fn box_hull<M: SourceMap>(
     // they are searched a column at a time from the window's edges inwards, so the search
     // stops at the extreme column (a row at a time would read every row's margin).
     let rows: Vec<Option<(usize, usize)>> = (top + 1..bottom).map(row).collect();
-    let inside = |s: [f64; 2]| s[0] >= b[0] && s[0] <= b[2] && s[1] >= b[1] && s[1] <= b[3];
     let column_hit = |x: usize| {
         rows.iter().enumerate().any(|(k, range)| {
-            range.is_some_and(|(lo, hi)| lo <= x && x <= hi) && inside(map.source(x, top + 1 + k))
+            range.is_some_and(|(lo, hi)| lo <= x && x <= hi)
+                && in_box(map.source(x, top + 1 + k), b)
         })
     };
     if let Some(x) = (x_lo..left).find(|&x| column_hit(x)) {
