@@ -282,6 +282,60 @@ fn overflow(impulses: &Impulses, alpha: f64, sigma: f64) -> Error {
     }
 }
 
+/// Largest distance (pixels) tabulated by [`Gaussian`]: beyond it the factors are computed one
+/// by one.
+const MAX_TABULATED_DISTANCE: usize = 1 << 16;
+
+/// The unnormalised Gaussian factor `exp(-(t - s)^2 / (2 sigma^2))` of pixel `t` for an
+/// impulse coordinate `s`. When every impulse coordinate is an integer (sampled fields are),
+/// `t - s` is an exact integer whose square does not depend on its sign, so the factor is a
+/// function of `|t - s|` and one table of those values serves every impulse and both axes
+/// (`max(height, width)` exponentials instead of `n (height + width)`), with the bits of the
+/// direct formula.
+enum Gaussian {
+    /// Factors by distance `|t - s|`.
+    Table(Vec<f64>),
+    /// No table: `1 / (2 sigma^2)`.
+    Direct(f64),
+}
+
+impl Gaussian {
+    fn new(impulses: &Impulses, height: usize, width: usize, inv_two_var: f64) -> Result<Self> {
+        // Every distance from an integer coordinate to the pixels of its axis.
+        let mut reach = 0.0f64;
+        for p in &impulses.points {
+            if p[0].fract() != 0.0 || p[1].fract() != 0.0 {
+                return Ok(Gaussian::Direct(inv_two_var));
+            }
+            let far = |s: f64, last: usize| s.abs().max((last as f64 - s).abs());
+            reach = reach.max(far(p[0], width - 1)).max(far(p[1], height - 1));
+        }
+        if reach > MAX_TABULATED_DISTANCE as f64 {
+            return Ok(Gaussian::Direct(inv_two_var));
+        }
+        let mut table = try_with_capacity(reach as usize + 1, "field factor table")?;
+        table.extend((0..=reach as usize).map(|k| Self::direct(k as f64, inv_two_var)));
+        Ok(Gaussian::Table(table))
+    }
+
+    /// `exp(-d^2 / (2 sigma^2))` as the field defines it.
+    #[inline]
+    fn direct(d: f64, inv_two_var: f64) -> f64 {
+        (-d * d * inv_two_var).exp()
+    }
+
+    /// The factor of pixel `t` for the impulse coordinate `s`.
+    #[inline]
+    fn at(&self, t: usize, s: f64) -> f64 {
+        let d = t as f64 - s;
+        match self {
+            // An integer s within the reach: |d| is an exact table index.
+            Gaussian::Table(table) => table[d.abs() as usize],
+            Gaussian::Direct(inv_two_var) => Self::direct(d, *inv_two_var),
+        }
+    }
+}
+
 /// The field of impulses in separable form, `d(x, y) = sum_i (u_i, v_i) r_i(y) c_i(x)` with
 /// `r_i(y) = alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2))` and
 /// `c_i(x) = exp(-(x - s_x)^2 / (2 sigma^2))`: runs of a row are evaluated on demand, with the
@@ -296,10 +350,10 @@ pub struct ImpulseField {
     sigma: f64,
     /// alpha / (2 pi sigma^2).
     norm: f64,
-    /// 1 / (2 sigma^2).
-    inv_two_var: f64,
     /// `c_i(x)` per impulse: n x width.
     columns: Vec<f64>,
+    /// `r_i(y)` per impulse: n x height.
+    rows: Vec<f64>,
 }
 
 /// Per-impulse row factors `(i, u_i r_i(y), v_i r_i(y))` of one row, without the impulses whose
@@ -361,12 +415,17 @@ impl ImpulseField {
         }
         let norm = alpha / (2.0 * PI * sigma * sigma);
         let inv_two_var = 1.0 / (2.0 * sigma * sigma);
-        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) per impulse: n x width.
+        let gaussian = Gaussian::new(impulses, height, width, inv_two_var)?;
+        // Column factors exp(-(x - s_x)^2 / (2 sigma^2)) and row factors
+        // alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2)) per impulse.
         let mut columns = try_filled(n.saturating_mul(width), 0.0f64, "field columns")?;
+        let mut rows = try_filled(n.saturating_mul(height), 0.0f64, "field rows")?;
         for (i, p) in impulses.points.iter().enumerate() {
             for (x, c) in columns[i * width..(i + 1) * width].iter_mut().enumerate() {
-                let d = x as f64 - p[0];
-                *c = (-d * d * inv_two_var).exp();
+                *c = gaussian.at(x, p[0]);
+            }
+            for (y, r) in rows[i * height..(i + 1) * height].iter_mut().enumerate() {
+                *r = norm * gaussian.at(y, p[1]);
             }
         }
         Ok(ImpulseField {
@@ -376,8 +435,8 @@ impl ImpulseField {
             alpha,
             sigma,
             norm,
-            inv_two_var,
             columns,
+            rows,
         })
     }
 
@@ -429,8 +488,7 @@ impl ImpulseField {
     /// `r_i(y) = alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2))`.
     #[inline]
     fn row_factor(&self, i: usize, y: usize) -> f64 {
-        let dist = y as f64 - self.impulses.points[i][1];
-        self.norm * (-dist * dist * self.inv_two_var).exp()
+        self.rows[i * self.height + y]
     }
 
     /// Bounds `[[dx_lo, dx_hi], [dy_lo, dy_hi]]` that contain every displacement of the
@@ -830,6 +888,68 @@ mod tests {
         }
         let zero = DisplacementField::from_arrays(2, 2, &[0.0; 4], &[-0.0; 4]).unwrap();
         assert_eq!(zero.bound(), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn tabulated_factors_have_the_bits_of_the_direct_formula() {
+        // Integer impulses inside, on the edges of and outside a grid (negative ones too):
+        // every column and row factor is the direct formula's, bit for bit.
+        let (h, w) = (37, 53);
+        let points = vec![
+            [0.0, 0.0],
+            [52.0, 36.0],
+            [17.0, 9.0],
+            [-40.0, 90.0],
+            [-0.0, -3.0],
+        ];
+        let values = vec![[1.5, -2.0]; points.len()];
+        let imp = Impulses { points, values };
+        for sigma in [0.7, 6.0, 40.0] {
+            let inv_two_var = 1.0 / (2.0 * sigma * sigma);
+            let table = Gaussian::new(&imp, h, w, inv_two_var).unwrap();
+            assert!(matches!(table, Gaussian::Table(_)));
+            let direct = Gaussian::Direct(inv_two_var);
+            for p in &imp.points {
+                for (s, side) in [(p[0], w), (p[1], h)] {
+                    for t in 0..side {
+                        let (a, b) = (table.at(t, s), direct.at(t, s));
+                        assert_eq!(a.to_bits(), b.to_bits(), "t={t} s={s} sigma={sigma}");
+                    }
+                }
+            }
+            let field = ImpulseField::new(h, w, &imp, 300.0, sigma).unwrap();
+            let norm = 300.0 / (2.0 * PI * sigma * sigma);
+            for (i, p) in imp.points.iter().enumerate() {
+                for y in 0..h {
+                    let d = y as f64 - p[1];
+                    let expected = norm * (-d * d * inv_two_var).exp();
+                    assert_eq!(field.row_factor(i, y).to_bits(), expected.to_bits());
+                }
+                for x in 0..w {
+                    let d = x as f64 - p[0];
+                    let expected = (-d * d * inv_two_var).exp();
+                    assert_eq!(field.columns[i * w + x].to_bits(), expected.to_bits());
+                }
+            }
+        }
+        // Fractional or far impulses are computed one by one.
+        let inv = 1.0 / 50.0;
+        let fractional = Impulses {
+            points: vec![[3.0, 4.0], [2.5, 1.0]],
+            values: vec![[1.0, 1.0]; 2],
+        };
+        assert!(matches!(
+            Gaussian::new(&fractional, h, w, inv).unwrap(),
+            Gaussian::Direct(_)
+        ));
+        let far = Impulses {
+            points: vec![[(MAX_TABULATED_DISTANCE + 1) as f64, 0.0]],
+            values: vec![[1.0, 1.0]],
+        };
+        assert!(matches!(
+            Gaussian::new(&far, h, w, inv).unwrap(),
+            Gaussian::Direct(_)
+        ));
     }
 
     #[test]
