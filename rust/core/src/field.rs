@@ -290,8 +290,8 @@ const MAX_TABULATED_DISTANCE: usize = 1 << 16;
 /// impulse coordinate `s`. When every impulse coordinate is an integer (sampled fields are),
 /// `t - s` is an exact integer whose square does not depend on its sign, so the factor is a
 /// function of `|t - s|` and one table of those values serves every impulse and both axes
-/// (`max(height, width)` exponentials instead of `n (height + width)`), with the bits of the
-/// direct formula.
+/// (one exponential per distance up to the farthest pixel, `max(height, width)` for impulses
+/// inside the grid, instead of `n (height + width)`), with the bits of the direct formula.
 enum Gaussian {
     /// Factors by distance `|t - s|`.
     Table(Vec<f64>),
