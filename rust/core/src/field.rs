@@ -336,6 +336,23 @@ impl Gaussian {
     }
 }
 
+/// `(min, max)` over `range` of each impulse's factors in `table` (n x `side`), into `out`.
+fn factor_ranges(
+    table: &[f64],
+    side: usize,
+    range: RangeInclusive<usize>,
+    out: &mut Vec<(f64, f64)>,
+) {
+    out.clear();
+    out.extend(table.chunks_exact(side).map(|factors| {
+        factors[range.clone()]
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &f| {
+                (lo.min(f), hi.max(f))
+            })
+    }));
+}
+
 /// The field of impulses in separable form, `d(x, y) = sum_i (u_i, v_i) r_i(y) c_i(x)` with
 /// `r_i(y) = alpha / (2 pi sigma^2) exp(-(y - s_y)^2 / (2 sigma^2))` and
 /// `c_i(x) = exp(-(x - s_x)^2 / (2 sigma^2))`: runs of a row are evaluated on demand, with the
@@ -527,27 +544,14 @@ impl ImpulseField {
 
     /// `(min, max)` of the column factor `c_i(x)` over `xs`, per impulse, into `out`.
     pub fn column_ranges(&self, xs: RangeInclusive<usize>, out: &mut Vec<(f64, f64)>) {
-        out.clear();
-        out.extend(self.columns.chunks_exact(self.width).map(|factors| {
-            factors[xs.clone()]
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &f| {
-                    (lo.min(f), hi.max(f))
-                })
-        }));
+        factor_ranges(&self.columns, self.width, xs, out);
     }
 
     /// `(min, max)` of the row factor `r_i(y)` over `ys`, per impulse, into `out`.
     pub fn row_ranges(&self, ys: RangeInclusive<usize>, out: &mut Vec<(f64, f64)>) {
-        out.clear();
-        out.extend((0..self.impulses.points.len()).map(|i| {
-            ys.clone()
-                .map(|y| self.row_factor(i, y))
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
-                    (lo.min(f), hi.max(f))
-                })
-        }));
+        factor_ranges(&self.rows, self.height, ys, out);
     }
+
     /// Displacements of pixels `(x_start + k, y)` into `out[k]`, `weights` those of row `y`
     /// ([`Self::row_weights`]): the dense field's bits. `x_start + out.len()` must not exceed
     /// the width.
