@@ -11,9 +11,11 @@ machine) and wall time; with 2 workers from wall time. Settings are measured int
 each per round (the order reversed every other round); medians over rounds. Ratio = time
 per sample / that of "none" (issue 13 target: R & EW <= 1.15 in the bare pipeline); the last
 column is the CPU time each setting adds per sample. A last table splits the bare pipeline's
-CPU time per sample into its steps (decode, building the Warp, resampling the image,
-landmarks, bbox, ToTensor, Normalize, collate; 0 workers, timers wrapped around the real
-functions) and what each step adds over "none".
+CPU time per sample into its steps (decode, the rng, the draws, the Warp's stages, its elastic
+field, the bbox corners that place a stage, the image resample, landmarks, bbox, ToTensor,
+Normalize, collate, the rest of Compose, and what no step holds; 0 workers, the settings
+interleaved a batch at a time, timers wrapped around the real functions, each step exclusive
+of the timed steps inside it) and what each step adds over "none".
 
     python benches/bench_loader.py [--quick] [--n 256] [--repeats 5] [--size 224]
 """
@@ -35,6 +37,7 @@ from torch.utils.data import _utils as torch_data_utils
 from tqdm import tqdm
 
 import elasticwarp
+from fashionnet import transforms
 from fashionnet.data import SampleDataset, open_dataset
 from fashionnet.data.synthetic import generate
 from fashionnet.loader import AugmentedDataset, make_loader
@@ -56,9 +59,10 @@ def _epoch(loader, epoch: int) -> tuple[int, float, float]:
     return count, time.perf_counter() - wall, time.process_time() - cpu
 
 
-def _lockstep(loaders, epoch: int) -> list[tuple[int, float, float]]:
+def _lockstep(loaders, epoch: int, on_switch=None) -> list[tuple[int, float, float]]:
     """:func:`_epoch` of each 0-worker loader, the passes taken a batch at a time in turn
-    (the order rotating every batch), so that the machine's drifts hit every setting alike."""
+    (the order rotating every batch), so that the machine's drifts hit every setting alike;
+    ``on_switch(i)`` runs before each batch of loader ``i``."""
     for loader in loaders:
         loader.set_epoch(epoch)
     iterators = [iter(loader) for loader in loaders]
@@ -69,6 +73,8 @@ def _lockstep(loaders, epoch: int) -> list[tuple[int, float, float]]:
         for i in (i % len(loaders) for i in range(step, step + len(loaders))):
             if i not in live:
                 continue
+            if on_switch is not None:
+                on_switch(i)
             wall, cpu = time.perf_counter(), time.process_time()
             batch = next(iterators[i], None)
             if batch is None:
@@ -81,62 +87,107 @@ def _lockstep(loaders, epoch: int) -> list[tuple[int, float, float]]:
     return [tuple(t) for t in totals]
 
 
-#: Steps of the bare pipeline: label -> (owner, attribute) of the function timed.
+#: Steps of the bare pipeline: label -> the (owner, attribute) functions timed under it.
 STEPS = {
-    "decode": (SampleDataset, "load"),
-    "chain": (Compose, "_apply"),
-    "image": (elasticwarp.Warp, "apply_image"),
-    "points": (elasticwarp.Warp, "apply_points"),
-    "bbox": (elasticwarp.Warp, "apply_boxes"),
-    "totensor": (ToTensor, "_apply"),
-    "normalize": (Normalize, "_apply"),
-    "collate": (torch_data_utils.collate, "default_collate"),
+    "decode": ((SampleDataset, "load"),),
+    "rng": ((AugmentedDataset, "rng"),),
+    "draws": ((Compose, "get_params"),),
+    "stages": (
+        (elasticwarp.Warp, "__init__"),
+        (elasticwarp.Warp, "rotate"),
+        (elasticwarp.Warp, "crop"),
+        (elasticwarp.Warp, "resize"),
+    ),  # fmt: skip
+    "field": ((elasticwarp.Warp, "elastic"),),
+    "corners": ((transforms, "current_bbox"),),
+    "image": ((elasticwarp.Warp, "apply_image"),),
+    "points": ((elasticwarp.Warp, "apply_points"),),
+    "bbox": ((elasticwarp.Warp, "apply_boxes"),),
+    "totensor": ((ToTensor, "_apply"),),
+    "normalize": ((Normalize, "_apply"),),
+    "collate": ((torch_data_utils.collate, "default_collate"),),
+    "compose": ((Compose, "_apply"),),
+}
+#: What each step holds (printed under the table).
+STEP_NOTES = {
+    "decode": "read + decode + annotation copy",
+    "rng": "the sample's seeded numpy Generator",
+    "draws": "the transforms' random parameters",
+    "stages": "Warp(), rotate, crop, resize (Python checks + Rust)",
+    "field": "Warp.elastic: sample the field, evaluate its dense grid",
+    "corners": "the bbox's corners through the chain so far (crop window, rotation centre)",
+    "image": "Warp.apply_image: the one resample",
+    "points": "Warp.apply_points of the landmarks (exact recovery through a field)",
+    "bbox": "Warp.apply_boxes",
+    "totensor": "ToTensor",
+    "normalize": "Normalize",
+    "collate": "default_collate into batches",
+    "compose": "the rest of Compose: extend glue, sample copies, visibility bookkeeping",
+    "other": "untimed: loader, sampler, dataset indexing, garbage collection",
 }
 
 
 @contextlib.contextmanager
-def timed(totals: dict[str, float]):
-    """Wraps every STEPS function with a CPU-time accumulator (ms)."""
-    originals = {label: getattr(owner, attr) for label, (owner, attr) in STEPS.items()}
+def timed(sink: dict):
+    """Wraps every STEPS function with an exclusive CPU-time accumulator (ms) into
+    ``sink["totals"]``: a call counts its own time less that of the timed calls inside it
+    (``corners`` calls ``apply_points``, ``compose`` calls most steps)."""
+    originals = {(owner, attr): getattr(owner, attr) for pairs in STEPS.values()
+                 for owner, attr in pairs}  # fmt: skip
+    inner = []  # per open timed call: the time of the timed calls inside it
 
     def wrap(label, function):
         @functools.wraps(function)
         def timed_call(*args, **kwargs):
             start = time.process_time()
+            inner.append(0.0)
             try:
                 return function(*args, **kwargs)
             finally:
-                totals[label] += (time.process_time() - start) * 1e3
+                elapsed = time.process_time() - start
+                sink["totals"][label] += (elapsed - inner.pop()) * 1e3
+                if inner:
+                    inner[-1] += elapsed
 
         return timed_call
 
     try:
-        for label, (owner, attr) in STEPS.items():
-            setattr(owner, attr, wrap(label, originals[label]))
+        for label, pairs in STEPS.items():
+            for owner, attr in pairs:
+                setattr(owner, attr, wrap(label, originals[owner, attr]))
         yield
     finally:
-        for label, (owner, attr) in STEPS.items():
-            setattr(owner, attr, originals[label])
+        for (owner, attr), function in originals.items():
+            setattr(owner, attr, function)
+
+
+def _switch(sink: dict, totals: list[dict], i: int) -> None:
+    """Points the timers at setting ``i``'s totals."""
+    sink["totals"] = totals[i]
 
 
 def step_times(base, size: int, repeats: int) -> dict[str, dict[str, float]]:
-    """{setting: {step: CPU ms per sample}} of the bare pipeline; "warp" is what Compose's
-    geometric run costs beyond image, points and bbox (building the Warp, the bookkeeping)
-    and the other stages timed on their own."""
+    """{setting: {step: CPU ms per sample}} of the bare pipeline with 0 workers, the settings'
+    epochs interleaved a batch at a time (as the throughput table), every step exclusive of
+    the steps inside it; "other" is the epoch's CPU time that no step holds."""
     rounds: dict[str, list[dict[str, float]]] = {name: [] for name in ROWS}
-    for round_ in range(1, repeats + 1):
-        for name in ROWS:
-            dataset = AugmentedDataset(base, preset(name, size, heatmap_sigma=None), 0)
-            totals = dict.fromkeys(STEPS, 0.0)
-            with timed(totals):  # the loader takes the (timed) collate function when built
-                loader = make_loader(dataset, batch_size=BATCH, shuffle=True, seed=0)
-                count, _, _ = _epoch(loader, round_)
-            inner = ("image", "points", "bbox", "totensor", "normalize")
-            totals["chain"] -= sum(totals[k] for k in inner)
-            rounds[name].append({k: v / count for k, v in totals.items()})
-    return {
-        name: {k: statistics.median(r[k] for r in rs) for k in STEPS} for name, rs in rounds.items()
-    }
+    sink: dict = {}
+    with timed(sink):  # loaders take the (timed) collate function when built
+        loaders = [
+            make_loader(AugmentedDataset(base, preset(name, size, heatmap_sigma=None), 0),
+                        batch_size=BATCH, shuffle=True, seed=0)
+            for name in ROWS
+        ]  # fmt: skip
+        for round_ in range(1, repeats + 1):
+            totals = [dict.fromkeys(STEPS, 0.0) for _ in ROWS]
+            switch = functools.partial(_switch, sink, totals)
+            passes = _lockstep(loaders, round_, switch)
+            for name, total, (count, _, cpu) in zip(ROWS, totals, passes, strict=True):
+                total["other"] = cpu * 1e3 - sum(total.values())
+                rounds[name].append({k: v / count for k, v in total.items()})
+    labels = [*STEPS, "other"]
+    return {name: {k: statistics.median(r[k] for r in rs) for k in labels}
+            for name, rs in rounds.items()}  # fmt: skip
 
 
 def main() -> None:
@@ -198,8 +249,9 @@ def main() -> None:
             print(line + f"{1e3 / cpu - 1e3 / cpu_ref:>21.3f}")
     print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15); added = "
           "CPU time per sample over 'none' with 0 workers")  # fmt: skip
-    names = list(STEPS)
-    print("\nbare pipeline, CPU ms per sample by step (0 workers; median of rounds)")
+    names = [*STEPS, "other"]
+    print("\nbare pipeline, CPU ms per sample by step (0 workers, the settings interleaved a batch "
+          "at a time; each step exclusive of the steps inside it; median of rounds)")  # fmt: skip
     print(f"{'setting':<8}" + "".join(f"{n:>10}" for n in names) + f"{'total':>10}")
     for name in ROWS:
         row = steps[name]
@@ -209,6 +261,8 @@ def main() -> None:
         added = {n: steps[name][n] - steps["none"][n] for n in names}
         print(f"{'+' + name:<8}" + "".join(f"{added[n]:>+10.3f}" for n in names)
               + f"{sum(added.values()):>+10.3f}")  # fmt: skip
+    for name in names:
+        print(f"  {name}: {STEP_NOTES[name]}")
 
 
 if __name__ == "__main__":

@@ -515,6 +515,20 @@ def test_rotation_angles_are_uniform_over_plus_minus_degrees():
     assert abs(angles.mean()) < 3.0
 
 
+def test_rotation_draws_the_values_of_random_then_uniform():
+    """Replayable draws: the apply flag and angle are exactly rng.random() < p and
+    rng.uniform(-degrees, degrees), in that order, for any bit generator."""
+    for seed in range(300):
+        for bit_generator in (np.random.PCG64, np.random.MT19937, np.random.Philox):
+            degrees, p = (180.0, 0.9) if seed % 2 else (12.5, 0.3)
+            rng = np.random.Generator(bit_generator(seed))
+            params = RandomRotation(degrees, p=p).get_params(make_sample(), rng)
+            ref = np.random.Generator(bit_generator(seed))
+            assert params["apply"] == bool(ref.random() < p)
+            assert params["angle"] == ref.uniform(-degrees, degrees)
+            assert rng.random() == ref.random()  # the streams stay aligned
+
+
 def test_elastic_warp_paper_method_recovers_landmarks_by_the_paper_method():
     sample = make_sample()
     transform = ElasticWarp(p=1.0, alpha=150.0, sigma=20.0, method="paper")

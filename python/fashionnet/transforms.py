@@ -196,8 +196,11 @@ class RandomRotation(GeometricTransform):
         return True
 
     def get_params(self, sample, rng):
-        applied = bool(rng.random() < self.p)
-        return {"apply": applied, "angle": float(rng.uniform(-self.degrees, self.degrees))}
+        # One call for both draws (cheaper than random() + uniform()), the same values: the
+        # stream's next two doubles u, v, and uniform's low + (high - low) * v.
+        u, v = rng.random(2).tolist()
+        low, high = -self.degrees, self.degrees
+        return {"apply": u < self.p, "angle": low + (high - low) * v}
 
     def extend(self, warp, sample, params):
         if not params["apply"]:
