@@ -37,6 +37,7 @@ from torch.utils.data import _utils as torch_data_utils
 from tqdm import tqdm
 
 import elasticwarp
+from elasticwarp import Warp
 from fashionnet import transforms
 from fashionnet.data import SampleDataset, open_dataset
 from fashionnet.data.synthetic import generate
@@ -87,44 +88,29 @@ def _lockstep(loaders, epoch: int, on_switch=None) -> list[tuple[int, float, flo
     return [tuple(t) for t in totals]
 
 
-#: Steps of the bare pipeline: label -> the (owner, attribute) functions timed under it.
+#: Steps of the bare pipeline: label -> (what it holds, the (owner, attribute) functions timed
+#: under it).
 STEPS = {
-    "decode": ((SampleDataset, "load"),),
-    "rng": ((AugmentedDataset, "rng"),),
-    "draws": ((Compose, "get_params"),),
-    "stages": (
-        (elasticwarp.Warp, "__init__"),
-        (elasticwarp.Warp, "rotate"),
-        (elasticwarp.Warp, "crop"),
-        (elasticwarp.Warp, "resize"),
-    ),  # fmt: skip
-    "field": ((elasticwarp.Warp, "elastic"),),
-    "corners": ((transforms, "current_bbox"),),
-    "image": ((elasticwarp.Warp, "apply_image"),),
-    "points": ((elasticwarp.Warp, "apply_points"),),
-    "bbox": ((elasticwarp.Warp, "apply_boxes"),),
-    "totensor": ((ToTensor, "_apply"),),
-    "normalize": ((Normalize, "_apply"),),
-    "collate": ((torch_data_utils.collate, "default_collate"),),
-    "compose": ((Compose, "_apply"),),
-}
-#: What each step holds (printed under the table).
-STEP_NOTES = {
-    "decode": "read + decode + annotation copy",
-    "rng": "the sample's seeded numpy Generator",
-    "draws": "the transforms' random parameters",
-    "stages": "Warp(), rotate, crop, resize (Python checks + Rust)",
-    "field": "Warp.elastic: sample the field, evaluate its dense grid",
-    "corners": "the bbox's corners through the chain so far (crop window, rotation centre)",
-    "image": "Warp.apply_image: the one resample",
-    "points": "Warp.apply_points of the landmarks (exact recovery through a field)",
-    "bbox": "Warp.apply_boxes",
-    "totensor": "ToTensor",
-    "normalize": "Normalize",
-    "collate": "default_collate into batches",
-    "compose": "the rest of Compose: extend glue, sample copies, visibility bookkeeping",
-    "other": "untimed: loader, sampler, dataset indexing, garbage collection",
-}
+    "decode": ("read + decode + annotation copy", ((SampleDataset, "load"),)),
+    "rng": ("the sample's seeded numpy Generator", ((AugmentedDataset, "rng"),)),
+    "draws": ("the transforms' random parameters", ((Compose, "get_params"),)),
+    "stages": ("Warp(), rotate, crop, resize (Python checks + Rust)",
+               ((Warp, "__init__"), (Warp, "rotate"), (Warp, "crop"), (Warp, "resize"))),
+    "field": ("Warp.elastic: sample the field, evaluate its dense grid", ((Warp, "elastic"),)),
+    "corners": ("the bbox's corners through the chain so far (crop window, rotation centre)",
+                ((transforms, "current_bbox"),)),
+    "image": ("Warp.apply_image: the one resample", ((Warp, "apply_image"),)),
+    "points": ("Warp.apply_points of the landmarks (exact recovery through a field)",
+               ((Warp, "apply_points"),)),
+    "bbox": ("Warp.apply_boxes", ((Warp, "apply_boxes"),)),
+    "totensor": ("ToTensor", ((ToTensor, "_apply"),)),
+    "normalize": ("Normalize", ((Normalize, "_apply"),)),
+    "collate": ("default_collate into batches", ((torch_data_utils.collate, "default_collate"),)),
+    "compose": ("the rest of Compose: extend glue, sample copies, visibility bookkeeping",
+                ((Compose, "_apply"),)),
+}  # fmt: skip
+#: The epoch's CPU time that no step holds.
+OTHER = ("other", "untimed: loader, sampler, dataset indexing, garbage collection")
 
 
 @contextlib.contextmanager
@@ -132,7 +118,7 @@ def timed(sink: dict):
     """Wraps every STEPS function with an exclusive CPU-time accumulator (ms) into
     ``sink["totals"]``: a call counts its own time less that of the timed calls inside it
     (``corners`` calls ``apply_points``, ``compose`` calls most steps)."""
-    originals = {(owner, attr): getattr(owner, attr) for pairs in STEPS.values()
+    originals = {(owner, attr): getattr(owner, attr) for _, pairs in STEPS.values()
                  for owner, attr in pairs}  # fmt: skip
     inner = []  # per open timed call: the time of the timed calls inside it
 
@@ -152,7 +138,7 @@ def timed(sink: dict):
         return timed_call
 
     try:
-        for label, pairs in STEPS.items():
+        for label, (_, pairs) in STEPS.items():
             for owner, attr in pairs:
                 setattr(owner, attr, wrap(label, originals[owner, attr]))
         yield
@@ -183,9 +169,9 @@ def step_times(base, size: int, repeats: int) -> dict[str, dict[str, float]]:
             switch = functools.partial(_switch, sink, totals)
             passes = _lockstep(loaders, round_, switch)
             for name, total, (count, _, cpu) in zip(ROWS, totals, passes, strict=True):
-                total["other"] = cpu * 1e3 - sum(total.values())
+                total[OTHER[0]] = cpu * 1e3 - sum(total.values())
                 rounds[name].append({k: v / count for k, v in total.items()})
-    labels = [*STEPS, "other"]
+    labels = [*STEPS, OTHER[0]]
     return {name: {k: statistics.median(r[k] for r in rs) for k in labels}
             for name, rs in rounds.items()}  # fmt: skip
 
@@ -249,7 +235,7 @@ def main() -> None:
             print(line + f"{1e3 / cpu - 1e3 / cpu_ref:>21.3f}")
     print("ratio = time per sample / time per sample of 'none' (target: R+EW <= 1.15); added = "
           "CPU time per sample over 'none' with 0 workers")  # fmt: skip
-    names = [*STEPS, "other"]
+    names = [*STEPS, OTHER[0]]
     print("\nbare pipeline, CPU ms per sample by step (0 workers, the settings interleaved a batch "
           "at a time; each step exclusive of the steps inside it; median of rounds)")  # fmt: skip
     print(f"{'setting':<8}" + "".join(f"{n:>10}" for n in names) + f"{'total':>10}")
@@ -261,8 +247,9 @@ def main() -> None:
         added = {n: steps[name][n] - steps["none"][n] for n in names}
         print(f"{'+' + name:<8}" + "".join(f"{added[n]:>+10.3f}" for n in names)
               + f"{sum(added.values()):>+10.3f}")  # fmt: skip
-    for name in names:
-        print(f"  {name}: {STEP_NOTES[name]}")
+    for name, (holds, _) in STEPS.items():
+        print(f"  {name}: {holds}")
+    print(f"  {OTHER[0]}: {OTHER[1]}")
 
 
 if __name__ == "__main__":
